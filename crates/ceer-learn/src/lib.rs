@@ -1,0 +1,1 @@
+//! PPO and teacher–student distillation (see issue 5).

@@ -1,0 +1,1 @@
+//! Batched articulated-body simulator.

@@ -1,0 +1,36 @@
+//! `ceer`: the command-line entry point. Data flows one way: CLI → trainer / evaluator → env → sim.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+/// CEER2 in Rust: simulator, training and evaluation of compliant whole-body controllers for the G1.
+#[derive(Parser, Debug)]
+#[command(name = "ceer", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Simulator tools: forward dynamics on given states, benchmarks, rollouts.
+    Sim(cli::sim::SimArgs),
+    /// Training: PPO benchmark tasks and the paper's stages.
+    Train(cli::train::TrainArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sim(args) => cli::sim::run(args),
+        Command::Train(args) => cli::train::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
