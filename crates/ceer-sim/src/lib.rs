@@ -1,1 +1,20 @@
-//! Batched articulated-body simulator.
+//! Batched articulated-body simulator for the Unitree G1 (and any URDF tree).
+//!
+//! Layers, in data-flow order: [`urdf`] reads a robot description into the static [`Model`];
+//! [`dynamics`] holds the per-environment algorithms (kinematics, RNEA, CRBA + sparse `LᵀDL`,
+//! forward dynamics), generic over the [`scalar::Real`] type so the same code runs in `f64` for
+//! validation and on SIMD lane vectors of `f32` environments; [`batch`] holds the struct-of-arrays
+//! [`State`] and [`Data`] of N environments and runs the algorithms over them with rayon.
+
+pub mod batch;
+pub mod dynamics;
+pub mod fd_json;
+pub mod g1;
+pub mod model;
+pub mod scalar;
+pub mod spatial;
+pub mod urdf;
+
+pub use batch::{Data, State};
+pub use model::{BaseKind, Model};
+pub use urdf::{LoadOptions, ModelError};

@@ -1,0 +1,242 @@
+//! Batched struct-of-arrays [`State`] and [`Data`] of N environments, and the algorithms run over
+//! them: environments sit across SIMD lanes ([`Lanes`]) and rayon splits lane groups over threads.
+//!
+//! Layout: every per-environment quantity is stored component-major, `array[c * n_envs + env]`, so
+//! a lane group reads W consecutive floats per component, and a GPU thread per environment reads
+//! coalesced memory. The GPU backend uses the same arrays.
+
+use std::sync::Mutex;
+
+use rayon::prelude::*;
+
+use crate::dynamics::{self, BaseState, ExtWrench, Workspace};
+use crate::model::Model;
+use crate::scalar::{LANES, Lanes, Real};
+use crate::spatial::{Sv, V3};
+
+/// One lane group of environments.
+pub type L = Lanes<LANES>;
+
+/// Per-environment state of N environments (MuJoCo's `qpos`/`qvel`, split by meaning).
+#[derive(Clone, Debug, PartialEq)]
+pub struct State {
+    /// Number of environments.
+    pub n_envs: usize,
+    /// Number of environments rounded up to a whole lane group (storage stride).
+    pub stride: usize,
+    /// Number of joints.
+    pub n_joints: usize,
+    /// Base position, world (m), `[3][stride]`.
+    pub base_pos: Vec<f32>,
+    /// Base orientation quaternion (w, x, y, z), `[4][stride]`.
+    pub base_quat: Vec<f32>,
+    /// Base velocity of the origin in the base frame (m/s), `[3][stride]`.
+    pub base_lin_vel_body: Vec<f32>,
+    /// Base angular velocity in the base frame (rad/s), `[3][stride]`.
+    pub base_ang_vel_body: Vec<f32>,
+    /// Joint positions, `[n_joints][stride]`.
+    pub q: Vec<f32>,
+    /// Joint velocities, `[n_joints][stride]`.
+    pub qd: Vec<f32>,
+}
+
+impl State {
+    /// N environments at the origin, identity orientation, zero joints and velocities.
+    pub fn new(model: &Model, n_envs: usize) -> Self {
+        let stride = n_envs.div_ceil(LANES) * LANES;
+        let nj = model.n_joints();
+        let mut base_quat = vec![0.0; 4 * stride];
+        base_quat[..stride].fill(1.0);
+        Self {
+            n_envs,
+            stride,
+            n_joints: nj,
+            base_pos: vec![0.0; 3 * stride],
+            base_quat,
+            base_lin_vel_body: vec![0.0; 3 * stride],
+            base_ang_vel_body: vec![0.0; 3 * stride],
+            q: vec![0.0; nj * stride],
+            qd: vec![0.0; nj * stride],
+        }
+    }
+
+    /// Index of component `c` of environment `env`.
+    #[inline(always)]
+    pub fn at(&self, c: usize, env: usize) -> usize {
+        c * self.stride + env
+    }
+
+    /// Sets joint `j` of environment `env`.
+    pub fn set_q(&mut self, env: usize, j: usize, value: f32) {
+        let i = self.at(j, env);
+        self.q[i] = value;
+    }
+}
+
+/// Per-environment inputs and outputs of the algorithms (MuJoCo's `mjData` minus the state).
+#[derive(Debug)]
+pub struct Data {
+    /// Stride (as in [`State`]).
+    pub stride: usize,
+    /// Joint torques, `[n_joints][stride]` (N·m).
+    pub tau: Vec<f32>,
+    /// External force per body, world frame (N), `[n_bodies * 3][stride]`; persists until changed.
+    pub ext_force_world: Vec<f32>,
+    /// Its application point in the body frame (m), `[n_bodies * 3][stride]`.
+    pub ext_point_body: Vec<f32>,
+    /// External pure torque per body, world frame (N·m), `[n_bodies * 3][stride]`.
+    pub ext_torque_world: Vec<f32>,
+    /// Generalised accelerations (base body-frame `[v̇, ω̇]` first), `[nv][stride]`.
+    pub qdd: Vec<f32>,
+    /// Body positions in the world, `[n_bodies * 3][stride]`.
+    pub body_pos_world: Vec<f32>,
+    /// Body rotation matrices (row-major) in the world, `[n_bodies * 9][stride]`.
+    pub body_rot_world: Vec<f32>,
+    scratch: Vec<Mutex<Workspace<L>>>,
+}
+
+impl Data {
+    /// Buffers for `state`'s environments.
+    pub fn new(model: &Model, state: &State) -> Self {
+        let s = state.stride;
+        let nb = model.n_bodies();
+        let threads = rayon::current_num_threads().max(1) + 1;
+        Self {
+            stride: s,
+            tau: vec![0.0; model.n_joints() * s],
+            ext_force_world: vec![0.0; nb * 3 * s],
+            ext_point_body: vec![0.0; nb * 3 * s],
+            ext_torque_world: vec![0.0; nb * 3 * s],
+            qdd: vec![0.0; model.nv() * s],
+            body_pos_world: vec![0.0; nb * 3 * s],
+            body_rot_world: vec![0.0; nb * 9 * s],
+            scratch: (0..threads)
+                .map(|_| Mutex::new(Workspace::new(model)))
+                .collect(),
+        }
+    }
+
+    /// Sets the external force on `body` of environment `env`: `force_world` at `point_body`.
+    pub fn set_external_force(
+        &mut self,
+        env: usize,
+        body: usize,
+        force_world: [f32; 3],
+        point_body: [f32; 3],
+    ) {
+        for c in 0..3 {
+            let i = (body * 3 + c) * self.stride + env;
+            self.ext_force_world[i] = force_world[c];
+            self.ext_point_body[i] = point_body[c];
+        }
+    }
+}
+
+/// A raw pointer that may cross threads; every lane group writes a disjoint set of columns.
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f32);
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
+impl SharedMut {
+    /// Stores a lane group at `offset`.
+    ///
+    /// # Safety
+    /// `offset + LANES` must be in bounds and no other thread may touch these elements.
+    #[inline(always)]
+    unsafe fn store(self, offset: usize, v: L) {
+        unsafe { std::ptr::copy_nonoverlapping(v.0.as_ptr(), self.0.add(offset), LANES) };
+    }
+}
+
+#[inline(always)]
+fn load3(buf: &[f32], row: usize, stride: usize, e0: usize) -> V3<L> {
+    V3::new(
+        L::load(&buf[row * stride + e0..]),
+        L::load(&buf[(row + 1) * stride + e0..]),
+        L::load(&buf[(row + 2) * stride + e0..]),
+    )
+}
+
+/// Lane-group inputs gathered from the SoA buffers.
+struct Gathered {
+    base: BaseState<L>,
+    q: Vec<L>,
+    qd: Vec<L>,
+    tau: Vec<L>,
+    ext: Vec<ExtWrench<L>>,
+}
+
+fn gather(model: &Model, state: &State, data: &Data, e0: usize, g: &mut Gathered) {
+    let s = state.stride;
+    g.base = BaseState {
+        pos: load3(&state.base_pos, 0, s, e0),
+        quat: std::array::from_fn(|c| L::load(&state.base_quat[c * s + e0..])),
+        twist: Sv {
+            ang: load3(&state.base_ang_vel_body, 0, s, e0),
+            lin: load3(&state.base_lin_vel_body, 0, s, e0),
+        },
+    };
+    for j in 0..model.n_joints() {
+        g.q[j] = L::load(&state.q[j * s + e0..]);
+        g.qd[j] = L::load(&state.qd[j * s + e0..]);
+        g.tau[j] = L::load(&data.tau[j * s + e0..]);
+    }
+    for b in 0..model.n_bodies() {
+        g.ext[b] = ExtWrench {
+            force_world: load3(&data.ext_force_world, b * 3, s, e0),
+            point_body: load3(&data.ext_point_body, b * 3, s, e0),
+            torque_world: load3(&data.ext_torque_world, b * 3, s, e0),
+        };
+    }
+}
+
+/// Forward dynamics for every environment: fills `data.qdd` and the body poses.
+pub fn forward_dynamics(model: &Model, state: &State, data: &mut Data) {
+    let s = state.stride;
+    let qdd = SharedMut(data.qdd.as_mut_ptr());
+    let pos = SharedMut(data.body_pos_world.as_mut_ptr());
+    let rot = SharedMut(data.body_rot_world.as_mut_ptr());
+    let data_ref: &Data = data;
+    let nv = model.nv();
+    (0..s / LANES).into_par_iter().for_each_init(
+        || Gathered {
+            base: BaseState {
+                pos: V3::zero(),
+                quat: [L::one(); 4],
+                twist: Sv::zero(),
+            },
+            q: vec![L::zero(); model.n_joints()],
+            qd: vec![L::zero(); model.n_joints()],
+            tau: vec![L::zero(); model.n_joints()],
+            ext: vec![ExtWrench::zero(); model.n_bodies()],
+        },
+        |g, group| {
+            let e0 = group * LANES;
+            gather(model, state, data_ref, e0, g);
+            let slot = rayon::current_thread_index().map_or(0, |t| t + 1);
+            let mut ws = data_ref.scratch[slot % data_ref.scratch.len()]
+                .lock()
+                .expect("scratch lock");
+            dynamics::forward_dynamics(model, &mut ws, &g.base, &g.q, &g.qd, &g.tau, &g.ext);
+            // SAFETY: lane group `group` owns columns e0..e0+LANES of every row.
+            unsafe {
+                for k in 0..nv {
+                    qdd.store(k * s + e0, ws.rhs[k]);
+                }
+                for (b, x) in ws.x_world.iter().enumerate() {
+                    let p = [x.pos.x, x.pos.y, x.pos.z];
+                    for (c, v) in p.into_iter().enumerate() {
+                        pos.store((b * 3 + c) * s + e0, v);
+                    }
+                    for r in 0..3 {
+                        let row = [x.rot.r[r].x, x.rot.r[r].y, x.rot.r[r].z];
+                        for (c, v) in row.into_iter().enumerate() {
+                            rot.store((b * 9 + r * 3 + c) * s + e0, v);
+                        }
+                    }
+                }
+            }
+        },
+    );
+}
