@@ -108,10 +108,11 @@ fn random_joints(model: &Model, rng: &mut ChaCha8Rng) -> Vec<f64> {
 // 1a. RNEA(FD(τ)) = τ
 // ---------------------------------------------------------------------------------------------
 
-/// On 64 random floating-base G1 states (random base pose and twist, joints within limits,
-/// velocities up to ±3 rad/s, torques within effort limits), half of them with a random ~20 N
-/// world-frame force on the left hand frame and a 2 N·m torque: RNEA applied to the forward-dynamics
-/// result returns the input torques, and zero on the (unactuated) base.
+/// On 64 random G1 states (random base pose and twist, joints within limits, velocities up to
+/// ±3 rad/s, torques within effort limits capped at 100 N·m), half of them with a 20 N world-frame
+/// force in a random direction at the left hand frame plus a torque of up to 2 N·m per axis: RNEA
+/// applied to the forward-dynamics result returns the input torques, and zero on the (unactuated)
+/// base.
 /// Tolerance: ‖τ_rnea − τ‖∞ ≤ 1e-9 · max(‖τ‖∞, m·g) (f64; measured ≤ 3e-14).
 fn rnea_inverts_fd(base_kind: BaseKind, armature: bool) -> f64 {
     let mut model = g1::load(base_kind).expect("G1 loads");
