@@ -1,0 +1,117 @@
+//! `bench-update`: the time of one PPO update (epochs × minibatches) on random data.
+
+use std::time::Instant;
+
+use rand::Rng;
+use serde::Serialize;
+
+use crate::config::{PolicyConfig, PpoConfig};
+use crate::device::train_device;
+use crate::error::Result;
+use crate::policy::ActorCritic;
+use crate::ppo::Ppo;
+use crate::random::{rng_from_seed, standard_normal};
+use crate::storage::RolloutStorage;
+
+/// Shape of the benchmark.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchSpec {
+    /// Hidden widths of actor and critic.
+    pub hidden: Vec<usize>,
+    /// Observation width (actor = critic).
+    pub obs_dim: usize,
+    /// Action width.
+    pub action_dim: usize,
+    /// Environments.
+    pub num_envs: usize,
+    /// Steps per environment.
+    pub num_steps: usize,
+    /// Timed updates (after one warm-up).
+    pub repeats: usize,
+    /// Backend name.
+    pub device: String,
+}
+
+/// Benchmark result.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchResult {
+    /// The spec.
+    pub spec: BenchSpec,
+    /// Wall-clock seconds of every timed update.
+    pub update_s: Vec<f64>,
+    /// Median update time.
+    pub median_update_s: f64,
+    /// `num_envs · num_steps · epochs / median_update_s`.
+    pub samples_per_s: f64,
+    /// Gradient steps per update.
+    pub gradient_steps: usize,
+    /// Parameters of actor + critic.
+    pub params: usize,
+}
+
+/// Fills a storage with random observations/actions/rewards, as rsl_rl's benchmark does.
+pub fn random_storage(spec: &BenchSpec, seed: u64) -> RolloutStorage {
+    let mut rng = rng_from_seed(seed, 3);
+    let (o, a) = (spec.obs_dim, spec.action_dim);
+    let mut s = RolloutStorage::new(spec.num_steps, spec.num_envs, o, o, a);
+    let mut normal = |v: &mut [f32]| {
+        v.iter_mut()
+            .for_each(|x| *x = standard_normal(&mut rng) as f32)
+    };
+    normal(&mut s.obs);
+    normal(&mut s.actions);
+    normal(&mut s.action_mean);
+    normal(&mut s.values);
+    normal(&mut s.rewards);
+    s.critic_obs.copy_from_slice(&s.obs);
+    for (lp, d) in s.log_prob.iter_mut().zip(s.dones.iter_mut()) {
+        *lp = -0.5 * a as f32 * (1.0 + crate::ppo::HALF_LN_2PI * 2.0);
+        *d = if rng.random::<f64>() < 1.0 / 200.0 {
+            1.0
+        } else {
+            0.0
+        };
+    }
+    let last: Vec<f32> = (0..spec.num_envs)
+        .map(|_| standard_normal(&mut rng) as f32)
+        .collect();
+    s.compute_returns(&last, 0.99, 0.95, true);
+    s
+}
+
+/// Times `repeats` PPO updates (rsl_rl defaults: 5 epochs × 4 minibatches) after one warm-up.
+pub fn bench_update(spec: &BenchSpec) -> Result<BenchResult> {
+    let device = train_device(&spec.device)?;
+    let cfg = PpoConfig::default();
+    let pcfg = PolicyConfig {
+        actor_hidden: spec.hidden.clone(),
+        critic_hidden: spec.hidden.clone(),
+        ..PolicyConfig::default()
+    };
+    let mut rng = rng_from_seed(0, 0);
+    let (o, a) = (spec.obs_dim, spec.action_dim);
+    let model = ActorCritic::new(&pcfg, o, o, a, &mut rng, &device);
+    let params = burn::module::Module::num_params(&model);
+    let mut ppo = Ppo::new(model, cfg.clone(), device);
+    let storage = random_storage(spec, 1);
+    let mut times = Vec::new();
+    for i in 0..=spec.repeats {
+        let t = Instant::now();
+        ppo.update(&storage, &mut rng);
+        if i > 0 {
+            times.push(t.elapsed().as_secs_f64());
+        }
+    }
+    let mut sorted = times.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let samples = (spec.num_envs * spec.num_steps * cfg.num_learning_epochs) as f64;
+    Ok(BenchResult {
+        spec: spec.clone(),
+        update_s: times,
+        median_update_s: median,
+        samples_per_s: samples / median,
+        gradient_steps: cfg.num_learning_epochs * cfg.num_mini_batches,
+        params,
+    })
+}

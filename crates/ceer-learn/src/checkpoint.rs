@@ -1,0 +1,320 @@
+//! Checkpoints: model, Adam state, normalisers, RNG, iteration, environment state and config in
+//! one checksummed file, written atomically (temp file in the same folder + fsync + rename).
+//!
+//! Layout: `b"CEERCKP1"`, `u32` section count, sections (`u32` name length, name, `u64` data
+//! length, data), then the FNV-1a-64 hash of everything before it. All integers little-endian.
+
+use std::collections::VecDeque;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::store::ModuleRecord;
+use burn::tensor::Bytes;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainConfig;
+use crate::error::{LearnError, Result};
+use crate::normalizer::RunningNorm;
+use crate::policy::NetShape;
+use crate::ppo::adam;
+use crate::runner::{IterationMetrics, Runner};
+use crate::vec_env::VecEnv;
+
+const MAGIC: &[u8; 8] = b"CEERCKP1";
+
+/// The JSON header of a checkpoint (everything but tensors and raw observations).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointHeader {
+    /// Configuration of the run.
+    pub config: TrainConfig,
+    /// Network widths.
+    pub shape: NetShape,
+    /// Iterations completed.
+    pub iteration: usize,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Current learning rate.
+    pub learning_rate: f64,
+    /// Sampling / minibatch RNG.
+    pub rng: ChaCha8Rng,
+    /// Actor observation normaliser.
+    pub obs_norm: Option<RunningNorm>,
+    /// Critic observation normaliser.
+    pub critic_norm: Option<RunningNorm>,
+    /// Return window.
+    pub recent: VecDeque<(f64, usize)>,
+    /// Metrics of every completed iteration.
+    pub history: Vec<IterationMetrics>,
+}
+
+/// Named binary sections of a checkpoint file.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Sections(pub Vec<(String, Vec<u8>)>);
+
+impl Sections {
+    /// The data of section `name`.
+    pub fn get(&self, name: &str) -> Option<&[u8]> {
+        self.0
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, d)| d.as_slice())
+    }
+
+    /// Serialises with the trailing checksum.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut out = MAGIC.to_vec();
+        out.extend_from_slice(&(self.0.len() as u32).to_le_bytes());
+        for (name, data) in &self.0 {
+            out.extend_from_slice(&(name.len() as u32).to_le_bytes());
+            out.extend_from_slice(name.as_bytes());
+            out.extend_from_slice(&(data.len() as u64).to_le_bytes());
+            out.extend_from_slice(data);
+        }
+        let h = fnv1a(&out);
+        out.extend_from_slice(&h.to_le_bytes());
+        out
+    }
+
+    /// Parses and verifies bytes written by [`Sections::encode`]; `path` is for messages.
+    pub fn decode(bytes: &[u8], path: &Path) -> Result<Self> {
+        let bad = |m: String| LearnError::CorruptCheckpoint {
+            path: path.to_path_buf(),
+            message: m,
+        };
+        if bytes.len() < MAGIC.len() + 12 || &bytes[..8] != MAGIC {
+            return Err(bad(format!(
+                "not a ceer checkpoint or truncated ({} bytes, bad header)",
+                bytes.len()
+            )));
+        }
+        let (body, tail) = bytes.split_at(bytes.len() - 8);
+        let mut r = Cursor { b: body, pos: 8 };
+        let count = r
+            .u32()
+            .ok_or_else(|| bad("truncated section table".into()))?;
+        let mut sections = Vec::new();
+        for _ in 0..count {
+            let section = r.section().ok_or_else(|| {
+                bad(format!(
+                    "truncated: file ends inside section {}",
+                    sections.len()
+                ))
+            })?;
+            sections.push(section);
+        }
+        let stored = u64::from_le_bytes(tail.try_into().expect("8 bytes"));
+        if stored != fnv1a(body) {
+            return Err(bad("checksum mismatch (file corrupt or truncated)".into()));
+        }
+        if r.pos != body.len() {
+            return Err(bad("trailing bytes after the last section".into()));
+        }
+        Ok(Self(sections))
+    }
+}
+
+struct Cursor<'a> {
+    b: &'a [u8],
+    pos: usize,
+}
+
+impl Cursor<'_> {
+    fn take(&mut self, n: usize) -> Option<&[u8]> {
+        let end = self.pos.checked_add(n)?;
+        let s = self.b.get(self.pos..end)?;
+        self.pos = end;
+        Some(s)
+    }
+    fn u32(&mut self) -> Option<u32> {
+        Some(u32::from_le_bytes(self.take(4)?.try_into().ok()?))
+    }
+    fn u64(&mut self) -> Option<u64> {
+        Some(u64::from_le_bytes(self.take(8)?.try_into().ok()?))
+    }
+    fn section(&mut self) -> Option<(String, Vec<u8>)> {
+        let nl = self.u32()? as usize;
+        let name = String::from_utf8(self.take(nl)?.to_vec()).ok()?;
+        let dl = usize::try_from(self.u64()?).ok()?;
+        Some((name, self.take(dl)?.to_vec()))
+    }
+}
+
+/// FNV-1a, 64 bit.
+pub fn fnv1a(data: &[u8]) -> u64 {
+    data.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// Writes `bytes` to `path` atomically: temp file in the same folder, fsync, rename, fsync dir.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp: PathBuf = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)?;
+        if let Ok(d) = std::fs::File::open(dir) {
+            let _ = d.sync_all();
+        }
+        Ok(())
+    };
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        LearnError::io(path, e)
+    })
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn bytes_f32(b: &[u8]) -> Vec<f32> {
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+        .collect()
+}
+
+fn record_err(e: impl std::fmt::Display) -> LearnError {
+    LearnError::Record(e.to_string())
+}
+
+impl<E: VecEnv> Runner<E> {
+    /// The checkpoint of the current state, as file bytes.
+    pub fn checkpoint_bytes(&self) -> Result<Vec<u8>> {
+        let header = CheckpointHeader {
+            config: self.cfg.clone(),
+            shape: self.ppo.model.shape(),
+            iteration: self.iteration,
+            env_steps: self.env_steps,
+            learning_rate: self.ppo.learning_rate,
+            rng: self.rng.clone(),
+            obs_norm: self.obs_norm.clone(),
+            critic_norm: self.critic_norm.clone(),
+            recent: self.recent.clone(),
+            history: self.history.clone(),
+        };
+        let model = self
+            .ppo
+            .model
+            .clone()
+            .into_record()
+            .into_bytes()
+            .map_err(record_err)?;
+        let optim = self.ppo.optim.into_bytes().map_err(record_err)?;
+        let mut s = vec![
+            (
+                "header".to_string(),
+                serde_json::to_vec(&header).map_err(record_err)?,
+            ),
+            ("model".to_string(), model.to_vec()),
+            ("optim".to_string(), optim.to_vec()),
+            ("obs".to_string(), f32_bytes(&self.obs.obs)),
+            ("critic_obs".to_string(), f32_bytes(&self.obs.critic_obs)),
+        ];
+        if let Some(env) = self.env.save_state() {
+            s.push(("env".to_string(), env));
+        }
+        Ok(Sections(s).encode())
+    }
+
+    /// Writes a checkpoint atomically to `path`.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
+        write_atomic(path, &self.checkpoint_bytes()?)
+    }
+
+    /// Rebuilds a runner from a checkpoint (its own config), continuing exactly where it stopped.
+    pub fn resume(env: E, path: &Path) -> Result<Self> {
+        Self::resume_with_config(env, None, path)
+    }
+
+    /// Like [`Runner::resume`], but with `cfg` (if given) instead of the checkpoint's config; a
+    /// network shape that differs from the checkpoint's is an error.
+    pub fn resume_with_config(env: E, cfg: Option<TrainConfig>, path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|e| LearnError::io(path, e))?;
+        let sections = Sections::decode(&bytes, path)?;
+        let header = read_header(&sections, path)?;
+        let cfg = cfg.unwrap_or_else(|| header.config.clone());
+        let mut runner = Runner::new(env, cfg)?;
+        runner.restore(header, &sections, path)?;
+        Ok(runner)
+    }
+
+    /// Loads the state of a decoded checkpoint into this runner (shapes must match).
+    pub fn restore(
+        &mut self,
+        header: CheckpointHeader,
+        sections: &Sections,
+        path: &Path,
+    ) -> Result<()> {
+        let mine = self.ppo.model.shape();
+        if header.shape != mine {
+            return Err(LearnError::ShapeMismatch {
+                path: path.to_path_buf(),
+                message: format!("checkpoint {:?}, this run {:?}", header.shape, mine),
+            });
+        }
+        let section = |n: &str| {
+            sections
+                .get(n)
+                .ok_or_else(|| LearnError::CorruptCheckpoint {
+                    path: path.to_path_buf(),
+                    message: format!("missing section `{n}`"),
+                })
+        };
+        let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(section("model")?.to_vec()))
+            .map_err(record_err)?;
+        self.ppo.model = self
+            .ppo
+            .model
+            .clone()
+            .try_load_record(record)
+            .map_err(|e| LearnError::ShapeMismatch {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
+        let optim_bytes = Bytes::from_bytes_vec(section("optim")?.to_vec());
+        self.ppo.optim = adam(&self.cfg.ppo)
+            .from_bytes(optim_bytes)
+            .map_err(record_err)?;
+        self.obs.obs = bytes_f32(section("obs")?);
+        self.obs.critic_obs = bytes_f32(section("critic_obs")?);
+        if let Some(env) = sections.get("env") {
+            self.env.load_state(env).map_err(LearnError::Env)?;
+        }
+        self.ppo.learning_rate = header.learning_rate;
+        self.iteration = header.iteration;
+        self.env_steps = header.env_steps;
+        self.rng = header.rng;
+        self.obs_norm = header.obs_norm;
+        self.critic_norm = header.critic_norm;
+        self.recent = header.recent;
+        self.history = header.history;
+        Ok(())
+    }
+}
+
+/// Parses the JSON header section.
+pub fn read_header(sections: &Sections, path: &Path) -> Result<CheckpointHeader> {
+    let raw = sections
+        .get("header")
+        .ok_or_else(|| LearnError::CorruptCheckpoint {
+            path: path.to_path_buf(),
+            message: "missing header".into(),
+        })?;
+    serde_json::from_slice(raw).map_err(|e| LearnError::CorruptCheckpoint {
+        path: path.to_path_buf(),
+        message: format!("bad header: {e}"),
+    })
+}

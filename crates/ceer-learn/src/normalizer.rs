@@ -1,0 +1,94 @@
+//! Empirical observation normalisation with running mean and variance.
+
+use serde::{Deserialize, Serialize};
+
+/// Running per-feature mean/variance (Chan et al. parallel update, f64 accumulators).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunningNorm {
+    /// Number of samples seen.
+    pub count: f64,
+    /// Per-feature mean.
+    pub mean: Vec<f64>,
+    /// Per-feature sum of squared deviations (M2); variance = m2 / count.
+    pub m2: Vec<f64>,
+    /// Added to the standard deviation before dividing.
+    pub eps: f64,
+}
+
+impl RunningNorm {
+    /// A normaliser for `dim` features that has seen nothing (identity until updated).
+    pub fn new(dim: usize) -> Self {
+        Self {
+            count: 0.0,
+            mean: vec![0.0; dim],
+            m2: vec![0.0; dim],
+            eps: 1e-2,
+        }
+    }
+
+    /// Feature count.
+    pub fn dim(&self) -> usize {
+        self.mean.len()
+    }
+
+    /// Population variance of each feature.
+    pub fn variance(&self) -> Vec<f64> {
+        let c = self.count.max(1.0);
+        self.m2.iter().map(|m| m / c).collect()
+    }
+
+    /// Adds a batch of rows `[n, dim]`.
+    pub fn update(&mut self, batch: &[f32]) {
+        let d = self.dim();
+        let n = batch.len() / d;
+        if n == 0 {
+            return;
+        }
+        let (bmean, bm2) = batch_moments(batch, d);
+        let nb = n as f64;
+        let total = self.count + nb;
+        for j in 0..d {
+            let delta = bmean[j] - self.mean[j];
+            self.mean[j] += delta * nb / total;
+            self.m2[j] += bm2[j] + delta * delta * self.count * nb / total;
+        }
+        self.count = total;
+    }
+
+    /// Normalises rows `[n, dim]` in place: `(x − mean) / (std + eps)`; identity before any update.
+    pub fn normalize(&self, x: &mut [f32]) {
+        if self.count == 0.0 {
+            return;
+        }
+        let d = self.dim();
+        let scale: Vec<f64> = self
+            .variance()
+            .iter()
+            .map(|v| 1.0 / (v.sqrt() + self.eps))
+            .collect();
+        for row in x.chunks_mut(d) {
+            for j in 0..d {
+                row[j] = ((row[j] as f64 - self.mean[j]) * scale[j]) as f32;
+            }
+        }
+    }
+}
+
+fn batch_moments(batch: &[f32], d: usize) -> (Vec<f64>, Vec<f64>) {
+    let n = (batch.len() / d) as f64;
+    let mut mean = vec![0.0; d];
+    for row in batch.chunks(d) {
+        for j in 0..d {
+            mean[j] += row[j] as f64;
+        }
+    }
+    mean.iter_mut().for_each(|m| *m /= n);
+    let mut m2 = vec![0.0; d];
+    for row in batch.chunks(d) {
+        for j in 0..d {
+            let e = row[j] as f64 - mean[j];
+            m2[j] += e * e;
+        }
+    }
+    (mean, m2)
+}

@@ -1,0 +1,290 @@
+//! PPO: the clipped-surrogate loss, the update over epochs × minibatches, adaptive-KL lr.
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{LrSchedule, PpoConfig};
+use crate::policy::{ActorCritic, to_tensor, to_tensor1};
+use crate::random::permutation;
+use crate::storage::RolloutStorage;
+
+/// `½·ln(2π)`.
+pub const HALF_LN_2PI: f32 = 0.918_938_5;
+
+/// Gaussian log-density of `actions` `[B, A]` under `N(mean, exp(log_std)²)`, summed over `A` → `[B]`.
+pub fn gaussian_log_prob(actions: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>) -> Tensor<1> {
+    let z = (actions - mean) * log_std.clone().neg().exp();
+    (z.square().mul_scalar(-0.5) - log_std)
+        .sub_scalar(HALF_LN_2PI)
+        .sum_dim(1)
+        .squeeze_dim::<1>(1)
+}
+
+/// Entropy of the diagonal Gaussian, `Σ_a (log σ_a + ½ + ½ln2π)`, for `action_dim` actions.
+///
+/// `log_std` is `[1]` (shared by all actions) or `[action_dim]`.
+pub fn gaussian_entropy(log_std: Tensor<1>, action_dim: usize) -> Tensor<1> {
+    let n = log_std.dims()[0];
+    let per = log_std.add_scalar(0.5 + HALF_LN_2PI).sum();
+    per.mul_scalar((action_dim / n) as f32)
+}
+
+/// Clipped surrogate loss `mean(max(−A·ρ, −A·clip(ρ, 1−ε, 1+ε)))`, `ρ = exp(logp − old_logp)`.
+pub fn surrogate_loss(
+    log_prob: Tensor<1>,
+    old_log_prob: Tensor<1>,
+    advantages: Tensor<1>,
+    clip: f32,
+) -> Tensor<1> {
+    let ratio = (log_prob - old_log_prob).exp();
+    let s1 = ratio.clone() * advantages.clone().neg();
+    let s2 = ratio.clamp(1.0 - clip, 1.0 + clip) * advantages.neg();
+    s1.max_pair(s2).mean()
+}
+
+/// Value loss: `mean((V − R)²)`, or with clipping `mean(max((V − R)², (V_old + clip(V − V_old, ±ε) − R)²))`.
+pub fn value_loss(
+    values: Tensor<1>,
+    old_values: Tensor<1>,
+    returns: Tensor<1>,
+    clip: f32,
+    clipped: bool,
+) -> Tensor<1> {
+    let plain = (values.clone() - returns.clone()).square();
+    if !clipped {
+        return plain.mean();
+    }
+    let v_clip = old_values.clone() + (values - old_values).clamp(-clip, clip);
+    let c = (v_clip - returns).square();
+    plain.max_pair(c).mean()
+}
+
+/// Mean KL(old ‖ new) of diagonal Gaussians, as rsl_rl computes it for the adaptive lr.
+pub fn gaussian_kl(
+    old_mean: Tensor<2>,
+    old_log_std: Tensor<2>,
+    mean: Tensor<2>,
+    log_std: Tensor<2>,
+) -> Tensor<1> {
+    let var = log_std.clone().mul_scalar(2.0).exp();
+    let old_var = old_log_std.clone().mul_scalar(2.0).exp();
+    let num = old_var + (old_mean - mean).square();
+    let kl = (log_std - old_log_std) + num / var.mul_scalar(2.0);
+    kl.sub_scalar(0.5).sum_dim(1).mean()
+}
+
+/// rsl_rl's adaptive-KL rule: `lr/f` if `kl > 2·kl*`, `lr·f` if `0 < kl < kl*/2`, clamped to `[min, max]`.
+pub fn adapt_learning_rate(lr: f64, kl: f64, cfg: &PpoConfig) -> f64 {
+    if kl > 2.0 * cfg.desired_kl {
+        (lr / cfg.lr_factor).max(cfg.lr_min)
+    } else if kl < cfg.desired_kl / 2.0 && kl > 0.0 {
+        (lr * cfg.lr_factor).min(cfg.lr_max)
+    } else {
+        lr
+    }
+}
+
+/// Means of the per-minibatch losses of one update.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// Surrogate loss.
+    pub surrogate_loss: f32,
+    /// Value loss.
+    pub value_loss: f32,
+    /// Policy entropy.
+    pub entropy: f32,
+    /// KL(old ‖ new) before each step.
+    pub kl: f32,
+    /// Learning rate after the update.
+    pub learning_rate: f64,
+}
+
+/// One minibatch uploaded to the device.
+struct Minibatch {
+    obs: Tensor<2>,
+    critic_obs: Tensor<2>,
+    actions: Tensor<2>,
+    old_mean: Tensor<2>,
+    old_log_std: Tensor<2>,
+    old_log_prob: Tensor<1>,
+    advantages: Tensor<1>,
+    returns: Tensor<1>,
+    old_values: Tensor<1>,
+}
+
+/// The PPO learner: model, Adam state and current learning rate.
+pub struct Ppo {
+    /// Actor-critic (on the autodiff device).
+    pub model: ActorCritic,
+    /// Adam with its moment estimates.
+    pub optim: ModuleOptimizer,
+    /// Current learning rate.
+    pub learning_rate: f64,
+    /// Hyperparameters.
+    pub cfg: PpoConfig,
+    /// Training (autodiff) device.
+    pub device: Device,
+}
+
+impl Ppo {
+    /// Wraps a model; `device` must be an autodiff device.
+    pub fn new(model: ActorCritic, cfg: PpoConfig, device: Device) -> Self {
+        Self {
+            model,
+            optim: adam(&cfg),
+            learning_rate: cfg.learning_rate,
+            cfg,
+            device,
+        }
+    }
+
+    /// Runs `epochs × minibatches` gradient steps on a full storage with returns computed.
+    pub fn update(&mut self, storage: &RolloutStorage, rng: &mut ChaCha8Rng) -> UpdateStats {
+        let n = storage.len();
+        let mb = n / self.cfg.num_mini_batches;
+        let mut sum = UpdateStats::default();
+        let mut count = 0.0f32;
+        for _ in 0..self.cfg.num_learning_epochs {
+            let perm = permutation(rng, n);
+            for chunk in perm.chunks_exact(mb) {
+                let batch = gather(storage, chunk, &self.device);
+                let s = self.step(batch);
+                sum.surrogate_loss += s.surrogate_loss;
+                sum.value_loss += s.value_loss;
+                sum.entropy += s.entropy;
+                sum.kl += s.kl;
+                count += 1.0;
+            }
+        }
+        UpdateStats {
+            surrogate_loss: sum.surrogate_loss / count,
+            value_loss: sum.value_loss / count,
+            entropy: sum.entropy / count,
+            kl: sum.kl / count,
+            learning_rate: self.learning_rate,
+        }
+    }
+
+    fn step(&mut self, b: Minibatch) -> UpdateStats {
+        let cfg = &self.cfg;
+        let actor = &self.model.actor;
+        let mean = actor.mean(b.obs);
+        let log_std = actor.log_std_row();
+        let kl: f32 = gaussian_kl(
+            b.old_mean,
+            b.old_log_std,
+            mean.clone().detach(),
+            log_std.clone().detach(),
+        )
+        .into_scalar();
+        if cfg.schedule == LrSchedule::Adaptive {
+            self.learning_rate = adapt_learning_rate(self.learning_rate, kl as f64, cfg);
+        }
+        let logp = gaussian_log_prob(b.actions, mean.clone(), log_std);
+        let surr = surrogate_loss(logp, b.old_log_prob, b.advantages, cfg.clip_param);
+        let values = self.model.value(b.critic_obs);
+        let vloss = value_loss(
+            values,
+            b.old_values,
+            b.returns,
+            cfg.clip_param,
+            cfg.use_clipped_value_loss,
+        );
+        let ent = gaussian_entropy(actor.log_std.val(), mean.dims()[1]);
+        let loss = surr.clone() + vloss.clone().mul_scalar(cfg.value_loss_coef)
+            - ent.clone().mul_scalar(cfg.entropy_coef);
+        let stats = UpdateStats {
+            surrogate_loss: surr.into_scalar(),
+            value_loss: vloss.into_scalar(),
+            entropy: ent.into_scalar(),
+            kl,
+            learning_rate: self.learning_rate,
+        };
+        let mut grads = GradientsParams::from_grads(loss.backward(), &self.model);
+        clip_grad_norm(&mut grads, &self.model.actor, cfg.max_grad_norm);
+        clip_grad_norm(&mut grads, &self.model.critic, cfg.max_grad_norm);
+        let model = self.model.clone();
+        self.model = self.optim.step(self.learning_rate, model, grads);
+        stats
+    }
+}
+
+/// Adam with PyTorch's ε (no burn-side clipping: [`clip_grad_norm`] does the global norm).
+pub fn adam(cfg: &PpoConfig) -> ModuleOptimizer {
+    AdamConfig::new().with_epsilon(cfg.adam_epsilon).init()
+}
+
+fn gather(s: &RolloutStorage, idx: &[usize], device: &Device) -> Minibatch {
+    let rows = |src: &[f32], w: usize| -> Tensor<2> {
+        let mut v = Vec::with_capacity(idx.len() * w);
+        for &i in idx {
+            v.extend_from_slice(&src[i * w..(i + 1) * w]);
+        }
+        to_tensor(&v, idx.len(), w, device)
+    };
+    let col = |src: &[f32]| -> Tensor<1> {
+        let v: Vec<f32> = idx.iter().map(|&i| src[i]).collect();
+        to_tensor1(&v, device)
+    };
+    let a = s.action_dim;
+    Minibatch {
+        obs: rows(&s.obs, s.obs_dim),
+        critic_obs: rows(&s.critic_obs, s.critic_obs_dim),
+        actions: rows(&s.actions, a),
+        old_mean: rows(&s.action_mean, a),
+        old_log_std: to_tensor(&s.log_std, 1, a, device),
+        old_log_prob: col(&s.log_prob),
+        advantages: col(&s.advantages),
+        returns: col(&s.returns),
+        old_values: col(&s.values),
+    }
+}
+
+/// Scales the gradients of `module`'s parameters so that their global L2 norm is at most
+/// `max_norm` (as `torch.nn.utils.clip_grad_norm_`); returns the norm before clipping.
+pub fn clip_grad_norm<M: Module>(grads: &mut GradientsParams, module: &M, max_norm: f32) -> f32 {
+    let mut sq = SquaredNorm {
+        grads,
+        parts: Vec::new(),
+    };
+    module.visit(&mut sq);
+    if sq.parts.is_empty() {
+        return 0.0;
+    }
+    let total: f32 = Tensor::cat(sq.parts, 0).sum().into_scalar();
+    let norm = total.sqrt();
+    let coef = max_norm / (norm + 1e-6);
+    if coef < 1.0 {
+        module.visit(&mut Scale { grads, coef });
+    }
+    norm
+}
+
+struct SquaredNorm<'a> {
+    grads: &'a GradientsParams,
+    parts: Vec<Tensor<1>>,
+}
+
+impl ModuleVisitor for SquaredNorm<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            self.parts.push(g.square().sum());
+        }
+    }
+}
+
+struct Scale<'a> {
+    grads: &'a mut GradientsParams,
+    coef: f32,
+}
+
+impl ModuleVisitor for Scale<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.remove::<D>(param.id) {
+            self.grads.register(param.id, g.mul_scalar(self.coef));
+        }
+    }
+}

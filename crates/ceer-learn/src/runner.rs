@@ -1,0 +1,335 @@
+//! The on-policy training loop: rollouts → GAE → PPO update, plus evaluation.
+
+use std::collections::VecDeque;
+
+use burn::module::Module;
+use burn::tensor::Device;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainConfig;
+use crate::device::train_device;
+use crate::error::{LearnError, Result};
+use crate::normalizer::RunningNorm;
+use crate::policy::{ActorCritic, HALF_LN_2PI_F64, to_tensor, to_vec};
+use crate::ppo::Ppo;
+use crate::random::{rng_from_seed, standard_normal};
+use crate::storage::{RolloutStorage, Transition};
+use crate::vec_env::{EpisodeInfo, Observations, VecEnv};
+
+/// Window of finished episodes behind `mean_return` (as rsl_rl's reward buffer).
+pub const RETURN_WINDOW: usize = 100;
+
+/// What one iteration logged.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationMetrics {
+    /// Iterations completed (1-based).
+    pub iteration: usize,
+    /// Environment steps so far (all envs).
+    pub env_steps: u64,
+    /// Mean return of the last [`RETURN_WINDOW`] finished episodes.
+    pub mean_return: Option<f64>,
+    /// Mean length of those episodes.
+    pub mean_episode_length: Option<f64>,
+    /// Episodes that ended in this iteration.
+    pub episodes_ended: usize,
+    /// Sum of the returns of those episodes.
+    pub episode_return_sum: f64,
+    /// Mean surrogate loss.
+    pub surrogate_loss: f64,
+    /// Mean value loss.
+    pub value_loss: f64,
+    /// Mean policy entropy.
+    pub entropy: f64,
+    /// Mean KL(old ‖ new).
+    pub kl: f64,
+    /// Learning rate after the update.
+    pub learning_rate: f64,
+    /// Mean action standard deviation.
+    pub action_std: f64,
+    /// Wall-clock seconds of this iteration (not deterministic).
+    pub iteration_s: f64,
+    /// Environment steps per second in this iteration (not deterministic).
+    pub steps_per_s: f64,
+}
+
+impl IterationMetrics {
+    /// A copy without the wall-clock fields, for exact comparisons.
+    pub fn without_timing(&self) -> Self {
+        Self {
+            iteration_s: 0.0,
+            steps_per_s: 0.0,
+            ..self.clone()
+        }
+    }
+}
+
+/// The PPO runner (one per training run).
+pub struct Runner<E: VecEnv> {
+    /// The environments.
+    pub env: E,
+    /// The full configuration.
+    pub cfg: TrainConfig,
+    /// Learner (model + optimiser).
+    pub ppo: Ppo,
+    /// Actor observation normaliser (if enabled).
+    pub obs_norm: Option<RunningNorm>,
+    /// Critic observation normaliser (if enabled).
+    pub critic_norm: Option<RunningNorm>,
+    /// Rollout buffers.
+    pub storage: RolloutStorage,
+    /// Sampling and minibatch RNG.
+    pub rng: ChaCha8Rng,
+    /// Iterations completed.
+    pub iteration: usize,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Current raw observations.
+    pub obs: Observations,
+    /// Last finished episodes `(return, length)`.
+    pub recent: VecDeque<(f64, usize)>,
+    /// One row per completed iteration.
+    pub history: Vec<IterationMetrics>,
+}
+
+/// Checks that an environment has the widths the runner was built for.
+pub fn check_env_dims(env: &dyn VecEnv, num_envs: usize) -> Result<()> {
+    if env.num_envs() != num_envs {
+        return Err(LearnError::Env(format!(
+            "config has {num_envs} envs, environment has {}",
+            env.num_envs()
+        )));
+    }
+    Ok(())
+}
+
+impl<E: VecEnv> Runner<E> {
+    /// A fresh run: networks initialised from `cfg.runner.seed`, environments reset.
+    pub fn new(mut env: E, cfg: TrainConfig) -> Result<Self> {
+        cfg.validate()?;
+        check_env_dims(&env, cfg.runner.num_envs)?;
+        let device = train_device(&cfg.runner.device)?;
+        let mut rng = rng_from_seed(cfg.runner.seed, 0);
+        let model = ActorCritic::new(
+            &cfg.policy,
+            env.obs_dim(),
+            env.critic_obs_dim(),
+            env.action_dim(),
+            &mut rng,
+            &device,
+        );
+        let obs = env.reset();
+        if cfg.runner.init_at_random_ep_len {
+            env.randomize_episode_progress();
+        }
+        let norm = |d: usize| cfg.policy.obs_normalization.then(|| RunningNorm::new(d));
+        Ok(Self {
+            obs_norm: norm(env.obs_dim()),
+            critic_norm: norm(env.critic_obs_dim()),
+            storage: RolloutStorage::new(
+                cfg.ppo.num_steps_per_env,
+                env.num_envs(),
+                env.obs_dim(),
+                env.critic_obs_dim(),
+                env.action_dim(),
+            ),
+            ppo: Ppo::new(model, cfg.ppo.clone(), device),
+            env,
+            cfg,
+            rng,
+            iteration: 0,
+            env_steps: 0,
+            obs,
+            recent: VecDeque::new(),
+            history: Vec::new(),
+        })
+    }
+
+    /// Inference device (the training device without autodiff).
+    pub fn inference_device(&self) -> Device {
+        self.ppo.device.clone().inner()
+    }
+
+    /// Environment steps of one iteration.
+    pub fn steps_per_iteration(&self) -> u64 {
+        (self.cfg.ppo.num_steps_per_env * self.env.num_envs()) as u64
+    }
+
+    /// Runs `iterations` iterations, calling `on_iter` after each (logging, checkpoints).
+    pub fn learn(
+        &mut self,
+        iterations: usize,
+        mut on_iter: impl FnMut(&Self, &IterationMetrics) -> Result<()>,
+    ) -> Result<()> {
+        for _ in 0..iterations {
+            let m = self.iterate();
+            on_iter(self, &m)?;
+        }
+        Ok(())
+    }
+
+    /// One iteration: collect `T × N` transitions, compute returns, update.
+    pub fn iterate(&mut self) -> IterationMetrics {
+        let start = std::time::Instant::now();
+        let (ended, ret_sum) = self.collect_rollout();
+        let stats = self.ppo.update(&self.storage, &mut self.rng);
+        self.iteration += 1;
+        self.env_steps += self.steps_per_iteration();
+        let secs = start.elapsed().as_secs_f64();
+        let log_std = self.ppo.model.actor.log_std_vec();
+        let m = IterationMetrics {
+            iteration: self.iteration,
+            env_steps: self.env_steps,
+            mean_return: mean(self.recent.iter().map(|r| r.0)),
+            mean_episode_length: mean(self.recent.iter().map(|r| r.1 as f64)),
+            episodes_ended: ended,
+            episode_return_sum: ret_sum,
+            surrogate_loss: stats.surrogate_loss as f64,
+            value_loss: stats.value_loss as f64,
+            entropy: stats.entropy as f64,
+            kl: stats.kl as f64,
+            learning_rate: stats.learning_rate,
+            action_std: log_std.iter().map(|&l| (l as f64).exp()).sum::<f64>()
+                / log_std.len() as f64,
+            iteration_s: secs,
+            steps_per_s: self.steps_per_iteration() as f64 / secs.max(1e-9),
+        };
+        self.history.push(m.clone());
+        m
+    }
+
+    fn normalized(&mut self, update: bool) -> (Vec<f32>, Vec<f32>) {
+        let mut obs = self.obs.obs.clone();
+        let mut cobs = self.obs.critic_obs.clone();
+        for (norm, x) in [
+            (&mut self.obs_norm, &mut obs),
+            (&mut self.critic_norm, &mut cobs),
+        ] {
+            if let Some(n) = norm {
+                if update {
+                    n.update(x);
+                }
+                n.normalize(x);
+            }
+        }
+        (obs, cobs)
+    }
+
+    fn collect_rollout(&mut self) -> (usize, f64) {
+        let model = self.ppo.model.valid();
+        let dev = self.inference_device();
+        let (n, a) = (self.env.num_envs(), self.env.action_dim());
+        let log_std = model.actor.log_std_vec();
+        self.storage.clear();
+        self.storage.log_std.copy_from_slice(&log_std);
+        let (mut ended, mut ret_sum) = (0usize, 0.0f64);
+        for _ in 0..self.cfg.ppo.num_steps_per_env {
+            let (obs, cobs) = self.normalized(true);
+            let mean = to_vec(model.actor.mean(to_tensor(&obs, n, obs.len() / n, &dev)));
+            let values = to_vec(model.value(to_tensor(&cobs, n, cobs.len() / n, &dev)));
+            let (actions, log_prob) = sample_actions(&mean, &log_std, a, &mut self.rng);
+            let step = self.env.step(&actions);
+            self.storage.add(
+                &Transition {
+                    obs: &obs,
+                    critic_obs: &cobs,
+                    actions: &actions,
+                    action_mean: &mean,
+                    log_prob: &log_prob,
+                    values: &values,
+                    rewards: &step.rewards,
+                    terminated: &step.terminated,
+                    truncated: &step.truncated,
+                },
+                self.cfg.ppo.gamma,
+            );
+            ended += step.episodes.len();
+            ret_sum += step.episodes.iter().map(|e| e.ret).sum::<f64>();
+            self.record_episodes(&step.episodes);
+            self.obs = step.obs;
+        }
+        let (_, cobs) = self.normalized(false);
+        let last = to_vec(model.value(to_tensor(&cobs, n, cobs.len() / n, &dev)));
+        let p = &self.cfg.ppo;
+        self.storage
+            .compute_returns(&last, p.gamma, p.lam, p.normalize_advantage);
+        (ended, ret_sum)
+    }
+
+    fn record_episodes(&mut self, eps: &[EpisodeInfo]) {
+        for e in eps {
+            if self.recent.len() == RETURN_WINDOW {
+                self.recent.pop_front();
+            }
+            self.recent.push_back((e.ret, e.length));
+        }
+    }
+
+    /// Deterministic (mean-action) evaluation: the first episode of every environment of `env`.
+    pub fn evaluate(&self, env: &mut dyn VecEnv, max_steps: usize) -> Vec<f64> {
+        let model = self.ppo.model.valid();
+        let dev = self.inference_device();
+        let n = env.num_envs();
+        let mut returns: Vec<Option<f64>> = vec![None; n];
+        let mut o = env.reset();
+        for _ in 0..max_steps {
+            let mut obs = o.obs.clone();
+            if let Some(norm) = &self.obs_norm {
+                norm.normalize(&mut obs);
+            }
+            let mean = to_vec(model.actor.mean(to_tensor(&obs, n, obs.len() / n, &dev)));
+            let step = env.step(&mean);
+            for ep in &step.episodes {
+                returns[ep.env].get_or_insert(ep.ret);
+            }
+            o = step.obs;
+            if returns.iter().all(Option::is_some) {
+                break;
+            }
+        }
+        returns.into_iter().flatten().collect()
+    }
+
+    /// Mean return of the episodes that ended in iterations after `fraction` of the run so far
+    /// (e.g. 0.9 → the last 10 %).
+    pub fn train_return_after(&self, fraction: f64) -> Option<f64> {
+        let threshold = fraction * self.env_steps as f64;
+        let rows = self
+            .history
+            .iter()
+            .filter(|m| (m.env_steps - self.steps_per_iteration()) as f64 >= threshold);
+        let (n, s) = rows.fold((0usize, 0.0), |(n, s), m| {
+            (n + m.episodes_ended, s + m.episode_return_sum)
+        });
+        (n > 0).then(|| s / n as f64)
+    }
+}
+
+fn mean(it: impl Iterator<Item = f64>) -> Option<f64> {
+    let (n, s) = it.fold((0usize, 0.0), |(n, s), x| (n + 1, s + x));
+    (n > 0).then(|| s / n as f64)
+}
+
+/// Samples `a = μ + σ·ξ` per row and returns the actions with their Gaussian log-probabilities.
+pub fn sample_actions(
+    mean: &[f32],
+    log_std: &[f32],
+    action_dim: usize,
+    rng: &mut ChaCha8Rng,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut actions = Vec::with_capacity(mean.len());
+    let mut logp = Vec::with_capacity(mean.len() / action_dim);
+    for row in mean.chunks(action_dim) {
+        let mut lp = 0.0f64;
+        for (j, &mu) in row.iter().enumerate() {
+            let xi = standard_normal(rng);
+            let ls = log_std[j] as f64;
+            let act = (mu as f64 + ls.exp() * xi) as f32;
+            let z = (act as f64 - mu as f64) / ls.exp();
+            lp += -0.5 * z * z - ls - HALF_LN_2PI_F64;
+            actions.push(act);
+        }
+        logp.push(lp as f32);
+    }
+    (actions, logp)
+}

@@ -1,0 +1,3 @@
+//! Built-in benchmark tasks with known answers.
+
+pub mod pendulum;
