@@ -92,7 +92,14 @@ pub struct Data {
     pub body_pos_world: Vec<f32>,
     /// Body rotation matrices (row-major) in the world, `[n_bodies * 9][stride]`.
     pub body_rot_world: Vec<f32>,
-    scratch: Vec<Mutex<Workspace<L>>>,
+    scratch: Vec<Mutex<Scratch>>,
+}
+
+/// Per-thread scratch of one lane group: gathered inputs and the algorithms' workspace.
+#[derive(Debug)]
+struct Scratch {
+    gathered: Gathered,
+    ws: Workspace<L>,
 }
 
 impl Data {
@@ -111,7 +118,12 @@ impl Data {
             body_pos_world: vec![0.0; nb * 3 * s],
             body_rot_world: vec![0.0; nb * 9 * s],
             scratch: (0..threads)
-                .map(|_| Mutex::new(Workspace::new(model)))
+                .map(|_| {
+                    Mutex::new(Scratch {
+                        gathered: Gathered::new(model),
+                        ws: Workspace::new(model),
+                    })
+                })
                 .collect(),
         }
     }
@@ -159,12 +171,29 @@ fn load3(buf: &[f32], row: usize, stride: usize, e0: usize) -> V3<L> {
 }
 
 /// Lane-group inputs gathered from the SoA buffers.
+#[derive(Debug)]
 struct Gathered {
     base: BaseState<L>,
     q: Vec<L>,
     qd: Vec<L>,
     tau: Vec<L>,
     ext: Vec<ExtWrench<L>>,
+}
+
+impl Gathered {
+    fn new(model: &Model) -> Self {
+        Gathered {
+            base: BaseState {
+                pos: V3::zero(),
+                quat: [L::one(); 4],
+                twist: Sv::zero(),
+            },
+            q: vec![L::zero(); model.n_joints()],
+            qd: vec![L::zero(); model.n_joints()],
+            tau: vec![L::zero(); model.n_joints()],
+            ext: vec![ExtWrench::zero(); model.n_bodies()],
+        }
+    }
 }
 
 fn gather(model: &Model, state: &State, data: &Data, e0: usize, g: &mut Gathered) {
@@ -199,44 +228,95 @@ pub fn forward_dynamics(model: &Model, state: &State, data: &mut Data) {
     let rot = SharedMut(data.body_rot_world.as_mut_ptr());
     let data_ref: &Data = data;
     let nv = model.nv();
-    (0..s / LANES).into_par_iter().for_each_init(
-        || Gathered {
-            base: BaseState {
-                pos: V3::zero(),
-                quat: [L::one(); 4],
-                twist: Sv::zero(),
-            },
-            q: vec![L::zero(); model.n_joints()],
-            qd: vec![L::zero(); model.n_joints()],
-            tau: vec![L::zero(); model.n_joints()],
-            ext: vec![ExtWrench::zero(); model.n_bodies()],
-        },
-        |g, group| {
-            let e0 = group * LANES;
-            gather(model, state, data_ref, e0, g);
-            let slot = rayon::current_thread_index().map_or(0, |t| t + 1);
-            let mut ws = data_ref.scratch[slot % data_ref.scratch.len()]
-                .lock()
-                .expect("scratch lock");
-            dynamics::forward_dynamics(model, &mut ws, &g.base, &g.q, &g.qd, &g.tau, &g.ext);
-            // SAFETY: lane group `group` owns columns e0..e0+LANES of every row.
-            unsafe {
-                for k in 0..nv {
-                    qdd.store(k * s + e0, ws.rhs[k]);
+    (0..s / LANES).into_par_iter().for_each(|group| {
+        let e0 = group * LANES;
+        let slot = rayon::current_thread_index().map_or(0, |t| t + 1);
+        let mut guard = data_ref.scratch[slot % data_ref.scratch.len()]
+            .lock()
+            .expect("scratch lock");
+        let Scratch { gathered: g, ws } = &mut *guard;
+        gather(model, state, data_ref, e0, g);
+        dynamics::forward_dynamics(model, ws, &g.base, &g.q, &g.qd, &g.tau, &g.ext);
+        // SAFETY: lane group `group` owns columns e0..e0+LANES of every row.
+        unsafe {
+            for k in 0..nv {
+                qdd.store(k * s + e0, ws.rhs[k]);
+            }
+            for (b, x) in ws.x_world.iter().enumerate() {
+                let p = [x.pos.x, x.pos.y, x.pos.z];
+                for (c, v) in p.into_iter().enumerate() {
+                    pos.store((b * 3 + c) * s + e0, v);
                 }
-                for (b, x) in ws.x_world.iter().enumerate() {
-                    let p = [x.pos.x, x.pos.y, x.pos.z];
-                    for (c, v) in p.into_iter().enumerate() {
-                        pos.store((b * 3 + c) * s + e0, v);
-                    }
-                    for r in 0..3 {
-                        let row = [x.rot.r[r].x, x.rot.r[r].y, x.rot.r[r].z];
-                        for (c, v) in row.into_iter().enumerate() {
-                            rot.store((b * 9 + r * 3 + c) * s + e0, v);
-                        }
+                for r in 0..3 {
+                    let row = [x.rot.r[r].x, x.rot.r[r].y, x.rot.r[r].z];
+                    for (c, v) in row.into_iter().enumerate() {
+                        rot.store((b * 9 + r * 3 + c) * s + e0, v);
                     }
                 }
             }
-        },
-    );
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::randomize;
+    use crate::model::BaseKind;
+
+    /// The lane-vector path must give exactly what the scalar f32 path gives per environment.
+    #[test]
+    fn batched_forward_dynamics_equals_single_env_f32() {
+        let model = crate::g1::load(BaseKind::Floating).unwrap();
+        let n = 13; // not a multiple of the lane width
+        let mut state = State::new(&model, n);
+        let mut data = Data::new(&model, &state);
+        randomize(&model, &mut state, &mut data, 7);
+        data.set_external_force(3, 29, [0.0, 20.0, -5.0], [0.05, 0.0, 0.0]);
+        forward_dynamics(&model, &state, &mut data);
+        let s = state.stride;
+        for e in 0..n {
+            let v = |buf: &[f32], c: usize| buf[c * s + e];
+            let base = BaseState {
+                pos: V3::new(
+                    v(&state.base_pos, 0),
+                    v(&state.base_pos, 1),
+                    v(&state.base_pos, 2),
+                ),
+                quat: std::array::from_fn(|c| v(&state.base_quat, c)),
+                twist: Sv {
+                    ang: V3::new(
+                        v(&state.base_ang_vel_body, 0),
+                        v(&state.base_ang_vel_body, 1),
+                        v(&state.base_ang_vel_body, 2),
+                    ),
+                    lin: V3::new(
+                        v(&state.base_lin_vel_body, 0),
+                        v(&state.base_lin_vel_body, 1),
+                        v(&state.base_lin_vel_body, 2),
+                    ),
+                },
+            };
+            let nj = model.n_joints();
+            let q: Vec<f32> = (0..nj).map(|j| v(&state.q, j)).collect();
+            let qd: Vec<f32> = (0..nj).map(|j| v(&state.qd, j)).collect();
+            let tau: Vec<f32> = (0..nj).map(|j| v(&data.tau, j)).collect();
+            let ext: Vec<ExtWrench<f32>> = (0..model.n_bodies())
+                .map(|b| {
+                    let r =
+                        |buf: &[f32]| V3::new(v(buf, b * 3), v(buf, b * 3 + 1), v(buf, b * 3 + 2));
+                    ExtWrench {
+                        force_world: r(&data.ext_force_world),
+                        point_body: r(&data.ext_point_body),
+                        torque_world: r(&data.ext_torque_world),
+                    }
+                })
+                .collect();
+            let mut ws = Workspace::<f32>::new(&model);
+            dynamics::forward_dynamics(&model, &mut ws, &base, &q, &qd, &tau, &ext);
+            for k in 0..model.nv() {
+                assert_eq!(ws.rhs[k], data.qdd[k * s + e], "env {e} dof {k}");
+            }
+        }
+    }
 }

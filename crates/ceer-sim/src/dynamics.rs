@@ -67,6 +67,8 @@ pub struct Workspace<S> {
     pub force: Vec<Sv<S>>,
     /// Composite inertias (CRBA scratch).
     pub composite: Vec<Inertia<S>>,
+    /// Joint motion subspaces in root-centred world axes (CRBA scratch).
+    pub subspace: Vec<Sv<S>>,
     /// External wrench per body in the body frame.
     pub ext_body: Vec<Sv<S>>,
     /// Sparse mass matrix, then its `LᵀDL` factor.
@@ -86,6 +88,7 @@ impl<S: HasParams> Workspace<S> {
             acc: vec![Sv::zero(); nb],
             force: vec![Sv::zero(); nb],
             composite: vec![Inertia::zero(); nb],
+            subspace: vec![Sv::zero(); nb],
             ext_body: vec![Sv::zero(); nb],
             mass: vec![S::zero(); model.m_nnz()],
             rhs: vec![S::zero(); model.nv()],
@@ -281,40 +284,75 @@ pub fn velocities<S: HasParams>(
 
 /// Composite-rigid-body algorithm: the joint-space mass matrix (armature on the diagonal) into
 /// `ws.mass` in the model's sparse row layout. Needs [`kinematics`].
+///
+/// Works in world-aligned coordinates centred at the root origin, so that each mass-matrix entry
+/// `M_ij = S_jᵀ (I^c_i S_i)` is a single 6-D dot product with no force transform per ancestor;
+/// centring at the root keeps lever arms small, which matters in `f32` far from the world origin.
 pub fn mass_matrix<S: HasParams>(model: &Model, ws: &mut Workspace<S>) {
     let nb = model.n_bodies();
+    let origin = ws.x_world[0].pos;
     for b in 0..nb {
-        ws.composite[b] = body_inertia(model, b);
+        let x = Xform {
+            rot: ws.x_world[b].rot,
+            pos: ws.x_world[b].pos.sub(origin),
+        };
+        ws.composite[b] = body_inertia::<S>(model, b).to_parent(&x);
+        ws.subspace[b] = world_motion_subspace(model, b, &x);
     }
     for b in (1..nb).rev() {
         let parent = model.bodies[b].parent.unwrap_or(0);
-        let up = ws.composite[b].to_parent(&ws.x_local[b]);
-        ws.composite[parent] = ws.composite[parent].add(&up);
+        let c = ws.composite[b];
+        ws.composite[parent] = ws.composite[parent].add(&c);
     }
+    // Joint motion subspaces in world coordinates (reusing the acceleration scratch).
     let nb0 = model.n_base_dofs();
     let arm = &S::params(model).armature_dof;
+    // The root frame relative to the root-centred frame: a pure rotation.
+    let root = Xform {
+        rot: ws.x_world[0].rot,
+        pos: V3::zero(),
+    };
     for b in 1..nb {
         let k = nb0 + b - 1;
         let row = model.m_row_start[k];
-        let mut f = ws.composite[b].mul_motion(joint_motion(model, b, S::one()));
-        ws.mass[row] = joint_project(model, b, f) + S::splat(arm[k]);
+        let s_b = ws.subspace[b];
+        let f = ws.composite[b].mul_motion(s_b);
+        ws.mass[row] = s_b.dot(f) + S::splat(arm[k]);
         let mut pos = row + 1;
-        let mut j = b;
-        while let Some(parent) = model.bodies[j].parent {
-            f = ws.x_local[j].force_to_parent(f);
-            j = parent;
-            if j != 0 {
-                ws.mass[pos] = joint_project(model, j, f);
-                pos += 1;
-            } else if nb0 == 6 {
-                // Ancestors of a joint on the base are base velocities 5, 4, …, 0 = ωz, ωy, ωx, vz, vy, vx.
-                let vals = [f.ang.z, f.ang.y, f.ang.x, f.lin.z, f.lin.y, f.lin.x];
-                ws.mass[pos..pos + 6].copy_from_slice(&vals);
-            }
+        let mut j = model.bodies[b].parent.unwrap_or(0);
+        while j != 0 {
+            ws.mass[pos] = ws.subspace[j].dot(f);
+            pos += 1;
+            j = model.bodies[j].parent.unwrap_or(0);
+        }
+        if nb0 == 6 {
+            // Base velocities are the body-frame twist: project the force into the base frame.
+            // Ancestors of a joint on the base are base velocities 5, 4, …, 0 = ωz, ωy, ωx, vz, vy, vx.
+            let fb = root.force_to_child(f);
+            let vals = [fb.ang.z, fb.ang.y, fb.ang.x, fb.lin.z, fb.lin.y, fb.lin.x];
+            ws.mass[pos..pos + 6].copy_from_slice(&vals);
         }
     }
     if nb0 == 6 {
+        ws.composite[0] = ws.composite[0].to_parent(&root.inverse());
         write_base_block(model, ws);
+    }
+}
+
+/// Joint motion subspace of body `b` as a motion vector in the frame `x_world` is given in.
+#[inline(always)]
+fn world_motion_subspace<S: HasParams>(model: &Model, b: usize, x_world: &Xform<S>) -> Sv<S> {
+    let axis_world = x_world.rot.mul_vec(V3::splat(S::params(model).axis[b]));
+    match model.kinds[b] {
+        // Rotation about a line through the body origin p: v(0) = p × ω.
+        JointKind::Revolute => Sv {
+            ang: axis_world,
+            lin: x_world.pos.cross(axis_world),
+        },
+        JointKind::Prismatic => Sv {
+            ang: V3::zero(),
+            lin: axis_world,
+        },
     }
 }
 

@@ -7,10 +7,12 @@
 //! [`State`] and [`Data`] of N environments and runs the algorithms over them with rayon.
 
 pub mod batch;
+pub mod bench;
 pub mod dynamics;
 pub mod fd_json;
 pub mod g1;
 pub mod model;
+pub mod rng;
 pub mod scalar;
 pub mod spatial;
 pub mod urdf;

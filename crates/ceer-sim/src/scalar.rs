@@ -81,12 +81,31 @@ impl Real for f32 {
     }
     #[inline(always)]
     fn sin_cos(self) -> (Self, Self) {
-        f32::sin_cos(self)
+        sin_cos_f32(self)
     }
 }
 
+/// Branch-free single-precision sine and cosine (Cephes' minimax polynomials after a three-part
+/// Cody–Waite reduction by π/2): within 2 ulp of the correctly rounded value for |x| < 8192, and,
+/// unlike libm, vectorisable across lanes. Both the scalar `f32` and the lane path use it, so the
+/// batched simulator reproduces single-environment results bit for bit.
+#[inline(always)]
+pub fn sin_cos_f32(x: f32) -> (f32, f32) {
+    let j = (x * std::f32::consts::FRAC_2_PI).round_ties_even();
+    let r = ((x - j * 1.570_312_5) - j * 4.837_513e-4) - j * 7.549_79e-8;
+    let r2 = r * r;
+    let s = r + r * r2 * (-1.666_665_5e-1 + r2 * (8.332_161e-3 + r2 * -1.951_529_6e-4));
+    let c =
+        1.0 - 0.5 * r2 + r2 * r2 * (4.166_664_6e-2 + r2 * (-1.388_731_6e-3 + r2 * 2.443_315_7e-5));
+    let quadrant = (j as i32) & 3;
+    let (sv, cv) = if quadrant & 1 != 0 { (c, s) } else { (s, c) };
+    let sin = if quadrant & 2 != 0 { -sv } else { sv };
+    let cos = if (quadrant + 1) & 2 != 0 { -cv } else { cv };
+    (sin, cos)
+}
+
 /// Number of environments per SIMD lane vector in the batched CPU path (8 × f32 = one AVX2 register).
-pub const LANES: usize = 8;
+pub const LANES: usize = 16;
 
 /// W `f32` values, one per environment; every operation is lane-wise and auto-vectorised.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -180,8 +199,27 @@ impl<const W: usize> Real for Lanes<W> {
         let mut s = self.0;
         let mut c = self.0;
         for i in 0..W {
-            (s[i], c[i]) = self.0[i].sin_cos();
+            (s[i], c[i]) = sin_cos_f32(self.0[i]);
         }
         (Self(s), Self(c))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_sin_cos_matches_f64_libm() {
+        let mut worst = 0.0f64;
+        for k in -200_000..=200_000 {
+            let x = k as f32 * 1e-4 * std::f32::consts::PI; // ±20π
+            let (s, c) = sin_cos_f32(x);
+            let (s64, c64) = (x as f64).sin_cos();
+            worst = worst
+                .max((s as f64 - s64).abs())
+                .max((c as f64 - c64).abs());
+        }
+        assert!(worst < 3e-7, "worst abs error {worst}");
     }
 }

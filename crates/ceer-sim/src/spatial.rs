@@ -287,6 +287,23 @@ impl<S: Real> Xform<S> {
             lin: self.rot.tmul_vec(m.lin.add(m.ang.cross(self.pos))),
         }
     }
+    /// Force vector, parent coordinates → child coordinates.
+    #[inline(always)]
+    pub fn force_to_child(&self, f: Sv<S>) -> Sv<S> {
+        Sv {
+            ang: self.rot.tmul_vec(f.ang.sub(self.pos.cross(f.lin))),
+            lin: self.rot.tmul_vec(f.lin),
+        }
+    }
+    /// The inverse transform (parent → child).
+    #[inline(always)]
+    pub fn inverse(&self) -> Self {
+        let rot = self.rot.transpose();
+        Self {
+            pos: rot.mul_vec(self.pos).neg(),
+            rot,
+        }
+    }
     /// Force vector, child coordinates → parent coordinates.
     #[inline(always)]
     pub fn force_to_parent(&self, f: Sv<S>) -> Sv<S> {
@@ -339,6 +356,11 @@ impl<S: Real> Sv<S> {
             ang: self.ang.scale(s),
             lin: self.lin.scale(s),
         }
+    }
+    /// The pairing of a motion (`self`) with a force: power.
+    #[inline(always)]
+    pub fn dot(self, f: Self) -> S {
+        self.ang.dot(f.ang) + self.lin.dot(f.lin)
     }
     /// Motion cross motion, `self ×ₘ m`.
     #[inline(always)]
