@@ -81,11 +81,13 @@ pub struct Data {
     /// Joint torques, `[n_joints][stride]` (N·m).
     pub tau: Vec<f32>,
     /// External force per body, world frame (N), `[n_bodies * 3][stride]`; persists until changed.
-    pub ext_force_world: Vec<f32>,
+    pub(crate) ext_force_world: Vec<f32>,
     /// Its application point in the body frame (m), `[n_bodies * 3][stride]`.
-    pub ext_point_body: Vec<f32>,
+    pub(crate) ext_point_body: Vec<f32>,
     /// External pure torque per body, world frame (N·m), `[n_bodies * 3][stride]`.
-    pub ext_torque_world: Vec<f32>,
+    pub(crate) ext_torque_world: Vec<f32>,
+    /// Whether any environment's wrench on each body has been set (others are known zeros).
+    pub ext_used: Vec<bool>,
     /// Generalised accelerations (base body-frame `[v̇, ω̇]` first), `[nv][stride]`.
     pub qdd: Vec<f32>,
     /// Body positions in the world, `[n_bodies * 3][stride]`.
@@ -114,6 +116,7 @@ impl Data {
             ext_force_world: vec![0.0; nb * 3 * s],
             ext_point_body: vec![0.0; nb * 3 * s],
             ext_torque_world: vec![0.0; nb * 3 * s],
+            ext_used: vec![false; nb],
             qdd: vec![0.0; model.nv() * s],
             body_pos_world: vec![0.0; nb * 3 * s],
             body_rot_world: vec![0.0; nb * 9 * s],
@@ -136,10 +139,31 @@ impl Data {
         force_world: [f32; 3],
         point_body: [f32; 3],
     ) {
+        self.ext_used[body] = true;
         for c in 0..3 {
             let i = (body * 3 + c) * self.stride + env;
             self.ext_force_world[i] = force_world[c];
             self.ext_point_body[i] = point_body[c];
+        }
+    }
+}
+
+impl Data {
+    /// Reads back the wrench on `body` of environment `env`: (force world, point body, torque world).
+    pub fn external_wrench(&self, env: usize, body: usize) -> [[f32; 3]; 3] {
+        let at = |buf: &[f32]| std::array::from_fn(|c| buf[(body * 3 + c) * self.stride + env]);
+        [
+            at(&self.ext_force_world),
+            at(&self.ext_point_body),
+            at(&self.ext_torque_world),
+        ]
+    }
+
+    /// Sets the pure external torque on `body` of environment `env` (world frame, N·m).
+    pub fn set_external_torque(&mut self, env: usize, body: usize, torque_world: [f32; 3]) {
+        self.ext_used[body] = true;
+        for (c, t) in torque_world.into_iter().enumerate() {
+            self.ext_torque_world[(body * 3 + c) * self.stride + env] = t;
         }
     }
 }
@@ -156,7 +180,7 @@ impl SharedMut {
     /// # Safety
     /// `offset + LANES` must be in bounds and no other thread may touch these elements.
     #[inline(always)]
-    unsafe fn store(self, offset: usize, v: L) {
+    unsafe fn store(self, offset: usize, v: &L) {
         unsafe { std::ptr::copy_nonoverlapping(v.0.as_ptr(), self.0.add(offset), LANES) };
     }
 }
@@ -212,6 +236,10 @@ fn gather(model: &Model, state: &State, data: &Data, e0: usize, g: &mut Gathered
         g.tau[j] = L::load(&data.tau[j * s + e0..]);
     }
     for b in 0..model.n_bodies() {
+        if !data.ext_used[b] {
+            // Never set for any environment: skip reading nine rows of zeros.
+            continue;
+        }
         g.ext[b] = ExtWrench {
             force_world: load3(&data.ext_force_world, b * 3, s, e0),
             point_body: load3(&data.ext_point_body, b * 3, s, e0),
@@ -220,12 +248,10 @@ fn gather(model: &Model, state: &State, data: &Data, e0: usize, g: &mut Gathered
     }
 }
 
-/// Forward dynamics for every environment: fills `data.qdd` and the body poses.
+/// Forward dynamics for every environment: fills `data.qdd`.
 pub fn forward_dynamics(model: &Model, state: &State, data: &mut Data) {
     let s = state.stride;
     let qdd = SharedMut(data.qdd.as_mut_ptr());
-    let pos = SharedMut(data.body_pos_world.as_mut_ptr());
-    let rot = SharedMut(data.body_rot_world.as_mut_ptr());
     let data_ref: &Data = data;
     let nv = model.nv();
     (0..s / LANES).into_par_iter().for_each(|group| {
@@ -240,19 +266,7 @@ pub fn forward_dynamics(model: &Model, state: &State, data: &mut Data) {
         // SAFETY: lane group `group` owns columns e0..e0+LANES of every row.
         unsafe {
             for k in 0..nv {
-                qdd.store(k * s + e0, ws.rhs[k]);
-            }
-            for (b, x) in ws.x_world.iter().enumerate() {
-                let p = [x.pos.x, x.pos.y, x.pos.z];
-                for (c, v) in p.into_iter().enumerate() {
-                    pos.store((b * 3 + c) * s + e0, v);
-                }
-                for r in 0..3 {
-                    let row = [x.rot.r[r].x, x.rot.r[r].y, x.rot.r[r].z];
-                    for (c, v) in row.into_iter().enumerate() {
-                        rot.store((b * 9 + r * 3 + c) * s + e0, v);
-                    }
-                }
+                qdd.store(k * s + e0, &ws.rhs[k]);
             }
         }
     });
@@ -303,12 +317,12 @@ mod tests {
             let tau: Vec<f32> = (0..nj).map(|j| v(&data.tau, j)).collect();
             let ext: Vec<ExtWrench<f32>> = (0..model.n_bodies())
                 .map(|b| {
-                    let r =
-                        |buf: &[f32]| V3::new(v(buf, b * 3), v(buf, b * 3 + 1), v(buf, b * 3 + 2));
+                    let w = data.external_wrench(e, b);
+                    let r = |k: usize| V3::new(w[k][0], w[k][1], w[k][2]);
                     ExtWrench {
-                        force_world: r(&data.ext_force_world),
-                        point_body: r(&data.ext_point_body),
-                        torque_world: r(&data.ext_torque_world),
+                        force_world: r(0),
+                        point_body: r(1),
+                        torque_world: r(2),
                     }
                 })
                 .collect();
@@ -319,4 +333,35 @@ mod tests {
             }
         }
     }
+}
+
+/// Forward kinematics for every environment: fills the body poses in `data`.
+pub fn kinematics(model: &Model, state: &State, data: &mut Data) {
+    let s = state.stride;
+    let pos = SharedMut(data.body_pos_world.as_mut_ptr());
+    let rot = SharedMut(data.body_rot_world.as_mut_ptr());
+    let data_ref: &Data = data;
+    (0..s / LANES).into_par_iter().for_each(|group| {
+        let e0 = group * LANES;
+        let slot = rayon::current_thread_index().map_or(0, |t| t + 1);
+        let mut guard = data_ref.scratch[slot % data_ref.scratch.len()]
+            .lock()
+            .expect("scratch lock");
+        let Scratch { gathered: g, ws } = &mut *guard;
+        gather(model, state, data_ref, e0, g);
+        dynamics::kinematics(model, ws, &g.base, &g.q);
+        // SAFETY: lane group `group` owns columns e0..e0+LANES of every row.
+        unsafe {
+            for (b, x) in ws.x_world.iter().enumerate() {
+                pos.store((b * 3) * s + e0, &x.pos.x);
+                pos.store((b * 3 + 1) * s + e0, &x.pos.y);
+                pos.store((b * 3 + 2) * s + e0, &x.pos.z);
+                for (r, row) in x.rot.r.iter().enumerate() {
+                    rot.store((b * 9 + r * 3) * s + e0, &row.x);
+                    rot.store((b * 9 + r * 3 + 1) * s + e0, &row.y);
+                    rot.store((b * 9 + r * 3 + 2) * s + e0, &row.z);
+                }
+            }
+        }
+    });
 }

@@ -175,6 +175,23 @@ pub fn kinematics<S: HasParams>(
     }
 }
 
+/// `rot · R(axis, angle)`, with a 12-operation path for the coordinate axes.
+#[inline(always)]
+fn rotate_about_axis<S: Real>(rot: &M3<S>, code: u8, axis: V3<S>, s: S, c: S) -> M3<S> {
+    // Right-multiplying by a coordinate rotation mixes two columns of `rot`.
+    let mix = |a: S, b: S| (c * a + s * b, c * b - s * a);
+    let mut out = *rot;
+    for r in out.r.iter_mut() {
+        match code {
+            0 => (r.y, r.z) = mix(r.y, r.z),
+            1 => (r.z, r.x) = mix(r.z, r.x),
+            2 => (r.x, r.y) = mix(r.x, r.y),
+            _ => return rot.mul_mat(&M3::axis_angle(axis, s, c)),
+        }
+    }
+    out
+}
+
 /// Body-frame external wrenches from world-frame force buffers (after [`kinematics`]).
 pub fn external_wrenches<S: HasParams>(model: &Model, ws: &mut Workspace<S>, ext: &[ExtWrench<S>]) {
     for b in 0..model.n_bodies() {

@@ -294,6 +294,8 @@ pub struct Model {
     pub joints: Vec<Joint>,
     /// Joint kinds, per body (index 0 unused).
     pub kinds: Vec<JointKind>,
+    /// Per body: 0, 1, 2 when the joint axis is exactly +x, +y, +z (a cheaper rotation), else 3.
+    pub axis_code: Vec<u8>,
     /// Named frames (one per URDF link).
     pub frames: Vec<Frame>,
     /// Collision primitives.
@@ -391,6 +393,14 @@ impl Model {
         self.dof_parent = dof_parent;
         self.m_row_start = m_row_start;
         self.m_row_len = m_row_len;
+        self.axis_code = std::iter::once(3)
+            .chain(self.joints.iter().map(|j| match j.axis {
+                [1.0, 0.0, 0.0] => 0,
+                [0.0, 1.0, 0.0] => 1,
+                [0.0, 0.0, 1.0] => 2,
+                _ => 3,
+            }))
+            .collect();
         self.kinds = std::iter::once(JointKind::Revolute)
             .chain(self.joints.iter().map(|j| j.kind))
             .collect();

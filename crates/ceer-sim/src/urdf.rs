@@ -415,6 +415,7 @@ fn build_model(robot: &urdf_rs::Robot, opts: &LoadOptions) -> Result<Model, Mode
         bodies,
         joints,
         kinds,
+        axis_code: vec![],
         frames,
         geoms,
         skipped_geoms: skipped,
