@@ -1,0 +1,146 @@
+//! Resume is bit-exact; truncated, corrupt and wrong-shape checkpoints are refused clearly.
+
+use std::path::Path;
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::tensor::Tensor;
+use ceer_learn::policy::{ActorCritic, to_vec};
+use ceer_learn::tasks::pendulum::{PendulumObs, PendulumVecEnv, anchor_config};
+use ceer_learn::{LearnError, Runner, TrainConfig};
+
+fn small_config(seed: u64) -> TrainConfig {
+    let mut c = anchor_config(seed);
+    c.runner.num_envs = 8;
+    c.ppo.num_steps_per_env = 16;
+    c.ppo.num_learning_epochs = 2;
+    c.ppo.num_mini_batches = 4;
+    c.policy.actor_hidden = vec![16, 16];
+    c.policy.critic_hidden = vec![16, 16];
+    c.policy.obs_normalization = true; // exercise the normaliser's save/restore too
+    c
+}
+
+fn env(c: &TrainConfig) -> PendulumVecEnv {
+    PendulumVecEnv::new(c.runner.num_envs, c.runner.seed, PendulumObs::Full)
+}
+
+struct Collect(Vec<Vec<f32>>);
+
+impl ModuleVisitor for Collect {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+        self.0.push(to_vec(p.val()));
+    }
+}
+
+fn params(m: &ActorCritic) -> Vec<Vec<u32>> {
+    let mut c = Collect(Vec::new());
+    m.visit(&mut c);
+    c.0.iter()
+        .map(|v| v.iter().map(|x| x.to_bits()).collect())
+        .collect()
+}
+
+fn run(r: &mut Runner<PendulumVecEnv>, n: usize) {
+    r.learn(n, |_, _| Ok(())).unwrap();
+}
+
+#[test]
+fn resumed_run_equals_uninterrupted_run_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("ck.ckpt");
+    let cfg = small_config(11);
+    let (k, m) = (3, 3);
+
+    let mut full = Runner::new(env(&cfg), cfg.clone()).unwrap();
+    run(&mut full, k + m);
+
+    let mut first = Runner::new(env(&cfg), cfg.clone()).unwrap();
+    run(&mut first, k);
+    first.save_checkpoint(&ckpt).unwrap();
+    drop(first);
+    let mut resumed = Runner::resume(env(&cfg), &ckpt).unwrap();
+    assert_eq!(resumed.iteration, k);
+    run(&mut resumed, m);
+
+    assert_eq!(params(&full.ppo.model), params(&resumed.ppo.model));
+    assert_eq!(
+        full.ppo.learning_rate.to_bits(),
+        resumed.ppo.learning_rate.to_bits()
+    );
+    let strip = |r: &Runner<PendulumVecEnv>| -> Vec<_> {
+        r.history.iter().map(|h| h.without_timing()).collect()
+    };
+    assert_eq!(strip(&full), strip(&resumed));
+    assert_eq!(full.obs_norm, resumed.obs_norm);
+    assert_eq!(full.env_steps, resumed.env_steps);
+    // The optimiser state must have come back too: one more iteration still agrees.
+    run(&mut full, 1);
+    run(&mut resumed, 1);
+    assert_eq!(params(&full.ppo.model), params(&resumed.ppo.model));
+    // And the run really changed the parameters.
+    let fresh = Runner::new(env(&cfg), cfg.clone()).unwrap();
+    assert_ne!(params(&fresh.ppo.model), params(&full.ppo.model));
+}
+
+fn saved(dir: &Path) -> (std::path::PathBuf, Vec<u8>) {
+    let cfg = small_config(3);
+    let mut r = Runner::new(env(&cfg), cfg).unwrap();
+    run(&mut r, 1);
+    let p = dir.join("ck.ckpt");
+    r.save_checkpoint(&p).unwrap();
+    let bytes = std::fs::read(&p).unwrap();
+    (p, bytes)
+}
+
+fn resume_err(path: &Path, cfg: Option<TrainConfig>) -> LearnError {
+    let c = cfg.clone().unwrap_or_else(|| small_config(3));
+    match Runner::resume_with_config(env(&c), cfg, path) {
+        Ok(_) => panic!("resume should fail"),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn truncated_checkpoint_is_reported_as_corrupt() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, bytes) = saved(dir.path());
+    for cut in [bytes.len() - 1, bytes.len() / 2, 10] {
+        std::fs::write(&p, &bytes[..cut]).unwrap();
+        let e = resume_err(&p, None);
+        assert!(matches!(e, LearnError::CorruptCheckpoint { .. }), "{e}");
+        assert!(e.to_string().contains("corrupt checkpoint"), "{e}");
+    }
+}
+
+#[test]
+fn flipped_byte_is_reported_as_corrupt() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, mut bytes) = saved(dir.path());
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x40;
+    std::fs::write(&p, &bytes).unwrap();
+    let e = resume_err(&p, None);
+    assert!(e.to_string().contains("checksum mismatch"), "{e}");
+}
+
+#[test]
+fn different_network_shape_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, _) = saved(dir.path());
+    let mut other = small_config(3);
+    other.policy.actor_hidden = vec![32, 16];
+    let e = resume_err(&p, Some(other));
+    assert!(matches!(e, LearnError::ShapeMismatch { .. }), "{e}");
+    assert!(e.to_string().contains("different network shape"), "{e}");
+}
+
+#[test]
+fn checkpoint_write_is_atomic_and_leaves_no_temp_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, _) = saved(dir.path());
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names, vec![p.file_name().unwrap().to_owned()]);
+}

@@ -1,0 +1,44 @@
+//! The running normaliser against a two-pass mean/variance over all data.
+
+use ceer_learn::normalizer::RunningNorm;
+use ceer_learn::random::{rng_from_seed, standard_normal};
+
+#[test]
+fn running_moments_equal_two_pass_moments() {
+    let mut rng = rng_from_seed(5, 0);
+    let d = 3;
+    let mut norm = RunningNorm::new(d);
+    let mut all: Vec<f32> = Vec::new();
+    for batch in [7usize, 1, 64, 13] {
+        let rows: Vec<f32> = (0..batch * d)
+            .map(|i| {
+                (10.0 * (i % d) as f64 + (1.0 + i as f64 % 3.0) * standard_normal(&mut rng)) as f32
+            })
+            .collect();
+        norm.update(&rows);
+        all.extend_from_slice(&rows);
+    }
+    let n = (all.len() / d) as f64;
+    for j in 0..d {
+        let col: Vec<f64> = all.chunks(d).map(|r| r[j] as f64).collect();
+        let mean = col.iter().sum::<f64>() / n;
+        let var = col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        assert!((norm.mean[j] - mean).abs() < 1e-9, "mean {j}");
+        assert!((norm.variance()[j] - var).abs() < 1e-9, "var {j}");
+    }
+    assert_eq!(norm.count, n);
+    let mut x = all[..d].to_vec();
+    norm.normalize(&mut x);
+    for j in 0..d {
+        let expect = (all[j] as f64 - norm.mean[j]) / (norm.variance()[j].sqrt() + norm.eps);
+        assert!((x[j] as f64 - expect).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn fresh_normaliser_is_identity() {
+    let norm = RunningNorm::new(2);
+    let mut x = vec![1.5, -2.0];
+    norm.normalize(&mut x);
+    assert_eq!(x, vec![1.5, -2.0]);
+}
