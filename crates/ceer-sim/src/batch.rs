@@ -13,6 +13,9 @@ use crate::dynamics::{self, BaseState, ExtWrench, Workspace};
 use crate::model::Model;
 use crate::scalar::{LANES, Lanes, Real};
 use crate::spatial::{Sv, V3};
+use crate::step::{
+    self, ContactCandidate, StepConfig, StepInputs, StepScratch, contact_candidates,
+};
 
 /// One lane group of environments.
 pub type L = Lanes<LANES>;
@@ -94,7 +97,34 @@ pub struct Data {
     pub body_pos_world: Vec<f32>,
     /// Body rotation matrices (row-major) in the world, `[n_bodies * 9][stride]`.
     pub body_rot_world: Vec<f32>,
+    /// Joint position targets of the PD actuators, `[n_joints][stride]` (rad).
+    pub q_target: Vec<f32>,
+    /// Proportional gains, `[n_joints][stride]` (N·m/rad).
+    pub kp: Vec<f32>,
+    /// Derivative gains, `[n_joints][stride]` (N·m·s/rad).
+    pub kd: Vec<f32>,
+    /// Coulomb friction coefficient per environment.
+    pub friction: Vec<f32>,
+    /// Set when an environment's state became non-finite in a step (the environment layer resets it).
+    pub nonfinite: Vec<bool>,
+    /// Contact candidates (sphere centres, capsule ends, box corners).
+    pub candidates: Vec<ContactCandidate>,
+    /// Normal contact force per candidate from the last step (N), `[n_candidates][stride]`.
+    pub contact_normal_force: Vec<f32>,
+    /// Tangential contact force per candidate, world frame (N), `[n_candidates * 3][stride]`.
+    pub contact_tangent_force: Vec<f32>,
     scratch: Vec<Mutex<Scratch>>,
+    step_scratch: Vec<Mutex<StepLanes>>,
+}
+
+/// Per-thread scratch of the step.
+#[derive(Debug)]
+struct StepLanes {
+    gathered: Gathered,
+    q_target: Vec<L>,
+    kp: Vec<L>,
+    kd: Vec<L>,
+    sc: StepScratch<L>,
 }
 
 /// Per-thread scratch of one lane group: gathered inputs and the algorithms' workspace.
@@ -110,6 +140,7 @@ impl Data {
         let s = state.stride;
         let nb = model.n_bodies();
         let threads = rayon::current_num_threads().max(1) + 1;
+        let candidates = contact_candidates(model);
         Self {
             stride: s,
             tau: vec![0.0; model.n_joints() * s],
@@ -117,6 +148,25 @@ impl Data {
             ext_point_body: vec![0.0; nb * 3 * s],
             ext_torque_world: vec![0.0; nb * 3 * s],
             ext_used: vec![false; nb],
+            q_target: vec![0.0; model.n_joints() * s],
+            kp: vec![0.0; model.n_joints() * s],
+            kd: vec![0.0; model.n_joints() * s],
+            friction: vec![1.0; s],
+            nonfinite: vec![false; s],
+            contact_normal_force: vec![0.0; candidates.len() * s],
+            contact_tangent_force: vec![0.0; candidates.len() * 3 * s],
+            step_scratch: (0..threads)
+                .map(|_| {
+                    Mutex::new(StepLanes {
+                        gathered: Gathered::new(model),
+                        q_target: vec![L::zero(); model.n_joints()],
+                        kp: vec![L::zero(); model.n_joints()],
+                        kd: vec![L::zero(); model.n_joints()],
+                        sc: StepScratch::new(model, candidates.len()),
+                    })
+                })
+                .collect(),
+            candidates,
             qdd: vec![0.0; model.nv() * s],
             body_pos_world: vec![0.0; nb * 3 * s],
             body_rot_world: vec![0.0; nb * 9 * s],
@@ -364,4 +414,153 @@ pub fn kinematics(model: &Model, state: &State, data: &mut Data) {
             }
         }
     });
+}
+
+/// Advances every environment by one physics step (`cfg.dt`): PD actuation from `data.q_target`,
+/// `kp`, `kd`, feed-forward `data.tau`, external wrenches, contacts, limits. Environments whose
+/// state becomes non-finite are flagged in `data.nonfinite` (and left as they are).
+pub fn step(model: &Model, cfg: &StepConfig, state: &mut State, data: &mut Data) {
+    let s = state.stride;
+    let nj = model.n_joints();
+    let out = StateOut::new(state);
+    let normal = SharedMut(data.contact_normal_force.as_mut_ptr());
+    let tangent = SharedMut(data.contact_tangent_force.as_mut_ptr());
+    let flags = data.nonfinite.as_mut_ptr() as usize;
+    let state_ref: &State = state;
+    let data_ref: &Data = data;
+    let inv_dt = L::from_f64(1.0 / cfg.dt);
+    (0..s / LANES).into_par_iter().for_each(|group| {
+        let e0 = group * LANES;
+        let slot = rayon::current_thread_index().map_or(0, |t| t + 1);
+        let mut guard = data_ref.step_scratch[slot % data_ref.step_scratch.len()]
+            .lock()
+            .expect("scratch lock");
+        let StepLanes {
+            gathered: g,
+            q_target,
+            kp,
+            kd,
+            sc,
+        } = &mut *guard;
+        gather(model, state_ref, data_ref, e0, g);
+        for j in 0..nj {
+            q_target[j] = L::load(&data_ref.q_target[j * s + e0..]);
+            kp[j] = L::load(&data_ref.kp[j * s + e0..]);
+            kd[j] = L::load(&data_ref.kd[j * s + e0..]);
+        }
+        let inputs = StepInputs {
+            q_target,
+            kp,
+            kd,
+            tau_ff: &g.tau,
+            ext: &g.ext,
+            friction: L::load(&data_ref.friction[e0..]),
+        };
+        step::step(
+            model,
+            cfg,
+            &data_ref.candidates,
+            sc,
+            &mut g.base,
+            &mut g.q,
+            &mut g.qd,
+            &inputs,
+        );
+        // SAFETY: lane group `group` owns columns e0..e0+LANES of every row of every buffer.
+        unsafe {
+            out.store(model, e0, g);
+            for (c, f) in sc.normal_impulse.iter().enumerate() {
+                normal.store(c * s + e0, &(*f * inv_dt));
+            }
+            for (c, f) in sc.tangent_impulse.iter().enumerate() {
+                tangent.store((c * 3) * s + e0, &(f.x * inv_dt));
+                tangent.store((c * 3 + 1) * s + e0, &(f.y * inv_dt));
+                tangent.store((c * 3 + 2) * s + e0, &(f.z * inv_dt));
+            }
+            for lane in 0..LANES {
+                let bad = !lane_finite(g, lane);
+                *(flags as *mut bool).add(e0 + lane) = bad;
+            }
+        }
+    });
+}
+
+fn lane_finite(g: &Gathered, lane: usize) -> bool {
+    let b = &g.base;
+    let scalars = [
+        b.pos.x,
+        b.pos.y,
+        b.pos.z,
+        b.quat[0],
+        b.quat[1],
+        b.quat[2],
+        b.quat[3],
+        b.twist.ang.x,
+        b.twist.ang.y,
+        b.twist.ang.z,
+        b.twist.lin.x,
+        b.twist.lin.y,
+        b.twist.lin.z,
+    ];
+    scalars
+        .iter()
+        .chain(g.q.iter())
+        .chain(g.qd.iter())
+        .all(|v| v.0[lane].is_finite())
+}
+
+/// Raw pointers into a [`State`] for the lane groups' disjoint writes.
+struct StateOut {
+    stride: usize,
+    base_pos: SharedMut,
+    base_quat: SharedMut,
+    lin: SharedMut,
+    ang: SharedMut,
+    q: SharedMut,
+    qd: SharedMut,
+}
+
+impl StateOut {
+    fn new(state: &mut State) -> Self {
+        Self {
+            stride: state.stride,
+            base_pos: SharedMut(state.base_pos.as_mut_ptr()),
+            base_quat: SharedMut(state.base_quat.as_mut_ptr()),
+            lin: SharedMut(state.base_lin_vel_body.as_mut_ptr()),
+            ang: SharedMut(state.base_ang_vel_body.as_mut_ptr()),
+            q: SharedMut(state.q.as_mut_ptr()),
+            qd: SharedMut(state.qd.as_mut_ptr()),
+        }
+    }
+
+    /// # Safety
+    /// Columns `e0..e0+LANES` must belong to the calling lane group only.
+    unsafe fn store(&self, model: &Model, e0: usize, g: &Gathered) {
+        let s = self.stride;
+        let b = &g.base;
+        unsafe {
+            for (c, v) in [&b.pos.x, &b.pos.y, &b.pos.z].into_iter().enumerate() {
+                self.base_pos.store(c * s + e0, v);
+            }
+            for (c, v) in b.quat.iter().enumerate() {
+                self.base_quat.store(c * s + e0, v);
+            }
+            for (c, v) in [&b.twist.lin.x, &b.twist.lin.y, &b.twist.lin.z]
+                .into_iter()
+                .enumerate()
+            {
+                self.lin.store(c * s + e0, v);
+            }
+            for (c, v) in [&b.twist.ang.x, &b.twist.ang.y, &b.twist.ang.z]
+                .into_iter()
+                .enumerate()
+            {
+                self.ang.store(c * s + e0, v);
+            }
+            for j in 0..model.n_joints() {
+                self.q.store(j * s + e0, &g.q[j]);
+                self.qd.store(j * s + e0, &g.qd[j]);
+            }
+        }
+    }
 }

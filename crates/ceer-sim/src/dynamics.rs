@@ -160,7 +160,7 @@ pub fn kinematics<S: HasParams>(
             JointKind::Revolute => {
                 let (s, c) = qj.sin_cos();
                 Xform {
-                    rot: tree.rot.mul_mat(&M3::axis_angle(axis, s, c)),
+                    rot: rotate_about_axis(&tree.rot, model.axis_code[b], axis, s, c),
                     pos: tree.pos,
                 }
             }
@@ -414,7 +414,11 @@ pub fn factorize<S: HasParams>(model: &Model, ws: &mut Workspace<S>) {
 
 /// Solves `M x = ws.rhs` in place with the factor from [`factorize`].
 pub fn solve<S: HasParams>(model: &Model, ws: &mut Workspace<S>) {
-    let (m, x) = (&ws.mass, &mut ws.rhs);
+    solve_with(model, &ws.mass, &mut ws.rhs);
+}
+
+/// Solves `M x = b` in place (`x` holds `b` on entry) with a factor from [`factorize`].
+pub fn solve_with<S: HasParams>(model: &Model, m: &[S], x: &mut [S]) {
     let nv = model.nv();
     for k in (0..nv).rev() {
         let rk = model.m_row_start[k];
@@ -457,7 +461,7 @@ pub fn forward_dynamics<S: HasParams>(
 }
 
 /// `ws.rhs = τ − C(q, q̇) + Jᵀ f_ext` (RNEA at zero acceleration, without a scratch vector).
-fn bias_into_rhs<S: HasParams>(
+pub fn bias_into_rhs<S: HasParams>(
     model: &Model,
     ws: &mut Workspace<S>,
     base: &BaseState<S>,

@@ -15,6 +15,7 @@ pub mod model;
 pub mod rng;
 pub mod scalar;
 pub mod spatial;
+pub mod step;
 pub mod urdf;
 
 pub use batch::{Data, State};

@@ -33,6 +33,16 @@ pub trait Real:
     fn sqrt(self) -> Self;
     /// Sine and cosine (lane-wise).
     fn sin_cos(self) -> (Self, Self);
+    /// Lane-wise maximum.
+    fn max(self, o: Self) -> Self;
+    /// Lane-wise minimum.
+    fn min(self, o: Self) -> Self;
+    /// Lane-wise `if cond > 0 { a } else { b }`.
+    fn select_pos(cond: Self, a: Self, b: Self) -> Self;
+    /// Whether any lane is > 0.
+    fn any_pos(self) -> bool;
+    /// Lane-wise absolute value.
+    fn abs(self) -> Self;
     /// The additive identity.
     #[inline(always)]
     fn zero() -> Self {
@@ -63,6 +73,26 @@ impl Real for f64 {
     fn sin_cos(self) -> (Self, Self) {
         f64::sin_cos(self)
     }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        if self > o { self } else { o }
+    }
+    #[inline(always)]
+    fn min(self, o: Self) -> Self {
+        if self < o { self } else { o }
+    }
+    #[inline(always)]
+    fn select_pos(cond: Self, a: Self, b: Self) -> Self {
+        if cond > 0.0 { a } else { b }
+    }
+    #[inline(always)]
+    fn any_pos(self) -> bool {
+        self > 0.0
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        self.abs()
+    }
 }
 
 impl Real for f32 {
@@ -82,6 +112,26 @@ impl Real for f32 {
     #[inline(always)]
     fn sin_cos(self) -> (Self, Self) {
         sin_cos_f32(self)
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        if self > o { self } else { o }
+    }
+    #[inline(always)]
+    fn min(self, o: Self) -> Self {
+        if self < o { self } else { o }
+    }
+    #[inline(always)]
+    fn select_pos(cond: Self, a: Self, b: Self) -> Self {
+        if cond > 0.0 { a } else { b }
+    }
+    #[inline(always)]
+    fn any_pos(self) -> bool {
+        self > 0.0
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        self.abs()
     }
 }
 
@@ -202,6 +252,40 @@ impl<const W: usize> Real for Lanes<W> {
             (s[i], c[i]) = sin_cos_f32(self.0[i]);
         }
         (Self(s), Self(c))
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        Self(std::array::from_fn(|i| {
+            if self.0[i] > o.0[i] {
+                self.0[i]
+            } else {
+                o.0[i]
+            }
+        }))
+    }
+    #[inline(always)]
+    fn min(self, o: Self) -> Self {
+        Self(std::array::from_fn(|i| {
+            if self.0[i] < o.0[i] {
+                self.0[i]
+            } else {
+                o.0[i]
+            }
+        }))
+    }
+    #[inline(always)]
+    fn select_pos(cond: Self, a: Self, b: Self) -> Self {
+        Self(std::array::from_fn(|i| {
+            if cond.0[i] > 0.0 { a.0[i] } else { b.0[i] }
+        }))
+    }
+    #[inline(always)]
+    fn any_pos(self) -> bool {
+        self.0.iter().any(|v| *v > 0.0)
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        Self(self.0.map(f32::abs))
     }
 }
 
