@@ -3,7 +3,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use ceer_sim::batch::{self, Data, State};
 use ceer_sim::fd_json::{self, FdInput, Precision};
+use ceer_sim::rng::SplitMix64;
+use ceer_sim::scenario::{Scenario, setup_stand, swing_targets};
+use ceer_sim::step::StepConfig;
 use ceer_sim::urdf::{LoadOptions, load_urdf_file, parse_armature_toml};
 use ceer_sim::{BaseKind, Model, bench, g1};
 use clap::{Args, Subcommand, ValueEnum};
@@ -62,6 +66,52 @@ enum PrecisionArg {
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
 enum Stage {
     ForwardDynamics,
+    Step,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+enum ScenarioArg {
+    Stand,
+    Swing,
+}
+
+impl ScenarioArg {
+    fn scenario(self) -> Scenario {
+        match self {
+            ScenarioArg::Stand => Scenario::Stand,
+            ScenarioArg::Swing => Scenario::Swing,
+        }
+    }
+}
+
+/// Physics settings shared by stepping commands.
+#[derive(Args, Debug, Clone)]
+pub struct StepArgs {
+    /// Physics time step (s).
+    #[arg(long, default_value_t = 0.005)]
+    dt: f64,
+    /// Step settings as TOML (`ceer_sim::step::StepConfig` fields); `--dt` overrides its dt.
+    #[arg(long)]
+    physics: Option<PathBuf>,
+}
+
+impl StepArgs {
+    fn config(&self) -> Result<StepConfig> {
+        let mut cfg = match &self.physics {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
+            }
+            None => StepConfig::default(),
+        };
+        cfg.dt = self.dt;
+        anyhow::ensure!(
+            cfg.dt > 0.0 && cfg.dt.is_finite(),
+            "--dt must be a positive number of seconds"
+        );
+        Ok(cfg)
+    }
 }
 
 #[derive(Subcommand, Debug)]
@@ -94,11 +144,39 @@ enum SimCommand {
         /// Seconds to run.
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
+        /// Scenario for `--stage step`.
+        #[arg(long, value_enum, default_value = "swing")]
+        scenario: ScenarioArg,
         /// One JSON object on stdout.
         #[arg(long)]
         json: bool,
         #[command(flatten)]
         model: ModelArgs,
+        #[command(flatten)]
+        physics: StepArgs,
+    },
+    /// Runs a scenario and writes environment 0's trajectory (CSV, one row per policy step).
+    Rollout {
+        /// Scenario to run.
+        #[arg(long, value_enum, default_value = "stand")]
+        scenario: ScenarioArg,
+        /// Simulated seconds.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Number of environments simulated (only environment 0 is written).
+        #[arg(long, default_value_t = 1)]
+        envs: usize,
+        /// A push on a link: force in N along world x from 1 s to 2 s.
+        #[arg(long, default_value_t = 0.0)]
+        push_n: f64,
+        /// The pushed link.
+        #[arg(long, default_value = "torso_link")]
+        push_link: String,
+        /// Output CSV file.
+        #[arg(long, default_value = "rollout.csv")]
+        output: PathBuf,
+        #[command(flatten)]
+        physics: StepArgs,
     },
 }
 
@@ -116,27 +194,76 @@ pub fn run(args: SimArgs) -> Result<()> {
             envs,
             threads,
             seconds,
+            scenario,
             json,
             model,
+            physics,
         } => {
             anyhow::ensure!(
                 envs > 0 && threads > 0,
                 "--envs and --threads must be positive"
             );
             let model = model.load()?;
-            let result = match stage {
-                Stage::ForwardDynamics => bench::forward_dynamics(&model, envs, threads, seconds),
+            let (line, value) = match stage {
+                Stage::ForwardDynamics => {
+                    let r = bench::forward_dynamics(&model, envs, threads, seconds);
+                    let line = format!(
+                        "forward dynamics: {} envs, {} threads: {:.0} env evaluations/s ({:.3} µs per env)",
+                        r.envs, r.threads, r.per_env_per_s, r.us_per_env
+                    );
+                    (line, serde_json::to_value(&r)?)
+                }
+                Stage::Step => {
+                    anyhow::ensure!(
+                        model.base == BaseKind::Floating,
+                        "--stage step needs the floating-base G1"
+                    );
+                    let r = bench::step(
+                        &model,
+                        &physics.config()?,
+                        scenario.scenario(),
+                        envs,
+                        threads,
+                        seconds,
+                    );
+                    let line = format!(
+                        "step ({}): {} envs, {} threads, dt {}: {:.0} env-steps/s ({:.0} per thread), {:.1} active contacts, {} B/env",
+                        r.scenario,
+                        r.envs,
+                        r.threads,
+                        r.dt,
+                        r.per_env_per_s,
+                        r.per_env_per_s_per_thread,
+                        r.mean_active_contacts,
+                        r.bytes_per_env
+                    );
+                    (line, serde_json::to_value(&r)?)
+                }
             };
             if json {
-                println!("{}", serde_json::to_string(&result)?);
+                println!("{value}");
             } else {
-                println!(
-                    "{:?}: {} envs, {} threads: {:.0} env evaluations/s ({:.3} µs per env)",
-                    stage, result.envs, result.threads, result.per_env_per_s, result.us_per_env
-                );
+                println!("{line}");
             }
             Ok(())
         }
+        SimCommand::Rollout {
+            scenario,
+            seconds,
+            envs,
+            push_n,
+            push_link,
+            output,
+            physics,
+        } => rollout(
+            scenario.scenario(),
+            seconds,
+            envs,
+            push_n,
+            &push_link,
+            &output,
+            &physics.config()?,
+        ),
     }
 }
 
@@ -166,4 +293,75 @@ pub fn write_atomically(path: &PathBuf, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
+}
+
+fn rollout(
+    scenario: Scenario,
+    seconds: f64,
+    envs: usize,
+    push_n: f64,
+    push_link: &str,
+    output: &PathBuf,
+    cfg: &StepConfig,
+) -> Result<()> {
+    use std::fmt::Write as _;
+    anyhow::ensure!(envs > 0, "--envs must be positive");
+    let model = g1::load(BaseKind::Floating)?;
+    let frame = model
+        .frame_index(push_link)
+        .with_context(|| format!("unknown link '{push_link}' for --push-link"))?;
+    let (push_body, push_point) = (
+        model.frames[frame].body,
+        model.frames[frame].pose.pos.map(|x| x as f32),
+    );
+    let mut state = State::new(&model, envs);
+    let mut data = Data::new(&model, &state);
+    setup_stand(&model, &mut state, &mut data);
+    let mut rng = SplitMix64::new(0);
+    let s = state.stride;
+    let mut csv =
+        String::from("t,base_x,base_y,base_z,quat_w,quat_x,quat_y,quat_z,contact_fz,push_n");
+    for name in model.joint_names() {
+        write!(csv, ",{name}")?;
+    }
+    csv.push('\n');
+    let steps = (seconds / cfg.dt).round() as usize;
+    for k in 0..steps {
+        let t = k as f64 * cfg.dt;
+        let push = if (1.0..2.0).contains(&t) {
+            push_n as f32
+        } else {
+            0.0
+        };
+        for e in 0..envs {
+            data.set_external_force(e, push_body, [push, 0.0, 0.0], push_point);
+        }
+        if scenario == Scenario::Swing && k % 4 == 0 {
+            swing_targets(&model, &mut data, envs, &mut rng);
+        }
+        batch::step(&model, cfg, &mut state, &mut data);
+        anyhow::ensure!(
+            !data.nonfinite[0],
+            "environment 0 became non-finite at t = {t:.3} s"
+        );
+        if k % 4 == 3 {
+            let fz: f32 = (0..data.candidates.len())
+                .map(|c| data.contact_normal_force[c * s])
+                .sum();
+            write!(csv, "{:.4}", t + cfg.dt)?;
+            for buf in [&state.base_pos[..], &state.base_quat[..]] {
+                for c in 0..buf.len() / s {
+                    write!(csv, ",{:.6}", buf[c * s])?;
+                }
+            }
+            write!(csv, ",{fz:.3},{push}")?;
+            for j in 0..model.n_joints() {
+                write!(csv, ",{:.6}", state.q[j * s])?;
+            }
+            csv.push('\n');
+        }
+    }
+    write_atomically(output, csv.as_bytes())?;
+    eprintln!("wrote {} rows to {}", steps / 4, output.display());
+    Ok(())
 }

@@ -69,6 +69,16 @@ impl State {
         c * self.stride + env
     }
 
+    /// Bytes of the per-environment buffers.
+    pub fn buffer_bytes(&self) -> usize {
+        4 * (self.base_pos.len()
+            + self.base_quat.len()
+            + self.base_lin_vel_body.len()
+            + self.base_ang_vel_body.len()
+            + self.q.len()
+            + self.qd.len())
+    }
+
     /// Sets joint `j` of environment `env`.
     pub fn set_q(&mut self, env: usize, j: usize, value: f32) {
         let i = self.at(j, env);
@@ -199,6 +209,20 @@ impl Data {
 }
 
 impl Data {
+    /// Bytes of the per-environment buffers (thread scratch excluded).
+    pub fn buffer_bytes(&self) -> usize {
+        let f32s = self.tau.len()
+            + self.ext_force_world.len() * 3
+            + self.qdd.len()
+            + self.body_pos_world.len()
+            + self.body_rot_world.len()
+            + self.q_target.len() * 3
+            + self.friction.len()
+            + self.contact_normal_force.len()
+            + self.contact_tangent_force.len();
+        4 * f32s + self.nonfinite.len()
+    }
+
     /// Reads back the wrench on `body` of environment `env`: (force world, point body, torque world).
     pub fn external_wrench(&self, env: usize, body: usize) -> [[f32; 3]; 3] {
         let at = |buf: &[f32]| std::array::from_fn(|c| buf[(body * 3 + c) * self.stride + env]);

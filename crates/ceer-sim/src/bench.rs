@@ -97,3 +97,94 @@ pub fn forward_dynamics(model: &Model, envs: usize, threads: usize, seconds: f64
         }
     })
 }
+
+/// Result of a stepping benchmark.
+#[derive(Clone, Debug, Serialize)]
+pub struct StepBenchResult {
+    /// Scenario name.
+    pub scenario: String,
+    /// Number of environments.
+    pub envs: usize,
+    /// Worker threads.
+    pub threads: usize,
+    /// Physics time step (s).
+    pub dt: f64,
+    /// Batched steps timed.
+    pub iterations: usize,
+    /// Wall-clock seconds of the timed steps.
+    pub seconds: f64,
+    /// Physics steps per wall-clock second summed over environments (env-steps/s).
+    pub per_env_per_s: f64,
+    /// The same per thread.
+    pub per_env_per_s_per_thread: f64,
+    /// Policy steps (4 physics steps each) per second, summed over environments.
+    pub policy_steps_per_s: f64,
+    /// Mean number of active contact candidates per environment and step.
+    pub mean_active_contacts: f64,
+    /// Environments flagged non-finite at the end.
+    pub nonfinite_envs: usize,
+    /// Bytes of state + data per environment (buffers only).
+    pub bytes_per_env: usize,
+}
+
+/// Times `batch::step` on a scenario; swing re-draws upper-body targets every 4 steps.
+pub fn step(
+    model: &Model,
+    cfg: &crate::step::StepConfig,
+    scenario: crate::scenario::Scenario,
+    envs: usize,
+    threads: usize,
+    seconds: f64,
+) -> StepBenchResult {
+    use crate::scenario::{Scenario, setup_stand, swing_targets};
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool");
+    pool.install(|| {
+        let mut state = State::new(model, envs);
+        let mut data = Data::new(model, &state);
+        setup_stand(model, &mut state, &mut data);
+        let mut rng = SplitMix64::new(1);
+        let mut k = 0usize;
+        let mut advance = |state: &mut State, data: &mut Data, k: &mut usize| {
+            if scenario == Scenario::Swing && *k % 4 == 0 {
+                swing_targets(model, data, envs, &mut rng);
+            }
+            batch::step(model, cfg, state, data);
+            *k += 1;
+        };
+        // Settle onto the ground before timing.
+        for _ in 0..100 {
+            advance(&mut state, &mut data, &mut k);
+        }
+        let start = Instant::now();
+        let mut iterations = 0;
+        let mut active = 0usize;
+        while start.elapsed().as_secs_f64() < seconds || iterations == 0 {
+            advance(&mut state, &mut data, &mut k);
+            active += data
+                .contact_normal_force
+                .iter()
+                .filter(|f| **f > 0.0)
+                .count();
+            iterations += 1;
+        }
+        let secs = start.elapsed().as_secs_f64();
+        let rate = (envs * iterations) as f64 / secs;
+        StepBenchResult {
+            scenario: format!("{scenario:?}").to_lowercase(),
+            envs,
+            threads,
+            dt: cfg.dt,
+            iterations,
+            seconds: secs,
+            per_env_per_s: rate,
+            per_env_per_s_per_thread: rate / threads as f64,
+            policy_steps_per_s: rate / 4.0,
+            mean_active_contacts: active as f64 / (iterations * envs) as f64,
+            nonfinite_envs: data.nonfinite[..envs].iter().filter(|f| **f).count(),
+            bytes_per_env: (state.buffer_bytes() + data.buffer_bytes()) / envs,
+        }
+    })
+}

@@ -14,6 +14,7 @@ pub mod g1;
 pub mod model;
 pub mod rng;
 pub mod scalar;
+pub mod scenario;
 pub mod spatial;
 pub mod step;
 pub mod urdf;
