@@ -1,0 +1,17 @@
+//! Batched G1 environments on top of `ceer-sim`: the paper's EE–root command interface, observation
+//! and reward terms, resets and domain randomisation, force-perturbation schedules, the stiffness
+//! evaluation protocol, and mcap recordings.
+//!
+//! One file per concern: [`commands`] (3-kp / 5-kp command generators), [`terms`] (observation,
+//! reward and termination terms), [`randomize`] (per-reset domain randomisation), [`env`] (the
+//! batched `G1Env`), [`perturbation`] (training force scheduler and the evaluation protocol's force
+//! profile), [`protocol`] (apparent-stiffness evaluation of any controller), [`record`] (mcap with
+//! Foxglove schemas).
+
+pub mod commands;
+pub mod env;
+pub mod perturbation;
+pub mod protocol;
+pub mod randomize;
+pub mod record;
+pub mod terms;
