@@ -1,1 +1,426 @@
-//! (in progress)
+//! The paper's EE–root command interface and smooth random command generators.
+//!
+//! **3-kp**: the root's planar velocity `(vx, vy)` and yaw rate in the heading frame, its height
+//! above the ground, and both hands' positions and orientations in the root's heading frame (origin
+//! at the pelvis, z up, x along the pelvis heading). **5-kp** adds both feet's positions in the
+//! same frame. The heading frame (yaw only) rather than the full pelvis frame keeps hand targets
+//! independent of small pelvis tilts, as in the EE–root interface of CEER / GentleHumanoid.
+//!
+//! Generators draw a new goal per environment every `resample_s` seconds and move the current
+//! command towards it at bounded speed, so trajectories are smooth; standing and walking modes
+//! are drawn per resample.
+
+use ceer_sim::rng::SplitMix64;
+use serde::{Deserialize, Serialize};
+
+/// Which keypoints are commanded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Interface {
+    /// Root + two hands.
+    #[default]
+    #[serde(rename = "3kp")]
+    Kp3,
+    /// Root + two hands + two feet.
+    #[serde(rename = "5kp")]
+    Kp5,
+}
+
+/// An axis-aligned box `[lo, hi]` per axis (m).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Range3 {
+    /// Lower corner.
+    pub lo: [f64; 3],
+    /// Upper corner.
+    pub hi: [f64; 3],
+}
+
+/// Command generator settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CommandConfig {
+    /// 3-kp or 5-kp.
+    pub interface: Interface,
+    /// Range of the time between goal draws (s).
+    pub resample_s: [f64; 2],
+    /// Probability that a draw is a walking command (else standing: zero velocity).
+    pub walk_probability: f64,
+    /// Largest commanded planar speed per axis when walking (m/s).
+    pub max_lin_vel: [f64; 2],
+    /// Largest commanded yaw rate when walking (rad/s).
+    pub max_yaw_rate: f64,
+    /// Range of the commanded root height (m).
+    pub height: [f64; 2],
+    /// Left-hand target box in the heading frame (m); the right hand's is its mirror in y.
+    pub left_hand_box: Range3,
+    /// Largest rotation of a hand target away from its nominal orientation (rad).
+    pub max_hand_rotation: f64,
+    /// Largest speed of a hand target (m/s) and of its rotation (rad/s).
+    pub hand_speed: [f64; 2],
+    /// Left-foot target box (5-kp) in the heading frame (m); the right foot's mirrors it.
+    pub left_foot_box: Range3,
+}
+
+impl Default for CommandConfig {
+    fn default() -> Self {
+        Self {
+            interface: Interface::Kp3,
+            resample_s: [2.0, 5.0],
+            walk_probability: 0.3,
+            max_lin_vel: [0.5, 0.3],
+            max_yaw_rate: 0.5,
+            height: [0.72, 0.80],
+            // Box widths 0.5 / 0.5 / 0.55 m, so that smooth trajectories inside span ≥ 0.4 m per axis
+            // between P5 and P95, as the paper's motion corpus does.
+            left_hand_box: Range3 { lo: [0.0, -0.02, -0.20], hi: [0.50, 0.48, 0.35] },
+            max_hand_rotation: 0.6,
+            hand_speed: [0.5, 1.5],
+            left_foot_box: Range3 { lo: [-0.10, 0.08, -0.80], hi: [0.15, 0.20, -0.70] },
+        }
+    }
+}
+
+/// The commanded targets of one environment.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    /// Planar root velocity in the heading frame (m/s).
+    pub lin_vel: [f64; 2],
+    /// Yaw rate (rad/s).
+    pub yaw_rate: f64,
+    /// Root height above the ground (m).
+    pub height: f64,
+    /// Hand positions in the heading frame (left, right) (m).
+    pub hand_pos: [[f64; 3]; 2],
+    /// Hand orientations in the heading frame (w, x, y, z).
+    pub hand_quat: [[f64; 4]; 2],
+    /// Foot positions in the heading frame (5-kp only) (m).
+    pub foot_pos: [[f64; 3]; 2],
+}
+
+impl Command {
+    /// Number of observation values of a command for `interface`.
+    pub fn obs_len(interface: Interface) -> usize {
+        4 + 2 * (3 + 6) + if interface == Interface::Kp5 { 6 } else { 0 }
+    }
+
+    /// Writes the command as observation values: velocities, yaw rate, height, hand positions,
+    /// hand orientations as the first two columns of their rotation matrices (a continuous 6-D
+    /// representation), and the feet for 5-kp.
+    pub fn write_obs(&self, interface: Interface, out: &mut [f32]) {
+        let mut k = 0;
+        let mut push = |v: f64| {
+            out[k] = v as f32;
+            k += 1;
+        };
+        push(self.lin_vel[0]);
+        push(self.lin_vel[1]);
+        push(self.yaw_rate);
+        push(self.height);
+        for h in 0..2 {
+            self.hand_pos[h].iter().for_each(|v| push(*v));
+        }
+        for h in 0..2 {
+            let r = quat_to_mat(self.hand_quat[h]);
+            for col in 0..2 {
+                (0..3).for_each(|row| push(r[row][col]));
+            }
+        }
+        if interface == Interface::Kp5 {
+            for f in 0..2 {
+                self.foot_pos[f].iter().for_each(|v| push(*v));
+            }
+        }
+    }
+}
+
+/// Rotation matrix of a unit quaternion (w, x, y, z).
+pub fn quat_to_mat(q: [f64; 4]) -> [[f64; 3]; 3] {
+    let [w, x, y, z] = q;
+    [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+    ]
+}
+
+/// Hamilton product `a ⊗ b`.
+pub fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+/// The quaternion of a rotation by `angle` about the unit `axis`.
+pub fn quat_from_axis_angle(axis: [f64; 3], angle: f64) -> [f64; 4] {
+    let (s, c) = (angle / 2.0).sin_cos();
+    [c, axis[0] * s, axis[1] * s, axis[2] * s]
+}
+
+/// Angle of the rotation between two unit quaternions (rad).
+pub fn quat_angle(a: [f64; 4], b: [f64; 4]) -> f64 {
+    let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]).abs().min(1.0);
+    2.0 * d.acos()
+}
+
+/// Spherical interpolation from `a` towards `b` by at most `max_angle`.
+fn rotate_towards(a: [f64; 4], b: [f64; 4], max_angle: f64) -> [f64; 4] {
+    let angle = quat_angle(a, b);
+    if angle <= max_angle || angle < 1e-9 {
+        return b;
+    }
+    let t = max_angle / angle;
+    let mut dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3];
+    let b = if dot < 0.0 {
+        dot = -dot;
+        b.map(|x| -x)
+    } else {
+        b
+    };
+    let theta = dot.min(1.0).acos();
+    let (wa, wb) = (((1.0 - t) * theta).sin() / theta.sin(), (t * theta).sin() / theta.sin());
+    let q: [f64; 4] = std::array::from_fn(|i| wa * a[i] + wb * b[i]);
+    let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+    q.map(|x| x / n)
+}
+
+/// The nominal (default-pose) targets the generators centre on.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Nominal {
+    /// Hand orientations at the default pose, heading frame.
+    pub hand_quat: [[f64; 4]; 2],
+    /// Hand positions at the default pose, heading frame.
+    pub hand_pos: [[f64; 3]; 2],
+    /// Foot positions at the default pose, heading frame.
+    pub foot_pos: [[f64; 3]; 2],
+    /// Root height at the default pose.
+    pub height: f64,
+}
+
+impl Nominal {
+    /// The standing command at the default pose.
+    pub fn command(&self) -> Command {
+        Command {
+            lin_vel: [0.0; 2],
+            yaw_rate: 0.0,
+            height: self.height,
+            hand_pos: self.hand_pos,
+            hand_quat: self.hand_quat,
+            foot_pos: self.foot_pos,
+        }
+    }
+}
+
+/// Per-environment generator state (serialisable for resume).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CommandState {
+    /// The current command.
+    pub current: Command,
+    /// The goal it moves towards.
+    pub goal: Command,
+    /// Seconds until the next draw.
+    pub until_resample: f64,
+    /// This environment's random stream.
+    pub rng_state: u64,
+}
+
+/// Smooth random commands for a batch of environments.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CommandGenerator {
+    /// Settings.
+    pub cfg: CommandConfig,
+    /// Default-pose targets.
+    pub nominal: Nominal,
+    /// One state per environment.
+    pub envs: Vec<CommandState>,
+}
+
+fn draw_in(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {
+    rng.range(lo, hi)
+}
+
+impl CommandGenerator {
+    /// A generator for `n_envs` environments, all starting at the nominal standing command.
+    pub fn new(cfg: CommandConfig, nominal: Nominal, n_envs: usize, seed: u64) -> Self {
+        let envs = (0..n_envs)
+            .map(|e| CommandState {
+                current: nominal.command(),
+                goal: nominal.command(),
+                until_resample: 0.0,
+                rng_state: seed ^ (0x5851_F42D_4C95_7F2D_u64.wrapping_mul(e as u64 + 1)),
+            })
+            .collect();
+        Self { cfg, nominal, envs }
+    }
+
+    /// Restarts environment `e` at the nominal command (on reset); the next update draws a goal.
+    pub fn reset(&mut self, e: usize) {
+        let s = &mut self.envs[e];
+        s.current = self.nominal.command();
+        s.goal = s.current;
+        s.until_resample = 0.0;
+    }
+
+    /// Draws a new goal for environment `e`.
+    fn draw_goal(cfg: &CommandConfig, nominal: &Nominal, rng: &mut SplitMix64) -> Command {
+        let walking = rng.uniform() < cfg.walk_probability;
+        let (lin_vel, yaw_rate) = if walking {
+            (
+                [
+                    draw_in(rng, -cfg.max_lin_vel[0], cfg.max_lin_vel[0]),
+                    draw_in(rng, -cfg.max_lin_vel[1], cfg.max_lin_vel[1]),
+                ],
+                draw_in(rng, -cfg.max_yaw_rate, cfg.max_yaw_rate),
+            )
+        } else {
+            ([0.0; 2], 0.0)
+        };
+        let b = &cfg.left_hand_box;
+        let mut hand_pos = [[0.0; 3]; 2];
+        let mut hand_quat = nominal.hand_quat;
+        for (h, sign) in [1.0, -1.0].into_iter().enumerate() {
+            let p: [f64; 3] = std::array::from_fn(|k| draw_in(rng, b.lo[k], b.hi[k]));
+            hand_pos[h] = [p[0], sign * p[1], p[2]];
+            let axis = random_unit(rng);
+            let angle = draw_in(rng, 0.0, cfg.max_hand_rotation);
+            hand_quat[h] = quat_mul(quat_from_axis_angle(axis, angle), nominal.hand_quat[h]);
+        }
+        let f = &cfg.left_foot_box;
+        let mut foot_pos = nominal.foot_pos;
+        if cfg.interface == Interface::Kp5 {
+            for (i, sign) in [1.0, -1.0].into_iter().enumerate() {
+                let p: [f64; 3] = std::array::from_fn(|k| draw_in(rng, f.lo[k], f.hi[k]));
+                foot_pos[i] = [p[0], sign * p[1], p[2]];
+            }
+        }
+        Command {
+            lin_vel,
+            yaw_rate,
+            height: draw_in(rng, cfg.height[0], cfg.height[1]),
+            hand_pos,
+            hand_quat,
+            foot_pos,
+        }
+    }
+
+    /// Advances every environment's command by `dt` seconds.
+    pub fn update(&mut self, dt: f64) {
+        let (cfg, nominal) = (&self.cfg, &self.nominal);
+        for s in &mut self.envs {
+            s.until_resample -= dt;
+            if s.until_resample <= 0.0 {
+                let mut rng = SplitMix64::new(s.rng_state);
+                s.goal = Self::draw_goal(cfg, nominal, &mut rng);
+                s.until_resample = draw_in(&mut rng, cfg.resample_s[0], cfg.resample_s[1]);
+                s.rng_state = rng.next_u64();
+                // Velocities and height are commanded directly; hands and feet move smoothly.
+                s.current.lin_vel = s.goal.lin_vel;
+                s.current.yaw_rate = s.goal.yaw_rate;
+                s.current.height = s.goal.height;
+            }
+            let max_step = cfg.hand_speed[0] * dt;
+            for h in 0..2 {
+                s.current.hand_pos[h] = move_towards(s.current.hand_pos[h], s.goal.hand_pos[h], max_step);
+                s.current.foot_pos[h] = move_towards(s.current.foot_pos[h], s.goal.foot_pos[h], max_step);
+                s.current.hand_quat[h] =
+                    rotate_towards(s.current.hand_quat[h], s.goal.hand_quat[h], cfg.hand_speed[1] * dt);
+            }
+        }
+    }
+
+    /// The current command of environment `e`.
+    pub fn command(&self, e: usize) -> &Command {
+        &self.envs[e].current
+    }
+}
+
+fn random_unit(rng: &mut SplitMix64) -> [f64; 3] {
+    loop {
+        let v: [f64; 3] = std::array::from_fn(|_| rng.range(-1.0, 1.0));
+        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        if n > 1e-3 && n <= 1.0 {
+            return v.map(|x| x / n);
+        }
+    }
+}
+
+fn move_towards(a: [f64; 3], b: [f64; 3], max_step: f64) -> [f64; 3] {
+    let d: [f64; 3] = std::array::from_fn(|k| b[k] - a[k]);
+    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    if n <= max_step {
+        return b;
+    }
+    std::array::from_fn(|k| a[k] + d[k] * max_step / n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn nominal() -> Nominal {
+        Nominal {
+            hand_quat: [[1.0, 0.0, 0.0, 0.0]; 2],
+            hand_pos: [[0.2, 0.2, 0.0], [0.2, -0.2, 0.0]],
+            foot_pos: [[0.0, 0.12, -0.75], [0.0, -0.12, -0.75]],
+            height: 0.78,
+        }
+    }
+
+    fn percentile(mut v: Vec<f64>, p: f64) -> f64 {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * p).round() as usize]
+    }
+
+    /// The generated hand trajectories cover the workspace: P5–P95 widths ≥ 0.4 m per axis, as
+    /// the paper's motion corpus.
+    #[test]
+    fn hand_commands_cover_the_workspace_smoothly() {
+        let mut g = CommandGenerator::new(CommandConfig::default(), nominal(), 64, 3);
+        let dt = 0.02;
+        let mut samples = [vec![], vec![], vec![]];
+        let mut max_jump: f64 = 0.0;
+        for _ in 0..3000 {
+            let before: Vec<[f64; 3]> = g.envs.iter().map(|s| s.current.hand_pos[0]).collect();
+            g.update(dt);
+            for (e, s) in g.envs.iter().enumerate() {
+                let p = s.current.hand_pos[0];
+                let d = (0..3).map(|k| (p[k] - before[e][k]).powi(2)).sum::<f64>().sqrt();
+                max_jump = max_jump.max(d);
+                (0..3).for_each(|k| samples[k].push(p[k]));
+            }
+        }
+        for (k, s) in samples.into_iter().enumerate() {
+            let width = percentile(s.clone(), 0.95) - percentile(s, 0.05);
+            assert!(width >= 0.4, "axis {k}: P5–P95 width {width}");
+        }
+        // Smooth: never faster than the configured hand speed.
+        assert!(max_jump <= 0.5 * dt + 1e-12, "{max_jump}");
+    }
+
+    #[test]
+    fn commands_are_deterministic_and_reset_to_nominal() {
+        let mut a = CommandGenerator::new(CommandConfig::default(), nominal(), 4, 9);
+        let mut b = a.clone();
+        for _ in 0..500 {
+            a.update(0.02);
+            b.update(0.02);
+        }
+        assert_eq!(a, b);
+        a.reset(2);
+        assert_eq!(*a.command(2), nominal().command());
+    }
+
+    #[test]
+    fn command_observation_has_the_documented_width() {
+        let c = nominal().command();
+        for iface in [Interface::Kp3, Interface::Kp5] {
+            let mut out = vec![f32::NAN; Command::obs_len(iface)];
+            c.write_obs(iface, &mut out);
+            assert!(out.iter().all(|v| v.is_finite()));
+        }
+        assert_eq!(Command::obs_len(Interface::Kp3), 22);
+        assert_eq!(Command::obs_len(Interface::Kp5), 28);
+    }
+}
