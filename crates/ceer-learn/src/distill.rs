@@ -1,1 +1,280 @@
-//! placeholder
+//! Teacher–student distillation (DAgger): the student acts in its own rollouts from its own
+//! (e.g. history) observations, and regresses the teacher's mean action computed from the
+//! privileged (critic) observations; optional auxiliary heads regress privileged targets
+//! (the paper's force-estimation head). The student's [`ActorCritic`] has an asymmetric critic
+//! on the privileged observations, ready for PPO fine-tuning with [`Runner::from_model`].
+//!
+//! [`Runner::from_model`]: crate::runner::Runner::from_model
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::PolicyConfig;
+use crate::device::train_device;
+use crate::error::{LearnError, Result};
+use crate::normalizer::RunningNorm;
+use crate::policy::{ActorCritic, Mlp, to_tensor, to_vec};
+use crate::ppo::clip_grad_norm;
+use crate::random::{permutation, rng_from_seed};
+use crate::vec_env::{Observations, VecEnv};
+
+/// Distillation hyperparameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DistillConfig {
+    /// Rollout length per environment and iteration.
+    pub num_steps_per_env: usize,
+    /// Passes over each rollout.
+    pub num_learning_epochs: usize,
+    /// Minibatches per epoch.
+    pub num_mini_batches: usize,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f32,
+    /// Indices into the critic (privileged) observation that the auxiliary head predicts;
+    /// empty = no auxiliary head.
+    pub aux_target_indices: Vec<usize>,
+    /// Hidden widths of the auxiliary head (input: the student observation).
+    pub aux_hidden: Vec<usize>,
+    /// Weight of the auxiliary loss.
+    pub aux_loss_coef: f32,
+    /// Clamp the teacher's action labels to `[-c, c]` (e.g. the environment's action bounds,
+    /// so the student does not spend capacity on saturated regions); `None` = raw means.
+    pub label_clip: Option<f32>,
+    /// Seed of network init and minibatch order.
+    pub seed: u64,
+    /// Backend name.
+    pub device: String,
+}
+
+impl Default for DistillConfig {
+    fn default() -> Self {
+        Self {
+            num_steps_per_env: 24,
+            num_learning_epochs: 5,
+            num_mini_batches: 4,
+            learning_rate: 1e-3,
+            max_grad_norm: 1.0,
+            aux_target_indices: Vec::new(),
+            aux_hidden: vec![64, 64],
+            aux_loss_coef: 1.0,
+            label_clip: None,
+            seed: 0,
+            device: "ndarray".into(),
+        }
+    }
+}
+
+/// The student: a policy on its own observations (with an asymmetric critic for later PPO)
+/// and an optional auxiliary head.
+#[derive(Module, Debug)]
+pub struct Student {
+    /// Actor (student obs) and critic (privileged obs).
+    pub policy: ActorCritic,
+    /// Auxiliary head, student obs → privileged targets.
+    pub aux: Option<Mlp>,
+}
+
+/// Losses of one distillation iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DistillMetrics {
+    /// Iterations completed.
+    pub iteration: usize,
+    /// Mean squared error student vs teacher action (mean over minibatches).
+    pub action_loss: f64,
+    /// Mean squared error of the auxiliary head (0 without one).
+    pub aux_loss: f64,
+    /// Mean return of the episodes (student acting) that ended in this iteration.
+    pub mean_return: Option<f64>,
+}
+
+/// DAgger distillation of a teacher into a student over a [`VecEnv`] whose `obs` are the
+/// student's and whose `critic_obs` are the teacher's (privileged) observations.
+pub struct Distiller<E: VecEnv> {
+    /// Environments.
+    pub env: E,
+    /// Teacher (inference copy), acting on critic observations.
+    pub teacher: ActorCritic,
+    /// Teacher's observation normaliser, if it was trained with one.
+    pub teacher_norm: Option<RunningNorm>,
+    /// The student being trained (autodiff device).
+    pub student: Student,
+    /// Hyperparameters.
+    pub cfg: DistillConfig,
+    optim: ModuleOptimizer,
+    rng: ChaCha8Rng,
+    obs: Observations,
+    device: Device,
+    iteration: usize,
+}
+
+struct Rollout {
+    obs: Vec<f32>,
+    labels: Vec<f32>,
+    targets: Vec<f32>,
+    rows: usize,
+}
+
+impl<E: VecEnv> Distiller<E> {
+    /// Sets up distillation; `teacher` must take `env.critic_obs_dim()` inputs.
+    pub fn new(
+        mut env: E,
+        teacher: &ActorCritic,
+        teacher_norm: Option<RunningNorm>,
+        student_cfg: &PolicyConfig,
+        cfg: DistillConfig,
+    ) -> Result<Self> {
+        let shape = teacher.shape();
+        if shape.actor[0] != env.critic_obs_dim()
+            || *shape.actor.last().unwrap() != env.action_dim()
+        {
+            return Err(LearnError::Env(format!(
+                "teacher {:?} does not take critic obs {} → actions {}",
+                shape.actor,
+                env.critic_obs_dim(),
+                env.action_dim()
+            )));
+        }
+        let device = train_device(&cfg.device)?;
+        let mut rng = rng_from_seed(cfg.seed, 11);
+        let (o, c, a) = (env.obs_dim(), env.critic_obs_dim(), env.action_dim());
+        let policy = ActorCritic::new(student_cfg, o, c, a, &mut rng, &device);
+        let na = cfg.aux_target_indices.len();
+        let aux = (na > 0).then(|| Mlp::new(o, &cfg.aux_hidden, na, &mut rng, &device));
+        let obs = env.reset();
+        // Spread the environments over the episode so each rollout covers every phase.
+        env.randomize_episode_progress();
+        Ok(Self {
+            obs,
+            env,
+            teacher: teacher.valid(),
+            teacher_norm,
+            student: Student { policy, aux },
+            optim: AdamConfig::new().with_epsilon(1e-8).init(),
+            cfg,
+            rng,
+            device,
+            iteration: 0,
+        })
+    }
+
+    /// One iteration: a student rollout labelled by the teacher, then supervised epochs.
+    pub fn iterate(&mut self) -> DistillMetrics {
+        let (roll, mean_return) = self.collect();
+        let (mut al, mut xl, mut k) = (0.0, 0.0, 0.0);
+        let mb = roll.rows / self.cfg.num_mini_batches;
+        for _ in 0..self.cfg.num_learning_epochs {
+            let perm = permutation(&mut self.rng, roll.rows);
+            for chunk in perm.chunks_exact(mb) {
+                let (a, x) = self.step(&roll, chunk);
+                al += a;
+                xl += x;
+                k += 1.0;
+            }
+        }
+        self.iteration += 1;
+        DistillMetrics {
+            iteration: self.iteration,
+            action_loss: al / k,
+            aux_loss: xl / k,
+            mean_return,
+        }
+    }
+
+    fn collect(&mut self) -> (Rollout, Option<f64>) {
+        let student = self.student.valid();
+        let dev = self.device.clone().inner();
+        let n = self.env.num_envs();
+        let (o, c) = (self.env.obs_dim(), self.env.critic_obs_dim());
+        let idx = &self.cfg.aux_target_indices;
+        let mut r = Rollout {
+            obs: Vec::new(),
+            labels: Vec::new(),
+            targets: Vec::new(),
+            rows: 0,
+        };
+        let (mut ended, mut sum) = (0usize, 0.0);
+        for _ in 0..self.cfg.num_steps_per_env {
+            let mut tobs = self.obs.critic_obs.clone();
+            if let Some(norm) = &self.teacher_norm {
+                norm.normalize(&mut tobs);
+            }
+            let mut labels = to_vec(self.teacher.actor.mean(to_tensor(&tobs, n, c, &dev)));
+            if let Some(clip) = self.cfg.label_clip {
+                labels.iter_mut().for_each(|l| *l = l.clamp(-clip, clip));
+            }
+            let act = to_vec(
+                student
+                    .policy
+                    .actor
+                    .mean(to_tensor(&self.obs.obs, n, o, &dev)),
+            );
+            r.obs.extend_from_slice(&self.obs.obs);
+            r.labels.extend_from_slice(&labels);
+            for row in self.obs.critic_obs.chunks(c) {
+                r.targets.extend(idx.iter().map(|&i| row[i]));
+            }
+            r.rows += n;
+            let step = self.env.step(&act);
+            ended += step.episodes.len();
+            sum += step.episodes.iter().map(|e| e.ret).sum::<f64>();
+            self.obs = step.obs;
+        }
+        (r, (ended > 0).then(|| sum / ended as f64))
+    }
+
+    fn step(&mut self, roll: &Rollout, idx: &[usize]) -> (f64, f64) {
+        let dev = &self.device;
+        let rows = |src: &[f32], w: usize| -> Tensor<2> {
+            let mut v = Vec::with_capacity(idx.len() * w);
+            for &i in idx {
+                v.extend_from_slice(&src[i * w..(i + 1) * w]);
+            }
+            to_tensor(&v, idx.len(), w, dev)
+        };
+        let (o, a, na) = (
+            self.env.obs_dim(),
+            self.env.action_dim(),
+            self.cfg.aux_target_indices.len(),
+        );
+        let obs = rows(&roll.obs, o);
+        let pred = self.student.policy.actor.mean(obs.clone());
+        let action_loss = (pred - rows(&roll.labels, a)).square().mean();
+        let mut loss = action_loss.clone();
+        let mut aux_val = 0.0;
+        if let Some(aux) = &self.student.aux {
+            let aux_loss = (aux.forward(obs) - rows(&roll.targets, na)).square().mean();
+            aux_val = aux_loss.clone().into_scalar::<f32>() as f64;
+            loss = loss + aux_loss.mul_scalar(self.cfg.aux_loss_coef);
+        }
+        let action_val = action_loss.into_scalar::<f32>() as f64;
+        let mut grads = GradientsParams::from_grads(loss.backward(), &self.student);
+        clip_grad_norm(&mut grads, &self.student, self.cfg.max_grad_norm);
+        let student = self.student.clone();
+        self.student = self.optim.step(self.cfg.learning_rate, student, grads);
+        (action_val, aux_val)
+    }
+
+    /// Mean squared error of the auxiliary head on a fresh student rollout of `steps` steps
+    /// (`None` without a head); does not train.
+    pub fn aux_error(&mut self, steps: usize) -> Option<f64> {
+        let aux = self.student.aux.as_ref()?.valid();
+        let saved = self.cfg.num_steps_per_env;
+        self.cfg.num_steps_per_env = steps;
+        let (roll, _) = self.collect();
+        self.cfg.num_steps_per_env = saved;
+        let dev = self.device.clone().inner();
+        let na = self.cfg.aux_target_indices.len();
+        let pred = to_vec(aux.forward(to_tensor(&roll.obs, roll.rows, self.env.obs_dim(), &dev)));
+        let se: f64 = pred
+            .iter()
+            .zip(&roll.targets)
+            .map(|(p, t)| ((p - t) as f64).powi(2))
+            .sum();
+        Some(se / (roll.rows * na) as f64)
+    }
+}

@@ -269,25 +269,20 @@ impl<E: VecEnv> Runner<E> {
     pub fn evaluate(&self, env: &mut dyn VecEnv, max_steps: usize) -> Vec<f64> {
         let model = self.ppo.model.valid();
         let dev = self.inference_device();
-        let n = env.num_envs();
-        let mut returns: Vec<Option<f64>> = vec![None; n];
-        let mut o = env.reset();
-        for _ in 0..max_steps {
-            let mut obs = o.obs.clone();
-            if let Some(norm) = &self.obs_norm {
-                norm.normalize(&mut obs);
-            }
-            let mean = to_vec(model.actor.mean(to_tensor(&obs, n, obs.len() / n, &dev)));
-            let step = env.step(&mean);
-            for ep in &step.episodes {
-                returns[ep.env].get_or_insert(ep.ret);
-            }
-            o = step.obs;
-            if returns.iter().all(Option::is_some) {
-                break;
-            }
+        evaluate_policy(&model, self.obs_norm.as_ref(), env, max_steps, &dev)
+    }
+
+    /// A run that starts from a given model (e.g. a distilled student) instead of a fresh one.
+    pub fn from_model(env: E, cfg: TrainConfig, model: ActorCritic) -> Result<Self> {
+        let mut r = Self::new(env, cfg)?;
+        let (want, have) = (r.ppo.model.shape(), model.shape());
+        if want != have {
+            return Err(LearnError::Env(format!(
+                "model shape {have:?} does not fit this environment/config {want:?}"
+            )));
         }
-        returns.into_iter().flatten().collect()
+        r.ppo.model = model.fork(&r.ppo.device).train();
+        Ok(r)
     }
 
     /// Mean return of the episodes that ended in iterations after `fraction` of the run so far
@@ -303,6 +298,36 @@ impl<E: VecEnv> Runner<E> {
         });
         (n > 0).then(|| s / n as f64)
     }
+}
+
+/// Runs the mean action of `model` (inference device) on `env` until every environment has
+/// finished one episode (or `max_steps`), returning those first-episode returns.
+pub fn evaluate_policy(
+    model: &ActorCritic,
+    obs_norm: Option<&RunningNorm>,
+    env: &mut dyn VecEnv,
+    max_steps: usize,
+    dev: &Device,
+) -> Vec<f64> {
+    let n = env.num_envs();
+    let mut returns: Vec<Option<f64>> = vec![None; n];
+    let mut o = env.reset();
+    for _ in 0..max_steps {
+        let mut obs = o.obs.clone();
+        if let Some(norm) = obs_norm {
+            norm.normalize(&mut obs);
+        }
+        let mean = to_vec(model.actor.mean(to_tensor(&obs, n, obs.len() / n, dev)));
+        let step = env.step(&mean);
+        for ep in &step.episodes {
+            returns[ep.env].get_or_insert(ep.ret);
+        }
+        o = step.obs;
+        if returns.iter().all(Option::is_some) {
+            break;
+        }
+    }
+    returns.into_iter().flatten().collect()
 }
 
 fn mean(it: impl Iterator<Item = f64>) -> Option<f64> {

@@ -1,0 +1,88 @@
+//! Teacher–student on Pendulum: the teacher sees [cos θ, sin θ, θ̇]; the student sees only
+//! [cos θ, sin θ] over the last 3 steps (θ̇ must be inferred) and has an auxiliary head that
+//! predicts θ̇. The student's return approaches the teacher's and the aux error drops; PPO
+//! fine-tuning with the asymmetric critic then keeps it there.
+
+use burn::module::Module;
+use ceer_learn::distill::{DistillConfig, Distiller};
+use ceer_learn::policy::to_vec;
+use ceer_learn::runner::evaluate_policy;
+use ceer_learn::tasks::pendulum::{PendulumObs, PendulumVecEnv, anchor_config};
+use ceer_learn::{PolicyConfig, Runner, StdKind};
+
+const HISTORY: PendulumObs = PendulumObs::History {
+    len: 3,
+    noise_std: 0.0,
+};
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn student_with_history_approaches_teacher_and_aux_error_drops() {
+    let cfg = anchor_config(21);
+    let env = PendulumVecEnv::new(64, 21, PendulumObs::Full);
+    let mut teacher = Runner::new(env, cfg.clone()).unwrap();
+    teacher.learn(40, |_, _| Ok(())).unwrap();
+    let teacher_ret =
+        mean(&teacher.evaluate(&mut PendulumVecEnv::new(20, 5, PendulumObs::Full), 400));
+
+    let student_cfg = PolicyConfig {
+        actor_hidden: vec![128, 128],
+        critic_hidden: vec![64, 64],
+        std_kind: StdKind::Scalar,
+        ..PolicyConfig::default()
+    };
+    let dcfg = DistillConfig {
+        aux_target_indices: vec![2],
+        label_clip: Some(2.0),
+        max_grad_norm: 10.0,
+        learning_rate: 3e-3,
+        seed: 3,
+        ..DistillConfig::default()
+    };
+    let env = PendulumVecEnv::new(64, 22, HISTORY);
+    let mut d = Distiller::new(env, &teacher.ppo.model, None, &student_cfg, dcfg).unwrap();
+    let aux_before = d.aux_error(24).unwrap();
+    let losses: Vec<f64> = (0..100).map(|_| d.iterate().action_loss).collect();
+    let (first, last) = (mean(&losses[..5]), mean(&losses[90..]));
+    let aux_after = d.aux_error(24).unwrap();
+    let dev = teacher.inference_device();
+    let student_model = d.student.policy.valid();
+    let mut eval = PendulumVecEnv::new(20, 5, HISTORY);
+    let student_ret = mean(&evaluate_policy(&student_model, None, &mut eval, 400, &dev));
+    eprintln!(
+        "teacher {teacher_ret:.1}, student {student_ret:.1}; action loss {:.4} → {:.4}; aux mse {aux_before:.3} → {aux_after:.3}",
+        first, last
+    );
+    assert!(teacher_ret > -400.0, "teacher {teacher_ret}");
+    assert!(
+        student_ret > teacher_ret - 100.0,
+        "student {student_ret} vs teacher {teacher_ret}"
+    );
+    assert!(
+        aux_after < 0.1 * aux_before,
+        "aux {aux_before} → {aux_after}"
+    );
+    assert!(last < 0.2 * first, "action loss {first} → {last}");
+
+    // PPO fine-tuning of the student (actor on history, critic on the privileged state).
+    let mut ft_cfg = cfg.clone();
+    ft_cfg.policy = student_cfg;
+    ft_cfg.ppo.learning_rate = 1e-4;
+    let mut model = d.student.policy.clone();
+    model.actor.log_std = teacher.ppo.model.actor.log_std.clone();
+    let env = PendulumVecEnv::new(64, 23, HISTORY);
+    let w0 = to_vec(model.actor.mlp.layers[0].weight.val());
+    let mut ft = Runner::from_model(env, ft_cfg, model).unwrap();
+    assert_eq!(to_vec(ft.ppo.model.actor.mlp.layers[0].weight.val()), w0);
+    ft.learn(5, |_, _| Ok(())).unwrap();
+    assert_ne!(to_vec(ft.ppo.model.actor.mlp.layers[0].weight.val()), w0);
+    let ft_ret = mean(&ft.evaluate(&mut PendulumVecEnv::new(20, 5, HISTORY), 400));
+    eprintln!("fine-tuned student {ft_ret:.3} (before: {student_ret:.3})");
+    assert!(
+        ft_ret > teacher_ret - 150.0,
+        "fine-tuned {ft_ret} vs teacher {teacher_ret}"
+    );
+}
