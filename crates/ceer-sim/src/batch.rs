@@ -117,6 +117,14 @@ pub struct Data {
     pub friction: Vec<f32>,
     /// Set when an environment's state became non-finite in a step (the environment layer resets it).
     pub nonfinite: Vec<bool>,
+    /// Body carrying the randomised payload point mass, if any.
+    pub payload_body: Option<usize>,
+    /// Payload mass per environment (kg).
+    pub payload_mass: Vec<f32>,
+    /// Payload position in the payload body's frame, `[3][stride]` (m).
+    pub payload_pos_body: Vec<f32>,
+    /// Per-joint armature scale per environment, `[n_joints][stride]` (1 = the model's armature).
+    pub armature_scale: Vec<f32>,
     /// Contact candidates (sphere centres, capsule ends, box corners).
     pub candidates: Vec<ContactCandidate>,
     /// Normal contact force per candidate from the last step (N), `[n_candidates][stride]`.
@@ -134,6 +142,7 @@ struct StepLanes {
     q_target: Vec<L>,
     kp: Vec<L>,
     kd: Vec<L>,
+    armature_extra: Vec<L>,
     sc: StepScratch<L>,
 }
 
@@ -163,6 +172,10 @@ impl Data {
             kd: vec![0.0; model.n_joints() * s],
             friction: vec![1.0; s],
             nonfinite: vec![false; s],
+            payload_body: None,
+            payload_mass: vec![0.0; s],
+            payload_pos_body: vec![0.0; 3 * s],
+            armature_scale: vec![1.0; model.n_joints() * s],
             contact_normal_force: vec![0.0; candidates.len() * s],
             contact_tangent_force: vec![0.0; candidates.len() * 3 * s],
             step_scratch: (0..threads)
@@ -172,6 +185,7 @@ impl Data {
                         q_target: vec![L::zero(); model.n_joints()],
                         kp: vec![L::zero(); model.n_joints()],
                         kd: vec![L::zero(); model.n_joints()],
+                        armature_extra: vec![L::zero(); model.n_joints()],
                         sc: StepScratch::new(model, candidates.len()),
                     })
                 })
@@ -464,18 +478,28 @@ pub fn step(model: &Model, cfg: &StepConfig, state: &mut State, data: &mut Data)
             q_target,
             kp,
             kd,
+            armature_extra,
             sc,
         } = &mut *guard;
         gather(model, state_ref, data_ref, e0, g);
+        let arm = &model.p32.armature_dof[model.n_base_dofs()..];
         for j in 0..nj {
             q_target[j] = L::load(&data_ref.q_target[j * s + e0..]);
             kp[j] = L::load(&data_ref.kp[j * s + e0..]);
             kd[j] = L::load(&data_ref.kd[j * s + e0..]);
+            let scale = L::load(&data_ref.armature_scale[j * s + e0..]);
+            armature_extra[j] = (scale - L::one()) * L::splat(arm[j]);
         }
+        sc.ws.payload = data_ref.payload_body.map(|body| {
+            let m = L::load(&data_ref.payload_mass[e0..]);
+            let p = load3(&data_ref.payload_pos_body, 0, s, e0);
+            (body, dynamics::point_mass(m, p))
+        });
         let inputs = StepInputs {
             q_target,
             kp,
             kd,
+            armature_extra,
             tau_ff: &g.tau,
             ext: &g.ext,
             friction: L::load(&data_ref.friction[e0..]),

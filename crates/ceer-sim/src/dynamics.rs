@@ -75,6 +75,8 @@ pub struct Workspace<S> {
     pub mass: Vec<S>,
     /// Right-hand side, then the solution `q̈`.
     pub rhs: Vec<S>,
+    /// An extra point mass on one body (domain randomisation of payloads), per environment.
+    pub payload: Option<(usize, Inertia<S>)>,
 }
 
 impl<S: HasParams> Workspace<S> {
@@ -92,18 +94,42 @@ impl<S: HasParams> Workspace<S> {
             ext_body: vec![Sv::zero(); nb],
             mass: vec![S::zero(); model.m_nnz()],
             rhs: vec![S::zero(); model.nv()],
+            payload: None,
         }
     }
 }
 
 #[inline(always)]
-fn body_inertia<S: HasParams>(model: &Model, b: usize) -> Inertia<S> {
+fn body_inertia<S: HasParams>(model: &Model, ws: &Workspace<S>, b: usize) -> Inertia<S> {
     let p = S::params(model);
-    Inertia {
+    let base = Inertia {
         mass: S::splat(p.mass[b]),
         h: V3::splat(p.h[b]),
         rot: Sym3 {
             e: p.rot_inertia[b].map(S::splat),
+        },
+    };
+    match &ws.payload {
+        Some((body, extra)) if *body == b => base.add(extra),
+        _ => base,
+    }
+}
+
+/// The inertia of a point mass `mass` at `pos` (body frame), about the body origin.
+pub fn point_mass<S: Real>(mass: S, pos: V3<S>) -> Inertia<S> {
+    let (x, y, z) = (pos.x, pos.y, pos.z);
+    Inertia {
+        mass,
+        h: pos.scale(mass),
+        rot: Sym3 {
+            e: [
+                mass * (y * y + z * z),
+                mass * (x * x + z * z),
+                mass * (x * x + y * y),
+                -(mass * x * y),
+                -(mass * x * z),
+                -(mass * y * z),
+            ],
         },
     }
 }
@@ -242,7 +268,7 @@ pub fn rnea<S: HasParams>(
         ws.vel[0] = Sv::zero();
     }
     ws.acc[0] = a0;
-    let i0 = body_inertia(model, 0);
+    let i0 = body_inertia(model, ws, 0);
     ws.force[0] = body_force(&i0, ws.acc[0], ws.vel[0], ws.ext_body[0]);
     for b in 1..model.n_bodies() {
         let parent = model.bodies[b].parent.unwrap_or(0);
@@ -255,7 +281,7 @@ pub fn rnea<S: HasParams>(
             .add(v.cross_motion(vj));
         ws.vel[b] = v;
         ws.acc[b] = a;
-        ws.force[b] = body_force(&body_inertia(model, b), a, v, ws.ext_body[b]);
+        ws.force[b] = body_force(&body_inertia(model, ws, b), a, v, ws.ext_body[b]);
     }
     let arm = &S::params(model).armature_dof;
     for b in (1..model.n_bodies()).rev() {
@@ -313,7 +339,7 @@ pub fn mass_matrix<S: HasParams>(model: &Model, ws: &mut Workspace<S>) {
             rot: ws.x_world[b].rot,
             pos: ws.x_world[b].pos.sub(origin),
         };
-        ws.composite[b] = body_inertia::<S>(model, b).to_parent(&x);
+        ws.composite[b] = body_inertia::<S>(model, ws, b).to_parent(&x);
         ws.subspace[b] = world_motion_subspace(model, b, &x);
     }
     for b in (1..nb).rev() {
@@ -476,7 +502,7 @@ pub fn bias_into_rhs<S: HasParams>(
     };
     ws.acc[0] = gravity_root_acc(model, ws);
     ws.force[0] = body_force(
-        &body_inertia(model, 0),
+        &body_inertia(model, ws, 0),
         ws.acc[0],
         ws.vel[0],
         ws.ext_body[0],
@@ -489,7 +515,7 @@ pub fn bias_into_rhs<S: HasParams>(
         let a = x.motion_to_child(ws.acc[parent]).add(v.cross_motion(vj));
         ws.vel[b] = v;
         ws.acc[b] = a;
-        ws.force[b] = body_force(&body_inertia(model, b), a, v, ws.ext_body[b]);
+        ws.force[b] = body_force(&body_inertia(model, ws, b), a, v, ws.ext_body[b]);
     }
     for b in (1..model.n_bodies()).rev() {
         let parent = model.bodies[b].parent.unwrap_or(0);

@@ -141,6 +141,8 @@ pub struct StepInputs<'a, S> {
     pub kp: &'a [S],
     /// Derivative gains.
     pub kd: &'a [S],
+    /// Armature added to each joint's diagonal on top of the model's (randomisation), kg·m².
+    pub armature_extra: &'a [S],
     /// Extra joint torques (feed-forward).
     pub tau_ff: &'a [S],
     /// External wrenches per body.
@@ -262,7 +264,8 @@ pub fn step<S: HasParams>(
         // Inside the effort limit the torque is implicit in q and q̇; saturated it is constant.
         let saturated = (pd.abs() - effort).max(S::zero());
         let imp = h * inp.kd[j] + h * h * inp.kp[j];
-        implicit[j] = S::select_pos(saturated, S::zero(), imp) + h * damping;
+        implicit[j] =
+            S::select_pos(saturated, S::zero(), imp) + h * damping + inp.armature_extra[j];
         tau[j] = clipped - damping * qd[j] + inp.tau_ff[j];
     }
     dynamics::bias_into_rhs(model, &mut sc.ws, base, qd, &tau[..nj]);
