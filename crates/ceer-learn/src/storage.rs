@@ -176,15 +176,11 @@ pub fn gae(
 ) {
     let n = last_values.len();
     let t_len = rewards.len() / n;
-    for e in 0..n {
+    for (e, &last) in last_values.iter().enumerate() {
         let mut adv = 0.0f32;
         for t in (0..t_len).rev() {
             let i = t * n + e;
-            let next_v = if t + 1 == t_len {
-                last_values[e]
-            } else {
-                values[i + n]
-            };
+            let next_v = if t + 1 == t_len { last } else { values[i + n] };
             let not_done = 1.0 - dones[i];
             let delta = rewards[i] + not_done * gamma * next_v - values[i];
             adv = delta + not_done * gamma * lam * adv;

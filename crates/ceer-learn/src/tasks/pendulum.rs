@@ -205,8 +205,8 @@ impl VecEnv for PendulumVecEnv {
             truncated: vec![false; n],
             ..Default::default()
         };
-        for e in 0..n {
-            let (th, w, r) = pendulum_step(self.th[e], self.thdot[e], actions[e]);
+        for (e, &action) in actions.iter().enumerate() {
+            let (th, w, r) = pendulum_step(self.th[e], self.thdot[e], action);
             self.th[e] = th;
             self.thdot[e] = w;
             self.push_history(e);
