@@ -72,10 +72,16 @@ impl Default for CommandConfig {
             height: [0.72, 0.80],
             // Box widths 0.5 / 0.5 / 0.55 m, so that smooth trajectories inside span ≥ 0.4 m per axis
             // between P5 and P95, as the paper's motion corpus does.
-            left_hand_box: Range3 { lo: [0.0, -0.02, -0.20], hi: [0.50, 0.48, 0.35] },
+            left_hand_box: Range3 {
+                lo: [0.0, -0.02, -0.20],
+                hi: [0.50, 0.48, 0.35],
+            },
             max_hand_rotation: 0.6,
             hand_speed: [0.5, 1.5],
-            left_foot_box: Range3 { lo: [-0.10, 0.08, -0.80], hi: [0.15, 0.20, -0.70] },
+            left_foot_box: Range3 {
+                lo: [-0.10, 0.08, -0.80],
+                hi: [0.15, 0.20, -0.70],
+            },
         }
     }
 }
@@ -137,9 +143,21 @@ impl Command {
 pub fn quat_to_mat(q: [f64; 4]) -> [[f64; 3]; 3] {
     let [w, x, y, z] = q;
     [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
     ]
 }
 
@@ -161,7 +179,9 @@ pub fn quat_from_axis_angle(axis: [f64; 3], angle: f64) -> [f64; 4] {
 
 /// Angle of the rotation between two unit quaternions (rad).
 pub fn quat_angle(a: [f64; 4], b: [f64; 4]) -> f64 {
-    let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]).abs().min(1.0);
+    let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
+        .abs()
+        .min(1.0);
     2.0 * d.acos()
 }
 
@@ -180,7 +200,10 @@ fn rotate_towards(a: [f64; 4], b: [f64; 4], max_angle: f64) -> [f64; 4] {
         b
     };
     let theta = dot.min(1.0).acos();
-    let (wa, wb) = (((1.0 - t) * theta).sin() / theta.sin(), (t * theta).sin() / theta.sin());
+    let (wa, wb) = (
+        ((1.0 - t) * theta).sin() / theta.sin(),
+        (t * theta).sin() / theta.sin(),
+    );
     let q: [f64; 4] = std::array::from_fn(|i| wa * a[i] + wb * b[i]);
     let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
     q.map(|x| x / n)
@@ -322,10 +345,15 @@ impl CommandGenerator {
             }
             let max_step = cfg.hand_speed[0] * dt;
             for h in 0..2 {
-                s.current.hand_pos[h] = move_towards(s.current.hand_pos[h], s.goal.hand_pos[h], max_step);
-                s.current.foot_pos[h] = move_towards(s.current.foot_pos[h], s.goal.foot_pos[h], max_step);
-                s.current.hand_quat[h] =
-                    rotate_towards(s.current.hand_quat[h], s.goal.hand_quat[h], cfg.hand_speed[1] * dt);
+                s.current.hand_pos[h] =
+                    move_towards(s.current.hand_pos[h], s.goal.hand_pos[h], max_step);
+                s.current.foot_pos[h] =
+                    move_towards(s.current.foot_pos[h], s.goal.foot_pos[h], max_step);
+                s.current.hand_quat[h] = rotate_towards(
+                    s.current.hand_quat[h],
+                    s.goal.hand_quat[h],
+                    cfg.hand_speed[1] * dt,
+                );
             }
         }
     }
@@ -386,7 +414,10 @@ mod tests {
             g.update(dt);
             for (e, s) in g.envs.iter().enumerate() {
                 let p = s.current.hand_pos[0];
-                let d = (0..3).map(|k| (p[k] - before[e][k]).powi(2)).sum::<f64>().sqrt();
+                let d = (0..3)
+                    .map(|k| (p[k] - before[e][k]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
                 max_jump = max_jump.max(d);
                 (0..3).for_each(|k| samples[k].push(p[k]));
             }

@@ -1,1 +1,492 @@
-//! (in progress)
+//! Observation, reward and termination terms: small functions of one environment's
+//! [`EnvView`], selected and weighted by typed configs.
+
+use ceer_sim::batch::{Data, State};
+use ceer_sim::model::Model;
+use serde::{Deserialize, Serialize};
+
+use crate::commands::{Command, Interface, quat_angle};
+
+/// A read-only view of one environment after a policy step (body poses already computed by
+/// `batch::kinematics`).
+#[derive(Clone, Copy)]
+pub struct EnvView<'a> {
+    /// The model.
+    pub model: &'a Model,
+    /// Batched state.
+    pub state: &'a State,
+    /// Batched data (poses, contact forces, wrench buffers).
+    pub data: &'a Data,
+    /// Environment index.
+    pub env: usize,
+}
+
+/// 3×3 matrix · vector.
+pub fn mat_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
+}
+
+/// 3×3 matrixᵀ · vector.
+pub fn mat_t_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|i| m[0][i] * v[0] + m[1][i] * v[1] + m[2][i] * v[2])
+}
+
+impl<'a> EnvView<'a> {
+    fn s(&self, buf: &[f32], c: usize) -> f64 {
+        buf[c * self.state.stride + self.env] as f64
+    }
+    /// Base position in the world (m).
+    pub fn base_pos_world(&self) -> [f64; 3] {
+        std::array::from_fn(|c| self.s(&self.state.base_pos, c))
+    }
+    /// Base orientation (w, x, y, z).
+    pub fn base_quat(&self) -> [f64; 4] {
+        std::array::from_fn(|c| self.s(&self.state.base_quat, c))
+    }
+    /// Base rotation matrix (body → world).
+    pub fn base_rot(&self) -> [[f64; 3]; 3] {
+        crate::commands::quat_to_mat(self.base_quat())
+    }
+    /// Base angular velocity in the base frame (rad/s).
+    pub fn base_ang_vel_body(&self) -> [f64; 3] {
+        std::array::from_fn(|c| self.s(&self.state.base_ang_vel_body, c))
+    }
+    /// Base linear velocity in the base frame (m/s).
+    pub fn base_lin_vel_body(&self) -> [f64; 3] {
+        std::array::from_fn(|c| self.s(&self.state.base_lin_vel_body, c))
+    }
+    /// Gravity direction in the base frame (unit).
+    pub fn projected_gravity(&self) -> [f64; 3] {
+        mat_t_vec(&self.base_rot(), [0.0, 0.0, -1.0])
+    }
+    /// Heading (yaw of the base x axis) (rad).
+    pub fn heading(&self) -> f64 {
+        let r = self.base_rot();
+        r[1][0].atan2(r[0][0])
+    }
+    /// Rotation of the heading frame (yaw only), heading → world.
+    pub fn heading_rot(&self) -> [[f64; 3]; 3] {
+        let (s, c) = self.heading().sin_cos();
+        [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    }
+    /// A world vector expressed in the heading frame.
+    pub fn world_to_heading(&self, v: [f64; 3]) -> [f64; 3] {
+        mat_t_vec(&self.heading_rot(), v)
+    }
+    /// Body `b`'s rotation (body → world).
+    pub fn body_rot(&self, b: usize) -> [[f64; 3]; 3] {
+        std::array::from_fn(|r| {
+            std::array::from_fn(|c| self.s(&self.data.body_rot_world, b * 9 + r * 3 + c))
+        })
+    }
+    /// Body `b`'s origin in the world.
+    pub fn body_pos(&self, b: usize) -> [f64; 3] {
+        std::array::from_fn(|c| self.s(&self.data.body_pos_world, b * 3 + c))
+    }
+    /// World position of a frame's origin.
+    pub fn frame_pos_world(&self, frame: usize) -> [f64; 3] {
+        let f = &self.model.frames[frame];
+        let p = mat_vec(&self.body_rot(f.body), f.pose.pos);
+        let o = self.body_pos(f.body);
+        std::array::from_fn(|k| o[k] + p[k])
+    }
+    /// A frame's position in the heading frame, relative to the pelvis.
+    pub fn frame_pos_heading(&self, frame: usize) -> [f64; 3] {
+        let p = self.frame_pos_world(frame);
+        let b = self.base_pos_world();
+        self.world_to_heading(std::array::from_fn(|k| p[k] - b[k]))
+    }
+    /// A frame's orientation in the heading frame (w, x, y, z).
+    pub fn frame_quat_heading(&self, frame: usize) -> [f64; 4] {
+        let f = &self.model.frames[frame];
+        let r_world = mat_mul(&self.body_rot(f.body), &f.pose.rot);
+        let h = self.heading_rot();
+        let r = mat_mul(&transpose(&h), &r_world);
+        mat_to_quat(&r)
+    }
+    /// Joint position `j`.
+    pub fn q(&self, j: usize) -> f64 {
+        self.s(&self.state.q, j)
+    }
+    /// Joint velocity `j`.
+    pub fn qd(&self, j: usize) -> f64 {
+        self.s(&self.state.qd, j)
+    }
+}
+
+/// 3×3 product.
+pub fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+}
+
+/// Transpose.
+pub fn transpose(a: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    std::array::from_fn(|i| std::array::from_fn(|j| a[j][i]))
+}
+
+/// Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method).
+pub fn mat_to_quat(m: &[[f64; 3]; 3]) -> [f64; 4] {
+    let tr = m[0][0] + m[1][1] + m[2][2];
+    let q = if tr > 0.0 {
+        let s = (tr + 1.0).sqrt() * 2.0;
+        [
+            0.25 * s,
+            (m[2][1] - m[1][2]) / s,
+            (m[0][2] - m[2][0]) / s,
+            (m[1][0] - m[0][1]) / s,
+        ]
+    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
+        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
+        [
+            (m[2][1] - m[1][2]) / s,
+            0.25 * s,
+            (m[0][1] + m[1][0]) / s,
+            (m[0][2] + m[2][0]) / s,
+        ]
+    } else if m[1][1] > m[2][2] {
+        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
+        [
+            (m[0][2] - m[2][0]) / s,
+            (m[0][1] + m[1][0]) / s,
+            0.25 * s,
+            (m[1][2] + m[2][1]) / s,
+        ]
+    } else {
+        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
+        [
+            (m[1][0] - m[0][1]) / s,
+            (m[0][2] + m[2][0]) / s,
+            (m[1][2] + m[2][1]) / s,
+            0.25 * s,
+        ]
+    };
+    let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+    q.map(|x| x / n)
+}
+
+/// Observation terms.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObsTerm {
+    /// Base angular velocity, base frame (3).
+    BaseAngVel,
+    /// Gravity direction in the base frame (3).
+    ProjectedGravity,
+    /// Joint positions relative to the default pose (n_joints).
+    JointPos,
+    /// Joint velocities (n_joints).
+    JointVel,
+    /// The previous policy action (n_joints).
+    PrevActions,
+    /// The EE–root command (22 for 3-kp, 28 for 5-kp).
+    Command,
+    /// Privileged: base linear velocity, base frame (3).
+    BaseLinVel,
+    /// Privileged: the external force on each perturbable link in the heading frame (3 per link).
+    ExternalForces,
+    /// Privileged: friction coefficient (1).
+    Friction,
+    /// Privileged: payload mass and its offset (4).
+    Payload,
+    /// Privileged: whether each foot touches the ground (2).
+    FootContacts,
+    /// Privileged: hand positions in the heading frame (6).
+    HandPos,
+}
+
+/// Per-env extra inputs the terms need that are not in the simulator's buffers.
+pub struct TermInputs<'a> {
+    /// The current command.
+    pub command: &'a Command,
+    /// The interface.
+    pub interface: Interface,
+    /// Default joint positions.
+    pub default_q: &'a [f64],
+    /// Previous action of this env.
+    pub prev_action: &'a [f32],
+    /// Action before that (for the action-rate penalty).
+    pub prev_prev_action: &'a [f32],
+    /// Frame indices of the hands (EE points).
+    pub hand_frames: [usize; 2],
+    /// Frame indices of the feet.
+    pub foot_frames: [usize; 2],
+    /// Bodies whose external force is observed (privileged).
+    pub perturbed_bodies: &'a [usize],
+    /// Friction of this env.
+    pub friction: f64,
+    /// Payload (mass, offset xyz) of this env.
+    pub payload: [f64; 4],
+    /// Horizontal speed² of each foot over the last policy step (m/s)², by finite differences.
+    pub foot_speed_sq: [f64; 2],
+    /// Contact candidates of each foot (indices into `data.candidates`).
+    pub foot_candidates: [&'a [usize]; 2],
+}
+
+impl ObsTerm {
+    /// Width of the term.
+    pub fn dim(self, model: &Model, interface: Interface, n_perturbed: usize) -> usize {
+        let nj = model.n_joints();
+        match self {
+            ObsTerm::BaseAngVel | ObsTerm::ProjectedGravity | ObsTerm::BaseLinVel => 3,
+            ObsTerm::JointPos | ObsTerm::JointVel | ObsTerm::PrevActions => nj,
+            ObsTerm::Command => Command::obs_len(interface),
+            ObsTerm::ExternalForces => 3 * n_perturbed,
+            ObsTerm::Friction => 1,
+            ObsTerm::Payload => 4,
+            ObsTerm::FootContacts => 2,
+            ObsTerm::HandPos => 6,
+        }
+    }
+
+    /// Writes the term's values.
+    pub fn write(self, v: &EnvView<'_>, t: &TermInputs<'_>, out: &mut [f32]) {
+        let put3 = |out: &mut [f32], x: [f64; 3]| {
+            out[..3].iter_mut().zip(x).for_each(|(o, x)| *o = x as f32)
+        };
+        match self {
+            ObsTerm::BaseAngVel => put3(out, v.base_ang_vel_body()),
+            ObsTerm::ProjectedGravity => put3(out, v.projected_gravity()),
+            ObsTerm::BaseLinVel => put3(out, v.base_lin_vel_body()),
+            ObsTerm::JointPos => {
+                for (j, o) in out.iter_mut().enumerate().take(t.default_q.len()) {
+                    *o = (v.q(j) - t.default_q[j]) as f32;
+                }
+            }
+            ObsTerm::JointVel => {
+                for (j, o) in out.iter_mut().enumerate().take(t.default_q.len()) {
+                    *o = v.qd(j) as f32;
+                }
+            }
+            ObsTerm::PrevActions => out[..t.prev_action.len()].copy_from_slice(t.prev_action),
+            ObsTerm::Command => t.command.write_obs(t.interface, out),
+            ObsTerm::ExternalForces => {
+                for (i, &b) in t.perturbed_bodies.iter().enumerate() {
+                    let f = v.data.external_wrench(v.env, b)[0].map(|x| x as f64);
+                    put3(&mut out[3 * i..], v.world_to_heading(f));
+                }
+            }
+            ObsTerm::Friction => out[0] = t.friction as f32,
+            ObsTerm::Payload => out[..4]
+                .iter_mut()
+                .zip(t.payload)
+                .for_each(|(o, x)| *o = x as f32),
+            ObsTerm::FootContacts => {
+                for f in 0..2 {
+                    out[f] = if foot_in_contact(v, t.foot_candidates[f]) {
+                        1.0
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            ObsTerm::HandPos => {
+                for h in 0..2 {
+                    put3(&mut out[3 * h..], v.frame_pos_heading(t.hand_frames[h]));
+                }
+            }
+        }
+    }
+}
+
+/// Whether any of a foot's contact candidates carries a normal force.
+pub fn foot_in_contact(v: &EnvView<'_>, candidates: &[usize]) -> bool {
+    let s = v.state.stride;
+    candidates
+        .iter()
+        .any(|&c| v.data.contact_normal_force[c * s + v.env] > 1.0)
+}
+
+/// Reward weights and kernel widths (a term with weight 0 is skipped).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    /// exp(−‖Δp_hand‖² / σ²), averaged over hands.
+    pub hand_pos: f64,
+    /// σ of the hand position kernel (m).
+    pub hand_pos_sigma: f64,
+    /// exp(−angle² / σ²), averaged over hands.
+    pub hand_ori: f64,
+    /// σ of the hand orientation kernel (rad).
+    pub hand_ori_sigma: f64,
+    /// exp(−‖Δv_xy‖² / σ²) of the root planar velocity (heading frame).
+    pub root_lin_vel: f64,
+    /// σ (m/s).
+    pub root_lin_vel_sigma: f64,
+    /// exp(−Δω_z² / σ²).
+    pub yaw_rate: f64,
+    /// σ (rad/s).
+    pub yaw_rate_sigma: f64,
+    /// exp(−Δh² / σ²) of the root height.
+    pub height: f64,
+    /// σ (m).
+    pub height_sigma: f64,
+    /// exp(−‖Δp_foot‖² / σ²) (5-kp).
+    pub foot_pos: f64,
+    /// σ (m).
+    pub foot_pos_sigma: f64,
+    /// −‖a_t − a_{t−1}‖².
+    pub action_rate: f64,
+    /// −‖τ‖² (N·m)².
+    pub torques: f64,
+    /// −Σ max(0, |q − mid| − 0.95·half range) (rad).
+    pub joint_limits: f64,
+    /// −Σ over feet in contact of their horizontal speed² (m/s)².
+    pub foot_slip: f64,
+    /// Constant reward for being alive.
+    pub alive: f64,
+    /// Penalty on termination (not on time-out).
+    pub termination: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            hand_pos: 1.0,
+            hand_pos_sigma: 0.1,
+            hand_ori: 0.5,
+            hand_ori_sigma: 0.5,
+            root_lin_vel: 1.0,
+            root_lin_vel_sigma: 0.25,
+            yaw_rate: 0.5,
+            yaw_rate_sigma: 0.5,
+            height: 0.5,
+            height_sigma: 0.05,
+            foot_pos: 0.0,
+            foot_pos_sigma: 0.1,
+            action_rate: -0.01,
+            torques: -1e-5,
+            joint_limits: -1.0,
+            foot_slip: -0.1,
+            alive: 0.5,
+            termination: -10.0,
+        }
+    }
+}
+
+/// Reward terms of one environment, in the same order as [`REWARD_NAMES`].
+pub const REWARD_NAMES: [&str; 11] = [
+    "hand_pos",
+    "hand_ori",
+    "root_lin_vel",
+    "yaw_rate",
+    "height",
+    "foot_pos",
+    "action_rate",
+    "torques",
+    "joint_limits",
+    "foot_slip",
+    "alive",
+];
+
+fn kernel(err_sq: f64, sigma: f64) -> f64 {
+    (-err_sq / (sigma * sigma)).exp()
+}
+
+fn dist_sq(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum()
+}
+
+/// The weighted reward terms of one environment (multiply by dt outside if desired).
+pub fn reward_terms(
+    cfg: &RewardConfig,
+    v: &EnvView<'_>,
+    t: &TermInputs<'_>,
+    torques: &[f32],
+) -> [f64; 11] {
+    let c = t.command;
+    let mut hand_pos = 0.0;
+    let mut hand_ori = 0.0;
+    for h in 0..2 {
+        hand_pos += 0.5
+            * kernel(
+                dist_sq(v.frame_pos_heading(t.hand_frames[h]), c.hand_pos[h]),
+                cfg.hand_pos_sigma,
+            );
+        let angle = quat_angle(v.frame_quat_heading(t.hand_frames[h]), c.hand_quat[h]);
+        hand_ori += 0.5 * kernel(angle * angle, cfg.hand_ori_sigma);
+    }
+    let r = v.base_rot();
+    let lin_world = mat_vec(&r, v.base_lin_vel_body());
+    let lin_heading = v.world_to_heading(lin_world);
+    let vel_err = (lin_heading[0] - c.lin_vel[0]).powi(2) + (lin_heading[1] - c.lin_vel[1]).powi(2);
+    let yaw_rate = mat_vec(&r, v.base_ang_vel_body())[2];
+    let height = v.base_pos_world()[2];
+    let mut foot_pos = 0.0;
+    if t.interface == Interface::Kp5 {
+        for f in 0..2 {
+            foot_pos += 0.5
+                * kernel(
+                    dist_sq(v.frame_pos_heading(t.foot_frames[f]), c.foot_pos[f]),
+                    cfg.foot_pos_sigma,
+                );
+        }
+    }
+    let action_rate: f64 = t
+        .prev_action
+        .iter()
+        .zip(t.prev_prev_action)
+        .map(|(a, b)| ((a - b) as f64).powi(2))
+        .sum();
+    let torque_sq: f64 = torques.iter().map(|x| (*x as f64).powi(2)).sum();
+    let limits: f64 = v
+        .model
+        .joints
+        .iter()
+        .enumerate()
+        .filter(|(_, j)| j.lower.is_finite())
+        .map(|(i, j)| {
+            let mid = 0.5 * (j.lower + j.upper);
+            let half = 0.5 * (j.upper - j.lower);
+            ((v.q(i) - mid).abs() - 0.95 * half).max(0.0)
+        })
+        .sum();
+    let mut slip = 0.0;
+    for f in 0..2 {
+        if foot_in_contact(v, t.foot_candidates[f]) {
+            slip += t.foot_speed_sq[f];
+        }
+    }
+    [
+        cfg.hand_pos * hand_pos,
+        cfg.hand_ori * hand_ori,
+        cfg.root_lin_vel * kernel(vel_err, cfg.root_lin_vel_sigma),
+        cfg.yaw_rate * kernel((yaw_rate - c.yaw_rate).powi(2), cfg.yaw_rate_sigma),
+        cfg.height * kernel((height - c.height).powi(2), cfg.height_sigma),
+        cfg.foot_pos * foot_pos,
+        cfg.action_rate * action_rate,
+        cfg.torques * torque_sq,
+        cfg.joint_limits * limits,
+        cfg.foot_slip * slip,
+        cfg.alive,
+    ]
+}
+
+/// Termination thresholds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TerminationConfig {
+    /// Fall when the pelvis is below this height (m).
+    pub min_height: f64,
+    /// Fall when the base tilts more than this from upright (rad).
+    pub max_tilt: f64,
+    /// Episode length (s) before a time-out.
+    pub episode_s: f64,
+}
+
+impl Default for TerminationConfig {
+    fn default() -> Self {
+        Self {
+            min_height: 0.45,
+            max_tilt: 1.0,
+            episode_s: 20.0,
+        }
+    }
+}
+
+/// Whether the environment has fallen (height or tilt) or its state is not finite.
+pub fn terminated(cfg: &TerminationConfig, v: &EnvView<'_>) -> bool {
+    let g = v.projected_gravity();
+    let tilt = (-g[2]).clamp(-1.0, 1.0).acos();
+    let h = v.base_pos_world()[2];
+    v.data.nonfinite[v.env] || !h.is_finite() || h < cfg.min_height || tilt > cfg.max_tilt
+}

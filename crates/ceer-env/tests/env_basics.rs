@@ -1,0 +1,191 @@
+//! The G1 environment's contract: shapes, standing with zero actions, resets that touch only the
+//! reset environments, terms on hand-made states.
+
+use ceer_env::commands::Interface;
+use ceer_env::commands::quat_from_axis_angle;
+use ceer_env::env::{EnvConfig, G1Env};
+use ceer_env::randomize::RandomizeConfig;
+use ceer_env::terms::{EnvView, RewardConfig, TermInputs, mat_vec, reward_terms};
+use ceer_sim::batch::{self, Data, State};
+use ceer_sim::{BaseKind, g1};
+
+fn small_env(n: usize) -> G1Env {
+    let cfg = EnvConfig {
+        num_envs: n,
+        seed: 5,
+        ..EnvConfig::default()
+    };
+    G1Env::new(cfg).expect("env builds")
+}
+
+#[test]
+fn zero_actions_keep_the_robot_standing_and_shapes_hold() {
+    let mut env = small_env(8);
+    let obs = env.reset().clone();
+    assert_eq!(obs.obs.len(), 8 * env.obs_dim());
+    assert_eq!(obs.critic_obs.len(), 8 * env.critic_obs_dim());
+    // 3 + 3 + 29·3 + 22 = 115 actor values per frame with the default terms.
+    assert_eq!(env.obs_dim(), 115);
+    let zeros = vec![0.0; 8 * env.action_dim()];
+    let mut falls = 0;
+    for _ in 0..150 {
+        let out = env.step(&zeros);
+        assert!(out.obs.iter().all(|x| x.is_finite()));
+        assert!(out.rewards.iter().all(|x| x.is_finite()));
+        falls += out.terminated.iter().filter(|t| **t).count();
+    }
+    // Commands move the hands, the PD-only controller ignores them, but the robot stays up.
+    assert_eq!(falls, 0, "PD at the default pose must stand for 3 s");
+}
+
+#[test]
+fn resets_change_only_the_reset_environments() {
+    let mut env = small_env(4);
+    env.reset();
+    let nj = env.action_dim();
+    let mut actions = vec![0.0; 4 * nj];
+    for _ in 0..20 {
+        env.step(&actions);
+    }
+    // Knock env 2 over with a huge action, others keep zero actions; compare to a twin run.
+    let mut twin = small_env(4);
+    twin.reset();
+    for _ in 0..20 {
+        twin.step(&actions);
+    }
+    assert_eq!(env.state, twin.state, "identical runs");
+    for a in &mut actions[2 * nj..3 * nj] {
+        *a = 40.0;
+    }
+    let mut ended = false;
+    for _ in 0..200 {
+        let out = env.step(&actions);
+        let zeros = vec![0.0; 4 * nj];
+        twin.step(&zeros);
+        if out.terminated[2] {
+            ended = true;
+            break;
+        }
+    }
+    assert!(ended, "env 2 should fall");
+    let s = env.state.stride;
+    for e in [0usize, 1, 3] {
+        for j in 0..nj {
+            assert_eq!(
+                env.state.q[j * s + e],
+                twin.state.q[j * s + e],
+                "env {e} joint {j} changed"
+            );
+        }
+    }
+    // Env 2 is back at the default pose.
+    let q0 = g1::stand_pose(&env.model);
+    for j in 0..nj {
+        assert_eq!(env.state.q[j * s + 2], q0[j] as f32);
+    }
+}
+
+#[test]
+fn projected_gravity_and_heading_frame_on_a_tilted_yawed_base() {
+    let model = g1::load(BaseKind::Floating).unwrap();
+    let mut state = State::new(&model, 1);
+    let mut data = Data::new(&model, &state);
+    // Yaw 0.7 rad, then pitch 0.3 rad about the body y axis.
+    let q = ceer_env::commands::quat_mul(
+        quat_from_axis_angle([0.0, 0.0, 1.0], 0.7),
+        quat_from_axis_angle([0.0, 1.0, 0.0], 0.3),
+    );
+    for c in 0..4 {
+        state.base_quat[c * state.stride] = q[c] as f32;
+    }
+    batch::kinematics(&model, &state, &mut data);
+    let v = EnvView {
+        model: &model,
+        state: &state,
+        data: &data,
+        env: 0,
+    };
+    let g = v.projected_gravity();
+    // Gravity in a frame pitched by θ: (sin θ, 0, −cos θ).
+    assert!(
+        (g[0] - 0.3f64.sin()).abs() < 1e-6
+            && g[1].abs() < 1e-6
+            && (g[2] + 0.3f64.cos()).abs() < 1e-6,
+        "{g:?}"
+    );
+    assert!((v.heading() - 0.7).abs() < 1e-6);
+    // A world vector along the heading maps to +x of the heading frame.
+    let h = v.world_to_heading([0.7f64.cos(), 0.7f64.sin(), 0.0]);
+    assert!((h[0] - 1.0).abs() < 1e-6 && h[1].abs() < 1e-6);
+    let r = v.base_rot();
+    let x_axis = mat_vec(&r, [1.0, 0.0, 0.0]);
+    assert!((x_axis[2] + 0.3f64.sin()).abs() < 1e-6);
+}
+
+#[test]
+fn tracking_rewards_follow_their_kernels() {
+    // At the nominal command with zero velocity the kernels are 1; a 0.1 m hand offset on one
+    // hand gives (1 + e^{-1})/2 with σ = 0.1 m.
+    let cfg = EnvConfig {
+        num_envs: 1,
+        randomize: RandomizeConfig::none(),
+        ..EnvConfig::default()
+    };
+    let mut env = G1Env::new(cfg).unwrap();
+    env.reset();
+    let model = env.model.clone();
+    let e = 0;
+    let v = EnvView {
+        model: &model,
+        state: &env.state,
+        data: &env.data,
+        env: e,
+    };
+    let cmd = *env.commands.command(e);
+    let hand = model.frame_index("left_hand_ee").unwrap();
+    let p = v.frame_pos_heading(hand);
+    for k in 0..3 {
+        assert!(
+            (p[k] - cmd.hand_pos[0][k]).abs() < 1e-5,
+            "nominal hand target is the default-pose hand"
+        );
+    }
+    // Offset the left-hand target by 0.1 m and evaluate the reward terms.
+    let mut offset = cmd;
+    offset.hand_pos[0][0] += 0.1;
+    let q0 = g1::stand_pose(&model);
+    let zeros = vec![0.0f32; model.n_joints()];
+    let hands = [hand, model.frame_index("right_hand_ee").unwrap()];
+    let feet = [
+        model.frame_index("left_foot_ee").unwrap(),
+        model.frame_index("right_foot_ee").unwrap(),
+    ];
+    let t = TermInputs {
+        command: &offset,
+        interface: Interface::Kp3,
+        default_q: &q0,
+        prev_action: &zeros,
+        prev_prev_action: &zeros,
+        hand_frames: hands,
+        foot_frames: feet,
+        perturbed_bodies: &[],
+        friction: 1.0,
+        payload: [0.0; 4],
+        foot_speed_sq: [0.0; 2],
+        foot_candidates: [&[], &[]],
+    };
+    let r = RewardConfig::default();
+    let terms = reward_terms(&r, &v, &t, &zeros);
+    let expected = r.hand_pos * 0.5 * (1.0 + (-1.0f64).exp());
+    assert!(
+        (terms[0] - expected).abs() < 1e-4,
+        "hand_pos {} vs {expected}",
+        terms[0]
+    );
+    // Zero velocity command and zero velocity: the velocity kernel is 1; height at nominal: 1.
+    assert!((terms[2] - r.root_lin_vel).abs() < 1e-6);
+    assert!((terms[4] - r.height).abs() < 1e-3, "height {}", terms[4]);
+    // No action change, no torque → zero penalties.
+    assert_eq!(terms[6], 0.0);
+    assert_eq!(terms[7], 0.0);
+}
