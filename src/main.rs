@@ -18,6 +18,8 @@ enum Command {
     Sim(cli::sim::SimArgs),
     /// Training: PPO benchmark tasks and the paper's stages.
     Train(cli::train::TrainArgs),
+    /// Evaluation protocols: apparent stiffness under the paper's hand perturbations.
+    Eval(cli::eval::EvalArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -25,6 +27,7 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Sim(args) => cli::sim::run(args),
         Command::Train(args) => cli::train::run(args),
+        Command::Eval(args) => cli::eval::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,4 +1,5 @@
 //! One module per top-level command.
 
+pub mod eval;
 pub mod sim;
 pub mod train;

@@ -1,1 +1,716 @@
-//! (in progress)
+//! External-force perturbations: (a) the training scheduler, random pushes on chosen links with
+//! ramp-up / hold / ramp-down / rest phases, and (b) the evaluation protocol's trials and force
+//! profile (one force on one hand along ±x, ±y or ±z of the root frame, linear ramp then hold).
+//!
+//! # Training scheduler
+//! Every environment has `active_links_per_env` independent *slots*. A slot cycles through four
+//! phases whose lengths (policy steps) are drawn per cycle from the configured inclusive ranges:
+//!
+//! | phase      | force during the phase's `k`-th step (0-based, `n` steps long) |
+//! |------------|-----------------------------------------------------------------|
+//! | ramp-up    | `(k + 1) / n · F` (full force on the last ramp step)             |
+//! | hold       | `F`                                                              |
+//! | ramp-down  | `(1 − (k + 1) / n) · F` (zero on the last ramp step)             |
+//! | rest       | `0`                                                              |
+//!
+//! At the start of each cycle the slot draws a link (uniformly among the configured links that no
+//! other slot of the environment holds), a direction uniform on the unit sphere (world frame,
+//! fixed for the cycle), and a magnitude `U(0, max_force_n)`, replaced by zero with probability
+//! `zero_force_prob`. The applied force is `curriculum_scale · profile · magnitude · direction`;
+//! the curriculum scale is read at every step, so changing it takes effect at once. The force acts
+//! at the link frame's origin (for an end-effector frame such as `left_hand_ee`, the hand point).
+//! New schedulers start every slot in a rest phase of random length, so environments are not in
+//! step with each other.
+//!
+//! Each environment has its own ChaCha8 stream (`seed`, stream = environment index), so the forces
+//! of an environment depend only on the seed, its index and its own resets, never on the number of
+//! threads or on other environments. The whole scheduler is serde-serialisable for resume.
+//!
+//! # Evaluation protocol
+//! The trials are `2 hands × 3 axes × 2 signs × |magnitudes|` (60 for the paper's
+//! `{5, 10, 15, 20, 30} N`), one environment each, run as one batch together with one extra,
+//! unperturbed baseline environment (see [`crate::protocol`]). Time runs in physics steps from the
+//! start of the run: a settle period without force, the linear ramp, then the hold; the
+//! measurement window is the last `measure_s` of the hold. [`force_scale_at`] is the profile as a
+//! pure function of time and [`EvalTiming::force_scale`] its per-step form.
+
+use ceer_sim::Model;
+use ceer_sim::batch::Data;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Errors of the perturbation layer.
+#[derive(Debug, thiserror::Error)]
+pub enum PerturbationError {
+    /// A configured link/frame name is not in the model.
+    #[error("perturbation link `{0}` is not a frame of the model")]
+    UnknownLink(String),
+    /// Two configured links are attached to the same body (their forces would overwrite).
+    #[error("perturbation links `{0}` and `{1}` are on the same body")]
+    SameBody(String, String),
+    /// A configuration value is out of range.
+    #[error("invalid perturbation config: {0}")]
+    InvalidConfig(String),
+}
+
+/// An inclusive range of policy steps `[min, max]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StepRange {
+    /// Shortest duration (policy steps).
+    pub min: u32,
+    /// Longest duration (policy steps).
+    pub max: u32,
+}
+
+impl StepRange {
+    /// `[min, max]`.
+    pub const fn new(min: u32, max: u32) -> Self {
+        Self { min, max }
+    }
+}
+
+/// Configuration of the training perturbation scheduler (all durations in policy steps).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainingPerturbationConfig {
+    /// Frames (URDF link names) that can be pushed; the force acts at the frame origin.
+    pub links: Vec<String>,
+    /// Largest force magnitude (N); the paper's ablation uses 30, 40, 50 and 60.
+    pub max_force_n: f64,
+    /// Probability that a cycle carries no force at all.
+    pub zero_force_prob: f64,
+    /// Ramp-up duration range.
+    pub ramp_up_steps: StepRange,
+    /// Hold duration range.
+    pub hold_steps: StepRange,
+    /// Ramp-down duration range.
+    pub ramp_down_steps: StepRange,
+    /// Rest duration range (also the initial phase of a new or reset environment).
+    pub rest_steps: StepRange,
+    /// Number of links pushed at the same time per environment.
+    pub active_links_per_env: usize,
+    /// Initial curriculum scale in `[0, 1]` multiplying every force.
+    pub curriculum_scale: f64,
+}
+
+impl Default for TrainingPerturbationConfig {
+    fn default() -> Self {
+        Self {
+            links: [
+                "torso_link",
+                "left_shoulder_roll_link",
+                "right_shoulder_roll_link",
+                "left_elbow_link",
+                "right_elbow_link",
+                "left_hand_ee",
+                "right_hand_ee",
+            ]
+            .map(String::from)
+            .to_vec(),
+            max_force_n: 30.0,
+            zero_force_prob: 0.1,
+            ramp_up_steps: StepRange::new(25, 100),
+            hold_steps: StepRange::new(20, 200),
+            ramp_down_steps: StepRange::new(25, 100),
+            rest_steps: StepRange::new(20, 200),
+            active_links_per_env: 1,
+            curriculum_scale: 1.0,
+        }
+    }
+}
+
+impl TrainingPerturbationConfig {
+    /// Checks ranges and probabilities.
+    pub fn validate(&self) -> Result<(), PerturbationError> {
+        let bad = |m: String| Err(PerturbationError::InvalidConfig(m));
+        if !(self.max_force_n >= 0.0 && self.max_force_n.is_finite()) {
+            return bad(format!("max_force_n = {} must be ≥ 0", self.max_force_n));
+        }
+        if !(0.0..=1.0).contains(&self.zero_force_prob) {
+            return bad(format!(
+                "zero_force_prob = {} not in [0, 1]",
+                self.zero_force_prob
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.curriculum_scale) {
+            return bad(format!(
+                "curriculum_scale = {} not in [0, 1]",
+                self.curriculum_scale
+            ));
+        }
+        if self.active_links_per_env > self.links.len() {
+            return bad(format!(
+                "active_links_per_env = {} exceeds the {} links",
+                self.active_links_per_env,
+                self.links.len()
+            ));
+        }
+        for (name, r, min) in [
+            ("ramp_up_steps", self.ramp_up_steps, 1),
+            ("hold_steps", self.hold_steps, 0),
+            ("ramp_down_steps", self.ramp_down_steps, 1),
+            ("rest_steps", self.rest_steps, 0),
+        ] {
+            if r.min > r.max || r.min < min {
+                return bad(format!(
+                    "{name} = [{}, {}] (need {min} ≤ min ≤ max)",
+                    r.min, r.max
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Phase of a perturbation cycle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Linear ramp from zero to the cycle's force.
+    RampUp,
+    /// Constant force.
+    Hold,
+    /// Linear ramp back to zero.
+    RampDown,
+    /// No force.
+    Rest,
+}
+
+impl Phase {
+    /// The phase after this one.
+    pub fn next(self) -> Phase {
+        match self {
+            Phase::RampUp => Phase::Hold,
+            Phase::Hold => Phase::RampDown,
+            Phase::RampDown => Phase::Rest,
+            Phase::Rest => Phase::RampUp,
+        }
+    }
+}
+
+/// Profile value (fraction of the cycle's force) in step `k` (0-based) of a phase `len` steps long.
+pub fn phase_scale(phase: Phase, k: u32, len: u32) -> f64 {
+    let ramp = || f64::from(k + 1) / f64::from(len.max(1));
+    match phase {
+        Phase::RampUp => ramp(),
+        Phase::Hold => 1.0,
+        Phase::RampDown => 1.0 - ramp(),
+        Phase::Rest => 0.0,
+    }
+}
+
+/// Profile value in step `k` of a cycle with phase lengths `[ramp_up, hold, ramp_down, rest]`
+/// (zero past the cycle's end): the pure-function form of the scheduler's profile.
+pub fn cycle_scale(lengths: [u32; 4], k: u32) -> f64 {
+    let mut start = 0;
+    let mut phase = Phase::RampUp;
+    for len in lengths {
+        if k < start + len {
+            return phase_scale(phase, k - start, len);
+        }
+        start += len;
+        phase = phase.next();
+    }
+    0.0
+}
+
+/// A link that can be pushed, resolved in the model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LinkTarget {
+    /// Frame name.
+    pub name: String,
+    /// Body the frame is attached to.
+    pub body: usize,
+    /// Frame origin in the body frame (m): the application point.
+    pub point_body: [f32; 3],
+}
+
+impl LinkTarget {
+    /// Resolves frame `name` in `model`.
+    pub fn resolve(model: &Model, name: &str) -> Result<Self, PerturbationError> {
+        let f = model
+            .frame_index(name)
+            .map(|i| &model.frames[i])
+            .ok_or_else(|| PerturbationError::UnknownLink(name.into()))?;
+        Ok(Self {
+            name: name.into(),
+            body: f.body,
+            point_body: f.pose.pos.map(|x| x as f32),
+        })
+    }
+}
+
+/// One slot's current cycle.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Slot {
+    /// Index into the scheduler's links.
+    pub link: usize,
+    /// Unit force direction, world frame.
+    pub dir_world: [f64; 3],
+    /// Force magnitude of this cycle (N), before the curriculum scale.
+    pub magnitude_n: f64,
+    /// Current phase.
+    pub phase: Phase,
+    /// Steps already spent in the phase.
+    pub step_in_phase: u32,
+    /// Lengths of this cycle's phases `[ramp_up, hold, ramp_down, rest]`.
+    pub lengths: [u32; 4],
+}
+
+impl Slot {
+    fn phase_len(&self) -> u32 {
+        self.lengths[self.phase as usize]
+    }
+}
+
+/// The training perturbation scheduler of `n_envs` environments (serialisable for resume).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PerturbationScheduler {
+    cfg: TrainingPerturbationConfig,
+    n_envs: usize,
+    targets: Vec<LinkTarget>,
+    /// `[env * active_links_per_env + slot]`.
+    slots: Vec<Slot>,
+    rngs: Vec<ChaCha8Rng>,
+    curriculum_scale: f64,
+    /// `[env * n_links + link]`, the forces of the last [`Self::advance`] (N, world frame).
+    forces_world: Vec<[f32; 3]>,
+}
+
+impl PerturbationScheduler {
+    /// A scheduler for `n_envs` environments of `model`, every slot starting in a random rest.
+    pub fn new(
+        model: &Model,
+        cfg: &TrainingPerturbationConfig,
+        n_envs: usize,
+        seed: u64,
+    ) -> Result<Self, PerturbationError> {
+        cfg.validate()?;
+        let targets = resolve_targets(model, &cfg.links)?;
+        let rngs = (0..n_envs)
+            .map(|env| {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                rng.set_stream(env as u64);
+                rng
+            })
+            .collect();
+        let k = cfg.active_links_per_env;
+        let mut s = Self {
+            cfg: cfg.clone(),
+            n_envs,
+            slots: Vec::with_capacity(n_envs * k),
+            rngs,
+            curriculum_scale: cfg.curriculum_scale,
+            forces_world: vec![[0.0; 3]; n_envs * targets.len()],
+            targets,
+        };
+        for env in 0..n_envs {
+            for _ in 0..k {
+                let slot = s.initial_slot(env);
+                s.slots.push(slot);
+            }
+        }
+        Ok(s)
+    }
+
+    /// Number of environments.
+    pub fn n_envs(&self) -> usize {
+        self.n_envs
+    }
+
+    /// The resolved links, in configuration order.
+    pub fn links(&self) -> &[LinkTarget] {
+        &self.targets
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrainingPerturbationConfig {
+        &self.cfg
+    }
+
+    /// The slots of environment `env`.
+    pub fn slots(&self, env: usize) -> &[Slot] {
+        let k = self.cfg.active_links_per_env;
+        &self.slots[env * k..(env + 1) * k]
+    }
+
+    /// The current curriculum scale.
+    pub fn curriculum_scale(&self) -> f64 {
+        self.curriculum_scale
+    }
+
+    /// Sets the curriculum scale (clamped to `[0, 1]`); used from the next [`Self::advance`].
+    pub fn set_curriculum_scale(&mut self, scale: f64) {
+        self.curriculum_scale = scale.clamp(0.0, 1.0);
+    }
+
+    /// Forces of the last [`Self::advance`], world frame (N), `[env * n_links + link]`.
+    pub fn forces_world(&self) -> &[[f32; 3]] {
+        &self.forces_world
+    }
+
+    /// The force on link `link` of environment `env` from the last [`Self::advance`] (N, world).
+    pub fn force_world(&self, env: usize, link: usize) -> [f32; 3] {
+        self.forces_world[env * self.targets.len() + link]
+    }
+
+    /// One policy step: computes every slot's force for this step, writes every configured link's
+    /// force of every environment into `data` (zero for links not pushed), then advances the
+    /// phases. Returns the forces, `[env * n_links + link]` (N, world frame).
+    pub fn advance(&mut self, data: &mut Data) -> &[[f32; 3]] {
+        self.forces_world.fill([0.0; 3]);
+        let n_links = self.targets.len();
+        let k = self.cfg.active_links_per_env;
+        for env in 0..self.n_envs {
+            for s in env * k..(env + 1) * k {
+                let force = self.slot_force(&self.slots[s]);
+                let out = &mut self.forces_world[env * n_links + self.slots[s].link];
+                *out = std::array::from_fn(|c| out[c] + force[c]);
+                self.step_slot(env, s);
+            }
+            for (l, t) in self.targets.iter().enumerate() {
+                data.set_external_force(
+                    env,
+                    t.body,
+                    self.forces_world[env * n_links + l],
+                    t.point_body,
+                );
+            }
+        }
+        &self.forces_world
+    }
+
+    /// Restarts the given environments (after an episode reset): each slot begins a fresh random
+    /// rest and their forces are zeroed in `data`.
+    pub fn reset_envs(&mut self, envs: &[usize], data: &mut Data) {
+        let n_links = self.targets.len();
+        let k = self.cfg.active_links_per_env;
+        for &env in envs {
+            for s in env * k..(env + 1) * k {
+                self.slots[s].link = usize::MAX;
+            }
+            for s in env * k..(env + 1) * k {
+                self.slots[s] = self.initial_slot(env);
+            }
+            for (l, t) in self.targets.iter().enumerate() {
+                self.forces_world[env * n_links + l] = [0.0; 3];
+                data.set_external_force(env, t.body, [0.0; 3], t.point_body);
+            }
+        }
+    }
+
+    fn slot_force(&self, slot: &Slot) -> [f32; 3] {
+        let scale = phase_scale(slot.phase, slot.step_in_phase, slot.phase_len());
+        let f = self.curriculum_scale * scale * slot.magnitude_n;
+        slot.dir_world.map(|d| (d * f) as f32)
+    }
+
+    /// Moves slot `s` of `env` one step on, drawing a new cycle when it re-enters the ramp-up.
+    fn step_slot(&mut self, env: usize, s: usize) {
+        self.slots[s].step_in_phase += 1;
+        while self.slots[s].step_in_phase >= self.slots[s].phase_len() {
+            let next = self.slots[s].phase.next();
+            if next == Phase::RampUp {
+                self.slots[s] = self.new_cycle(env, s);
+            } else {
+                self.slots[s].phase = next;
+                self.slots[s].step_in_phase = 0;
+            }
+        }
+    }
+
+    /// A slot in a random rest (its link is re-drawn when the first cycle starts).
+    fn initial_slot(&mut self, env: usize) -> Slot {
+        let link = self.free_link(env, usize::MAX);
+        let rest = draw(&mut self.rngs[env], self.cfg.rest_steps);
+        Slot {
+            link,
+            dir_world: [0.0; 3],
+            magnitude_n: 0.0,
+            phase: Phase::Rest,
+            step_in_phase: 0,
+            lengths: [0, 0, 0, rest.max(1)],
+        }
+    }
+
+    /// A new cycle for slot `s` of `env`: link, direction, magnitude and phase lengths.
+    fn new_cycle(&mut self, env: usize, s: usize) -> Slot {
+        let link = self.free_link(env, s);
+        let cfg = &self.cfg;
+        let rng = &mut self.rngs[env];
+        let dir_world = unit_sphere(rng);
+        let zero = rng.random::<f64>() < cfg.zero_force_prob;
+        let magnitude_n = rng.random::<f64>() * cfg.max_force_n;
+        let lengths = [
+            draw(rng, cfg.ramp_up_steps),
+            draw(rng, cfg.hold_steps),
+            draw(rng, cfg.ramp_down_steps),
+            draw(rng, cfg.rest_steps),
+        ];
+        Slot {
+            link,
+            dir_world,
+            magnitude_n: if zero { 0.0 } else { magnitude_n },
+            phase: Phase::RampUp,
+            step_in_phase: 0,
+            lengths,
+        }
+    }
+
+    /// A link uniformly among those no other slot of `env` holds (`own` = the asking slot).
+    fn free_link(&mut self, env: usize, own: usize) -> usize {
+        let k = self.cfg.active_links_per_env;
+        let taken: Vec<usize> = (env * k..(env + 1) * k)
+            .filter(|&s| s != own && s < self.slots.len())
+            .map(|s| self.slots[s].link)
+            .collect();
+        let free: Vec<usize> = (0..self.targets.len())
+            .filter(|l| !taken.contains(l))
+            .collect();
+        free[self.rngs[env].random_range(0..free.len())]
+    }
+}
+
+fn resolve_targets(model: &Model, links: &[String]) -> Result<Vec<LinkTarget>, PerturbationError> {
+    let targets: Vec<LinkTarget> = links
+        .iter()
+        .map(|n| LinkTarget::resolve(model, n))
+        .collect::<Result<_, _>>()?;
+    for (i, a) in targets.iter().enumerate() {
+        if let Some(b) = targets[..i].iter().find(|b| b.body == a.body) {
+            return Err(PerturbationError::SameBody(b.name.clone(), a.name.clone()));
+        }
+    }
+    Ok(targets)
+}
+
+fn draw(rng: &mut ChaCha8Rng, r: StepRange) -> u32 {
+    rng.random_range(r.min..=r.max)
+}
+
+/// A direction uniform on the unit sphere (Archimedes: uniform z and azimuth).
+fn unit_sphere(rng: &mut ChaCha8Rng) -> [f64; 3] {
+    let z = 2.0 * rng.random::<f64>() - 1.0;
+    let phi = std::f64::consts::TAU * rng.random::<f64>();
+    let r = (1.0 - z * z).max(0.0).sqrt();
+    [r * phi.cos(), r * phi.sin(), z]
+}
+
+// ---------------------------------------------------------------------------------------------
+// Evaluation protocol
+// ---------------------------------------------------------------------------------------------
+
+/// A hand.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Hand {
+    /// Left hand.
+    Left,
+    /// Right hand.
+    Right,
+}
+
+impl Hand {
+    /// Both hands, left first.
+    pub const ALL: [Hand; 2] = [Hand::Left, Hand::Right];
+
+    /// The hand's end-effector frame in the G1 model.
+    pub fn frame_name(self) -> &'static str {
+        ceer_sim::g1::HAND_FRAMES[self as usize]
+    }
+
+    /// `"left"` or `"right"`.
+    pub fn name(self) -> &'static str {
+        ["left", "right"][self as usize]
+    }
+}
+
+/// A Cartesian axis of the root frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Axis {
+    /// Forward.
+    X,
+    /// Left.
+    Y,
+    /// Up.
+    Z,
+}
+
+impl Axis {
+    /// x, y, z.
+    pub const ALL: [Axis; 3] = [Axis::X, Axis::Y, Axis::Z];
+
+    /// `"x"`, `"y"` or `"z"`.
+    pub fn name(self) -> &'static str {
+        ["x", "y", "z"][self as usize]
+    }
+
+    /// Unit vector along the axis.
+    pub fn unit(self) -> [f64; 3] {
+        std::array::from_fn(|c| if c == self as usize { 1.0 } else { 0.0 })
+    }
+}
+
+/// Timing and magnitudes of the evaluation protocol (seconds, newtons).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalPerturbationConfig {
+    /// Force magnitudes per axis and sign (N).
+    pub magnitudes_n: Vec<f64>,
+    /// Time without force before the ramp, for the controller to settle (s).
+    pub settle_s: f64,
+    /// Linear ramp from zero to the full force (s).
+    pub ramp_s: f64,
+    /// Hold at the full force (s).
+    pub hold_s: f64,
+    /// Measurement window: the last `measure_s` of the hold (s); also the pre-ramp window.
+    pub measure_s: f64,
+}
+
+impl Default for EvalPerturbationConfig {
+    fn default() -> Self {
+        Self {
+            magnitudes_n: vec![5.0, 10.0, 15.0, 20.0, 30.0],
+            settle_s: 1.0,
+            ramp_s: 0.5,
+            hold_s: 2.0,
+            measure_s: 0.5,
+        }
+    }
+}
+
+/// One trial: a force on one hand along a signed root-frame axis.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalTrial {
+    /// Pushed hand.
+    pub hand: Hand,
+    /// Root-frame axis.
+    pub axis: Axis,
+    /// +1 or −1.
+    pub sign: f64,
+    /// Force magnitude (N).
+    pub magnitude_n: f64,
+}
+
+impl EvalTrial {
+    /// Unit force direction in the root frame.
+    pub fn dir_root(&self) -> [f64; 3] {
+        self.axis.unit().map(|u| u * self.sign)
+    }
+
+    /// Full force in the root frame (N).
+    pub fn force_root(&self) -> [f64; 3] {
+        self.dir_root().map(|d| d * self.magnitude_n)
+    }
+}
+
+/// The trials in batch order: hand, then axis, then sign (+ first), then magnitude.
+pub fn eval_trials(magnitudes_n: &[f64]) -> Vec<EvalTrial> {
+    let mut out = Vec::with_capacity(12 * magnitudes_n.len());
+    for hand in Hand::ALL {
+        for axis in Axis::ALL {
+            for sign in [1.0, -1.0] {
+                for &magnitude_n in magnitudes_n {
+                    out.push(EvalTrial {
+                        hand,
+                        axis,
+                        sign,
+                        magnitude_n,
+                    });
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Fraction of the full force at time `t_s` after the start of the ramp: 0 before it, `t / ramp`
+/// during it, 1 during the hold (`ramp ≤ t ≤ ramp + hold`), 0 after.
+pub fn force_scale_at(t_s: f64, ramp_s: f64, hold_s: f64) -> f64 {
+    if t_s <= 0.0 || t_s > ramp_s + hold_s {
+        0.0
+    } else if t_s < ramp_s {
+        t_s / ramp_s
+    } else {
+        1.0
+    }
+}
+
+/// The protocol's timeline in physics steps (0-based, from the start of the run).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EvalTiming {
+    /// Steps without force.
+    pub settle_steps: usize,
+    /// Ramp steps.
+    pub ramp_steps: usize,
+    /// Hold steps.
+    pub hold_steps: usize,
+    /// Measurement steps (the last of the hold).
+    pub measure_steps: usize,
+}
+
+impl EvalTiming {
+    /// The timeline of `cfg` at physics step `dt_s`; every duration must be a whole number of
+    /// steps (to 1e-6), the ramp at least one step and the window no longer than the settle period
+    /// or the hold.
+    pub fn new(cfg: &EvalPerturbationConfig, dt_s: f64) -> Result<Self, PerturbationError> {
+        let steps = |name: &str, t: f64| {
+            let n = t / dt_s;
+            if !(n.is_finite() && n >= 0.0 && (n - n.round()).abs() < 1e-6) {
+                return Err(PerturbationError::InvalidConfig(format!(
+                    "{name} = {t} s is not a whole number of {dt_s} s steps"
+                )));
+            }
+            Ok(n.round() as usize)
+        };
+        let t = Self {
+            settle_steps: steps("settle_s", cfg.settle_s)?,
+            ramp_steps: steps("ramp_s", cfg.ramp_s)?,
+            hold_steps: steps("hold_s", cfg.hold_s)?,
+            measure_steps: steps("measure_s", cfg.measure_s)?,
+        };
+        if t.ramp_steps == 0 || t.measure_steps == 0 {
+            return Err(PerturbationError::InvalidConfig(
+                "ramp_s and measure_s must be at least one step".into(),
+            ));
+        }
+        if t.measure_steps > t.hold_steps || t.measure_steps > t.settle_steps {
+            return Err(PerturbationError::InvalidConfig(
+                "measure_s must not exceed hold_s or settle_s".into(),
+            ));
+        }
+        Ok(t)
+    }
+
+    /// Total steps of a run (settle + ramp + hold).
+    pub fn total_steps(&self) -> usize {
+        self.settle_steps + self.ramp_steps + self.hold_steps
+    }
+
+    /// Fraction of the full force applied during physics step `step`: the value of
+    /// [`force_scale_at`] at the end of the step, `(step − settle + 1) / ramp` on the ramp (full
+    /// force on its last step), 1 in the hold, 0 before and after.
+    pub fn force_scale(&self, step: usize) -> f64 {
+        let ramp_end = self.settle_steps + self.ramp_steps;
+        if step < self.settle_steps || step >= self.total_steps() {
+            0.0
+        } else if step < ramp_end {
+            (step + 1 - self.settle_steps) as f64 / self.ramp_steps as f64
+        } else {
+            1.0
+        }
+    }
+
+    /// Whether the state after physics step `step` is in the measurement window.
+    pub fn is_measured(&self, step: usize) -> bool {
+        step >= self.total_steps() - self.measure_steps && step < self.total_steps()
+    }
+
+    /// Whether the state after physics step `step` is in the pre-ramp window (the last
+    /// `measure_steps` of the settle period), used for the unperturbed nominal error.
+    pub fn is_pre_ramp(&self, step: usize) -> bool {
+        step + self.measure_steps >= self.settle_steps && step < self.settle_steps
+    }
+}
