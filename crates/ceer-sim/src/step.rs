@@ -160,6 +160,16 @@ pub struct StepScratch<S> {
     pub v: Vec<S>,
     /// Rows in use.
     pub kinds: Vec<RowKind>,
+    /// Body each row acts on (its Jacobian's support is that body's ancestor chain).
+    pub row_body: Vec<usize>,
+    /// Ancestor-chain velocity indices of every row, concatenated (leaf to root).
+    pub chain: Vec<usize>,
+    /// Start of each row's chain in `chain`.
+    pub chain_start: Vec<usize>,
+    /// Inverse of the factor's diagonal.
+    pub d_inv: Vec<S>,
+    /// Velocity change accumulator.
+    pub dv: Vec<S>,
     /// Jacobian rows (`rows × nv`).
     pub jac: Vec<S>,
     /// `M̃⁻¹ Jᵀ` columns (`rows × nv`).
@@ -193,6 +203,11 @@ impl<S: HasParams> StepScratch<S> {
             ws: Workspace::new(model),
             v: vec![S::zero(); nv],
             kinds: Vec::with_capacity(max_rows),
+            row_body: Vec::with_capacity(max_rows),
+            chain: Vec::with_capacity(max_rows * nv),
+            chain_start: Vec::with_capacity(max_rows + 1),
+            d_inv: vec![S::zero(); nv],
+            dv: vec![S::zero(); nv],
             jac: vec![S::zero(); max_rows * nv],
             y: vec![S::zero(); max_rows * nv],
             a: vec![S::zero(); max_rows * max_rows],
@@ -349,6 +364,7 @@ fn point_jacobian<S: HasParams>(
     }
 }
 
+#[inline(always)]
 fn dot<S: Real>(a: &[S], b: &[S]) -> S {
     let mut acc = S::zero();
     for (x, y) in a.iter().zip(b) {
@@ -368,6 +384,7 @@ fn assemble_rows<S: HasParams>(
     let nv = model.nv();
     let nb0 = model.n_base_dofs();
     sc.kinds.clear();
+    sc.row_body.clear();
     let n = c3::<S>(cfg.ground_normal);
     let (t1, t2) = tangents(cfg.ground_normal);
     let (t1, t2) = (c3::<S>(t1), c3::<S>(t2));
@@ -403,6 +420,7 @@ fn assemble_rows<S: HasParams>(
             sc.r[i] = reg;
             sc.mask[i] = mask;
             sc.kinds.push(kind);
+            sc.row_body.push(cand.body);
         }
     }
     if cfg.joint_limits {
@@ -430,6 +448,7 @@ fn assemble_rows<S: HasParams>(
                 sc.r[i] = S::from_f64(1e-6);
                 sc.mask[i] = S::select_pos(excess, S::one(), S::zero());
                 sc.kinds.push(kind);
+                sc.row_body.push(j + 1);
             }
         }
     }
@@ -443,18 +462,44 @@ fn solve_constraints<S: HasParams>(
 ) {
     let nv = model.nv();
     let rows = sc.kinds.len();
-    // Y = M̃⁻¹ Jᵀ, A = J Y.
+    // With M̃ = LᵀDL: A = J M̃⁻¹ Jᵀ = Zᵀ D⁻¹ Z for Z = L⁻ᵀ Jᵀ. Row i of Z is non-zero only on the
+    // velocities of its body's ancestor chain (the back-substitution never leaves the chain), so
+    // Z and A cost O(chain) instead of O(nv) per row, and no dense M̃⁻¹Jᵀ is formed.
+    sc.chain.clear();
+    sc.chain_start.clear();
     for i in 0..rows {
-        let (jac, y) = (
-            &sc.jac[i * nv..(i + 1) * nv],
-            &mut sc.y[i * nv..(i + 1) * nv],
-        );
-        y.copy_from_slice(jac);
-        dynamics::solve_with(model, &sc.ws.mass, y);
+        sc.chain_start.push(sc.chain.len());
+        let nb0 = model.n_base_dofs();
+        let mut b = sc.row_body[i];
+        while b != 0 {
+            sc.chain.push(nb0 + b - 1);
+            b = model.bodies[b].parent.unwrap_or(0);
+        }
+        sc.chain.extend((0..nb0).rev());
+    }
+    sc.chain_start.push(sc.chain.len());
+    for k in 0..nv {
+        sc.d_inv[k] = S::one() / sc.ws.mass[model.m_row_start[k]];
     }
     for i in 0..rows {
+        let z = &mut sc.y[i * nv..(i + 1) * nv];
+        z.copy_from_slice(&sc.jac[i * nv..(i + 1) * nv]);
+        for &k in &sc.chain[sc.chain_start[i]..sc.chain_start[i + 1]] {
+            let rk = model.m_row_start[k];
+            let zk = z[k];
+            for p in 1..model.m_row_len[k] {
+                z[model.m_col[rk + p]] -= sc.ws.mass[rk + p] * zk;
+            }
+        }
+    }
+    for i in 0..rows {
+        let chain_i = &sc.chain[sc.chain_start[i]..sc.chain_start[i + 1]];
         for j in 0..=i {
-            let v = dot(&sc.jac[i * nv..(i + 1) * nv], &sc.y[j * nv..(j + 1) * nv]);
+            let (zi, zj) = (&sc.y[i * nv..(i + 1) * nv], &sc.y[j * nv..(j + 1) * nv]);
+            let mut v = S::zero();
+            for &k in chain_i {
+                v += zi[k] * zj[k] * sc.d_inv[k];
+            }
             sc.a[i * rows + j] = v;
             sc.a[j * rows + i] = v;
         }
@@ -485,12 +530,24 @@ fn solve_constraints<S: HasParams>(
             }
         }
     }
-    // v⁺ = v* + Y λ; report contact impulses.
+    // v⁺ = v* + M̃⁻¹Jᵀλ = v* + L⁻¹ D⁻¹ (Z λ): accumulate on the chains, then one forward solve.
+    for w in sc.dv.iter_mut() {
+        *w = S::zero();
+    }
     for i in 0..rows {
         let l = sc.lambda[i];
-        for k in 0..nv {
-            sc.v[k] += sc.y[i * nv + k] * l;
+        for &k in &sc.chain[sc.chain_start[i]..sc.chain_start[i + 1]] {
+            sc.dv[k] += sc.y[i * nv + k] * l;
         }
+    }
+    for k in 0..nv {
+        let rk = model.m_row_start[k];
+        let mut acc = sc.dv[k] * sc.d_inv[k];
+        for p in 1..model.m_row_len[k] {
+            acc -= sc.ws.mass[rk + p] * sc.dv[model.m_col[rk + p]];
+        }
+        sc.dv[k] = acc;
+        sc.v[k] += acc;
     }
     let (t1, t2) = tangents(cfg.ground_normal);
     for i in 0..rows {
