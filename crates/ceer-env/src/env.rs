@@ -25,6 +25,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::commands::{CommandConfig, CommandGenerator, Interface, Nominal};
+use crate::perturbation::{PerturbationScheduler, TrainingPerturbationConfig};
 use crate::randomize::{EnvParams, RandomizeConfig, randomize_env};
 use crate::terms::{
     EnvView, ObsTerm, RewardConfig, TermInputs, TerminationConfig, reward_terms, terminated,
@@ -109,8 +110,10 @@ pub struct EnvConfig {
     pub terminations: TerminationConfig,
     /// Domain randomisation.
     pub randomize: RandomizeConfig,
-    /// Links whose external force the privileged observation reports (perturbation targets).
-    pub perturbed_links: Vec<String>,
+    /// Apply the training force perturbations.
+    pub perturb: bool,
+    /// The training force scheduler (its links are also the privileged force observation's).
+    pub perturbation: TrainingPerturbationConfig,
 }
 
 impl Default for EnvConfig {
@@ -128,17 +131,8 @@ impl Default for EnvConfig {
             rewards: RewardConfig::default(),
             terminations: TerminationConfig::default(),
             randomize: RandomizeConfig::default(),
-            perturbed_links: [
-                "torso_link",
-                "left_shoulder_roll_link",
-                "right_shoulder_roll_link",
-                "left_elbow_link",
-                "right_elbow_link",
-                "left_wrist_yaw_link",
-                "right_wrist_yaw_link",
-            ]
-            .map(String::from)
-            .to_vec(),
+            perturb: true,
+            perturbation: TrainingPerturbationConfig::default(),
         }
     }
 }
@@ -209,6 +203,8 @@ pub struct G1Env {
     pub data: Data,
     /// Command generators.
     pub commands: CommandGenerator,
+    /// Training force perturbations.
+    pub perturbations: PerturbationScheduler,
     default_q: Vec<f64>,
     gains: Vec<(f64, f64)>,
     hand_frames: [usize; 2],
@@ -265,11 +261,10 @@ impl G1Env {
                 .map(|(i, _)| i)
                 .collect()
         });
-        let perturbed_bodies = cfg
-            .perturbed_links
-            .iter()
-            .map(|l| frame(&model, l).map(|f| model.frames[f].body))
-            .collect::<Result<Vec<_>, _>>()?;
+        let scheduler =
+            PerturbationScheduler::new(&model, &cfg.perturbation, cfg.num_envs, cfg.seed)
+                .map_err(|e| EnvError::Invalid(format!("perturbation: {e}")))?;
+        let perturbed_bodies = scheduler.links().iter().map(|l| l.body).collect::<Vec<_>>();
         let default_q = g1::stand_pose(&model);
         let gains = g1::stand_gains(&model)
             .iter()
@@ -327,6 +322,7 @@ impl G1Env {
             state,
             data,
             commands,
+            perturbations: scheduler,
             default_q,
             gains,
             hand_frames,
@@ -364,6 +360,10 @@ impl G1Env {
     pub fn policy_dt(&self) -> f64 {
         self.cfg.physics.dt * self.cfg.decimation as f64
     }
+    /// Sets the force curriculum scale in `[0, 1]`.
+    pub fn set_curriculum_scale(&mut self, scale: f64) {
+        self.perturbations.set_curriculum_scale(scale);
+    }
     /// Bodies whose external forces the privileged observation reports.
     pub fn perturbed_bodies(&self) -> &[usize] {
         &self.perturbed_bodies
@@ -374,6 +374,8 @@ impl G1Env {
         for e in 0..self.num_envs() {
             self.reset_env(e);
         }
+        let all: Vec<usize> = (0..self.num_envs()).collect();
+        self.perturbations.reset_envs(&all, &mut self.data);
         batch::kinematics(&self.model, &self.state, &mut self.data);
         self.init_feet_and_history(None);
         self.compute_observations();
@@ -551,6 +553,9 @@ impl G1Env {
             "actions must be [num_envs, n_joints]"
         );
         self.apply_actions(actions);
+        if self.cfg.perturb {
+            self.perturbations.advance(&mut self.data);
+        }
         for _ in 0..self.cfg.decimation {
             batch::step(
                 &self.model,
@@ -566,11 +571,11 @@ impl G1Env {
             .map(|e| self.out.terminated[e] || self.out.truncated[e])
             .collect();
         if done.iter().any(|d| *d) {
-            for (e, d) in done.iter().enumerate() {
-                if *d {
-                    self.reset_env(e);
-                }
+            let ended: Vec<usize> = (0..n).filter(|&e| done[e]).collect();
+            for &e in &ended {
+                self.reset_env(e);
             }
+            self.perturbations.reset_envs(&ended, &mut self.data);
             batch::kinematics(&self.model, &self.state, &mut self.data);
             self.init_feet_and_history(Some(&done));
         }

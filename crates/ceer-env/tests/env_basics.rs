@@ -9,13 +9,41 @@ use ceer_env::terms::{EnvView, RewardConfig, TermInputs, mat_vec, reward_terms};
 use ceer_sim::batch::{self, Data, State};
 use ceer_sim::{BaseKind, g1};
 
+/// Without force perturbations and randomisation: a PD-only G1 is knocked over by the 30 N training
+/// pushes, and can be by an unlucky draw of payload, friction and gains.
 fn small_env(n: usize) -> G1Env {
     let cfg = EnvConfig {
         num_envs: n,
         seed: 5,
+        perturb: false,
+        randomize: RandomizeConfig::none(),
         ..EnvConfig::default()
     };
     G1Env::new(cfg).expect("env builds")
+}
+
+#[test]
+fn training_perturbations_reach_the_simulator() {
+    let cfg = EnvConfig {
+        num_envs: 4,
+        seed: 2,
+        ..EnvConfig::default()
+    };
+    let mut env = G1Env::new(cfg).unwrap();
+    env.reset();
+    let zeros = vec![0.0; 4 * env.action_dim()];
+    let mut seen = 0.0f32;
+    for _ in 0..200 {
+        env.step(&zeros);
+        let bodies = env.perturbed_bodies().to_vec();
+        for e in 0..4 {
+            for &b in &bodies {
+                let f = env.data.external_wrench(e, b)[0];
+                seen = seen.max((f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt());
+            }
+        }
+    }
+    assert!(seen > 1.0 && seen <= 30.0 + 1e-3, "largest force {seen} N");
 }
 
 #[test]
