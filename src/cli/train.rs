@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use ceer_learn::bench::{BenchSpec, bench_update};
-use ceer_learn::device::init_threads;
+use ceer_learn::device::{init_threads, tune_allocator};
 use ceer_learn::logging::{Curve, Progress, plot_curves, write_csv};
 use ceer_learn::tasks::pendulum::{PendulumObs, PendulumVecEnv, anchor_config};
 use ceer_learn::{Runner, TrainConfig, VecEnv};
@@ -107,6 +107,7 @@ fn pendulum_config(a: &PendulumArgs) -> anyhow::Result<Option<TrainConfig>> {
 
 fn pendulum(a: PendulumArgs) -> anyhow::Result<()> {
     init_threads(a.threads);
+    tune_allocator();
     let file_cfg = pendulum_config(&a)?;
     let mut cfg = file_cfg.clone().unwrap_or_else(|| anchor_config(a.seed));
     cfg.runner.seed = a.seed;
@@ -203,6 +204,7 @@ fn finish_pendulum(
 
 fn bench(a: BenchArgs) -> anyhow::Result<()> {
     init_threads(a.threads);
+    let tuned = tune_allocator();
     let spec = BenchSpec {
         hidden: a.hidden,
         obs_dim: a.obs,
@@ -227,6 +229,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
     if a.json {
         let mut v = serde_json::to_value(&r)?;
         v["threads"] = a.threads.into();
+        v["allocator_tuned"] = tuned.into();
         println!("{v}");
     }
     Ok(())

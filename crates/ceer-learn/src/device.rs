@@ -50,3 +50,29 @@ pub fn init_threads(threads: usize) {
         .num_threads(threads)
         .build_global();
 }
+
+/// Keeps large tensor buffers in the malloc heap instead of fresh `mmap`s (glibc only).
+///
+/// glibc serves blocks above its mmap threshold (at most 32 MiB by default) with `mmap`, and
+/// returns them with `munmap`, so every big activation of a PPO update page-faults again: on the
+/// [512, 256, 128] × 24 576 benchmark that is ~15 M page faults and ~17 s of system time per
+/// 100 s. Raising the mmap and trim thresholds removes that. Returns whether glibc accepted it.
+pub fn tune_allocator() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        const M_TRIM_THRESHOLD: libc::c_int = -1;
+        const M_TOP_PAD: libc::c_int = -2;
+        const M_MMAP_THRESHOLD: libc::c_int = -3;
+        // SAFETY: mallopt only changes allocator tunables; called before heavy allocation.
+        unsafe {
+            let a = libc::mallopt(M_MMAP_THRESHOLD, 1 << 30);
+            let b = libc::mallopt(M_TRIM_THRESHOLD, i32::MAX);
+            let c = libc::mallopt(M_TOP_PAD, 256 << 20);
+            a == 1 && b == 1 && c == 1
+        }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
