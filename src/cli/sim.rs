@@ -67,6 +67,8 @@ enum PrecisionArg {
 enum Stage {
     ForwardDynamics,
     Step,
+    /// The environment layer (observations, rewards, commands, perturbations) vs the bare simulator.
+    Env,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
@@ -175,6 +177,9 @@ enum SimCommand {
         /// Output CSV file.
         #[arg(long, default_value = "rollout.csv")]
         output: PathBuf,
+        /// Also record environment 0 as an mcap file (Foxglove schemas) at the policy rate.
+        #[arg(long)]
+        record: Option<PathBuf>,
         #[command(flatten)]
         physics: StepArgs,
     },
@@ -210,6 +215,18 @@ pub fn run(args: SimArgs) -> Result<()> {
                     let line = format!(
                         "forward dynamics: {} envs, {} threads: {:.0} env evaluations/s ({:.3} µs per env)",
                         r.envs, r.threads, r.per_env_per_s, r.us_per_env
+                    );
+                    (line, serde_json::to_value(&r)?)
+                }
+                Stage::Env => {
+                    let r = ceer_env::bench::env_step(envs, threads, seconds)?;
+                    let line = format!(
+                        "env: {} envs, {} threads: {:.0} env policy steps/s, bare simulator {:.0} ({:.1} %)",
+                        r.envs,
+                        r.threads,
+                        r.env_steps_per_s,
+                        r.bare_sim_policy_steps_per_s,
+                        100.0 * r.ratio
                     );
                     (line, serde_json::to_value(&r)?)
                 }
@@ -254,16 +271,18 @@ pub fn run(args: SimArgs) -> Result<()> {
             push_n,
             push_link,
             output,
+            record,
             physics,
-        } => rollout(
-            scenario.scenario(),
-            seconds,
-            envs,
-            push_n,
-            &push_link,
-            &output,
-            &physics.config()?,
-        ),
+        } => {
+            let opts = RolloutOptions {
+                scenario: scenario.scenario(),
+                seconds,
+                envs,
+                push_n,
+                push_link,
+            };
+            rollout(&opts, &output, record.as_deref(), &physics.config()?)
+        }
     }
 }
 
@@ -295,16 +314,29 @@ pub fn write_atomically(path: &PathBuf, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
 }
 
-fn rollout(
+/// What `sim rollout` runs.
+struct RolloutOptions {
     scenario: Scenario,
     seconds: f64,
     envs: usize,
     push_n: f64,
-    push_link: &str,
+    push_link: String,
+}
+
+fn rollout(
+    opts: &RolloutOptions,
     output: &PathBuf,
+    record: Option<&std::path::Path>,
     cfg: &StepConfig,
 ) -> Result<()> {
     use std::fmt::Write as _;
+    let RolloutOptions {
+        scenario,
+        seconds,
+        envs,
+        push_n,
+        ref push_link,
+    } = *opts;
     anyhow::ensure!(envs > 0, "--envs must be positive");
     let model = g1::load(BaseKind::Floating)?;
     let frame = model
@@ -326,6 +358,13 @@ fn rollout(
     }
     csv.push('\n');
     let steps = (seconds / cfg.dt).round() as usize;
+    let mut recorder = match record {
+        Some(path) => Some(
+            ceer_env::record::Recorder::create(path, &model)
+                .with_context(|| format!("creating {}", path.display()))?,
+        ),
+        None => None,
+    };
     for k in 0..steps {
         let t = k as f64 * cfg.dt;
         let push = if (1.0..2.0).contains(&t) {
@@ -359,7 +398,17 @@ fn rollout(
                 write!(csv, ",{:.6}", state.q[j * s])?;
             }
             csv.push('\n');
+            if let Some(rec) = recorder.as_mut() {
+                rec.write_frame(t + cfg.dt, &model, &state, &data, 0, &[])?;
+            }
         }
+    }
+    if let Some(mut rec) = recorder {
+        rec.finish()?;
+        eprintln!(
+            "recorded environment 0 to {}",
+            record.map(|p| p.display().to_string()).unwrap_or_default()
+        );
     }
     write_atomically(output, csv.as_bytes())?;
     eprintln!("wrote {} rows to {}", steps / 4, output.display());

@@ -8,6 +8,7 @@
 //! profile), [`protocol`] (apparent-stiffness evaluation of any controller), [`record`] (mcap with
 //! Foxglove schemas).
 
+pub mod bench;
 pub mod commands;
 pub mod env;
 pub mod perturbation;

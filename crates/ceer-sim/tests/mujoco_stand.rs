@@ -23,12 +23,23 @@ struct Fixture {
 /// Runs our stand for 20 s at `dt`, returns (height, left Fz, right Fz) averaged over the last 2 s.
 fn our_stand(dt: f64) -> (f64, f64, f64) {
     let model = g1::load(BaseKind::Floating).unwrap();
-    let cfg = StepConfig { dt, ..StepConfig::default() };
+    let cfg = StepConfig {
+        dt,
+        ..StepConfig::default()
+    };
     let mut state = State::new(&model, 1);
     let mut data = Data::new(&model, &state);
     setup_stand(&model, &mut state, &mut data);
-    let left = model.bodies.iter().position(|b| b.name == "left_ankle_roll_link").unwrap();
-    let right = model.bodies.iter().position(|b| b.name == "right_ankle_roll_link").unwrap();
+    let left = model
+        .bodies
+        .iter()
+        .position(|b| b.name == "left_ankle_roll_link")
+        .unwrap();
+    let right = model
+        .bodies
+        .iter()
+        .position(|b| b.name == "right_ankle_roll_link")
+        .unwrap();
     let steps = (20.0 / dt) as usize;
     let window = (2.0 / dt) as usize;
     let s = state.stride;
@@ -54,9 +65,16 @@ fn our_stand(dt: f64) -> (f64, f64, f64) {
 
 #[test]
 fn standing_height_and_foot_forces_match_mujoco() {
-    let path = format!("{}/../../tests/fixtures/g1_stand_mujoco.json", env!("CARGO_MANIFEST_DIR"));
+    let path = format!(
+        "{}/../../tests/fixtures/g1_stand_mujoco.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
     let fixture: Fixture = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let reference = fixture.results.iter().find(|r| r.timestep == 0.002).expect("dt 0.002 row");
+    let reference = fixture
+        .results
+        .iter()
+        .find(|r| r.timestep == 0.002)
+        .expect("dt 0.002 row");
     for dt in [0.005, 0.002] {
         let (h, fl, fr) = our_stand(dt);
         let rel = |a: f64, b: f64| (a - b).abs() / b.abs();
