@@ -2,4 +2,5 @@
 
 pub mod eval;
 pub mod sim;
+pub mod stage1;
 pub mod train;

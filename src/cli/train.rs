@@ -24,8 +24,9 @@ enum TrainTask {
     Pendulum(PendulumArgs),
     /// Time one PPO update (epochs × minibatches) on random data.
     BenchUpdate(BenchArgs),
-    /// Not yet available.
-    Stage1,
+    /// Stage 1: the stiff low-level whole-body tracker (teacher PPO → student distillation →
+    /// student PPO fine-tuning).
+    Stage1(super::stage1::Stage1Args),
 }
 
 /// Arguments of `ceer train pendulum`.
@@ -94,7 +95,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     match args.task {
         TrainTask::Pendulum(a) => pendulum(a),
         TrainTask::BenchUpdate(a) => bench(a),
-        TrainTask::Stage1 => anyhow::bail!("train stage1 is not implemented yet (issue 6)"),
+        TrainTask::Stage1(a) => super::stage1::run(a),
     }
 }
 
