@@ -8,6 +8,9 @@
 //! profile), [`protocol`] (apparent-stiffness evaluation of any controller), [`record`] (mcap with
 //! Foxglove schemas).
 
+// Index loops mirror the equations they implement.
+#![allow(clippy::needless_range_loop)]
+
 pub mod bench;
 pub mod commands;
 pub mod env;

@@ -1,6 +1,8 @@
 //! The G1 environment's contract: shapes, standing with zero actions, resets that touch only the
 //! reset environments, terms on hand-made states.
 
+#![allow(clippy::needless_range_loop)]
+
 use ceer_env::commands::Interface;
 use ceer_env::commands::quat_from_axis_angle;
 use ceer_env::env::{EnvConfig, G1Env};

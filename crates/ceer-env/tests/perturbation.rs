@@ -2,6 +2,8 @@
 //! zero-force probability, curriculum scale, one link at a time, determinism and resume) and the
 //! evaluation protocol's trials and force profile.
 
+#![allow(clippy::needless_range_loop)]
+
 use ceer_env::perturbation::{
     Axis, EvalPerturbationConfig, EvalTiming, Hand, PerturbationError, PerturbationScheduler,
     Phase, StepRange, TrainingPerturbationConfig, cycle_scale, eval_trials, force_scale_at,

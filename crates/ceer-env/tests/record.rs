@@ -2,6 +2,8 @@
 //! crate and check channels, schemas, message counts and content (body poses against the batched
 //! kinematics, force arrows only while a force is on, geometry primitive counts, joint states).
 
+#![allow(clippy::needless_range_loop)]
+
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 

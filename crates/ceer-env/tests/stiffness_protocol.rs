@@ -4,6 +4,8 @@
 //! finite differences) at the baseline environment's equilibrium configuration. Also checks the
 //! report's shape, JSON keys and files.
 
+#![allow(clippy::needless_range_loop)]
+
 use std::sync::OnceLock;
 
 use ceer_env::perturbation::{Axis, Hand};

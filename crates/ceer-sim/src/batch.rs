@@ -247,6 +247,16 @@ impl Data {
         ]
     }
 
+    /// The raw external-wrench buffers (force world, point body, torque world), each
+    /// `[n_bodies * 3][stride]`, for backends that upload them (the GPU backend).
+    pub fn ext_buffers(&self) -> [&[f32]; 3] {
+        [
+            &self.ext_force_world,
+            &self.ext_point_body,
+            &self.ext_torque_world,
+        ]
+    }
+
     /// Sets the pure external torque on `body` of environment `env` (world frame, N·m).
     pub fn set_external_torque(&mut self, env: usize, body: usize, torque_world: [f32; 3]) {
         self.ext_used[body] = true;
@@ -358,69 +368,6 @@ pub fn forward_dynamics(model: &Model, state: &State, data: &mut Data) {
             }
         }
     });
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::bench::randomize;
-    use crate::model::BaseKind;
-
-    /// The lane-vector path must give exactly what the scalar f32 path gives per environment.
-    #[test]
-    fn batched_forward_dynamics_equals_single_env_f32() {
-        let model = crate::g1::load(BaseKind::Floating).unwrap();
-        let n = 13; // not a multiple of the lane width
-        let mut state = State::new(&model, n);
-        let mut data = Data::new(&model, &state);
-        randomize(&model, &mut state, &mut data, 7);
-        data.set_external_force(3, 29, [0.0, 20.0, -5.0], [0.05, 0.0, 0.0]);
-        forward_dynamics(&model, &state, &mut data);
-        let s = state.stride;
-        for e in 0..n {
-            let v = |buf: &[f32], c: usize| buf[c * s + e];
-            let base = BaseState {
-                pos: V3::new(
-                    v(&state.base_pos, 0),
-                    v(&state.base_pos, 1),
-                    v(&state.base_pos, 2),
-                ),
-                quat: std::array::from_fn(|c| v(&state.base_quat, c)),
-                twist: Sv {
-                    ang: V3::new(
-                        v(&state.base_ang_vel_body, 0),
-                        v(&state.base_ang_vel_body, 1),
-                        v(&state.base_ang_vel_body, 2),
-                    ),
-                    lin: V3::new(
-                        v(&state.base_lin_vel_body, 0),
-                        v(&state.base_lin_vel_body, 1),
-                        v(&state.base_lin_vel_body, 2),
-                    ),
-                },
-            };
-            let nj = model.n_joints();
-            let q: Vec<f32> = (0..nj).map(|j| v(&state.q, j)).collect();
-            let qd: Vec<f32> = (0..nj).map(|j| v(&state.qd, j)).collect();
-            let tau: Vec<f32> = (0..nj).map(|j| v(&data.tau, j)).collect();
-            let ext: Vec<ExtWrench<f32>> = (0..model.n_bodies())
-                .map(|b| {
-                    let w = data.external_wrench(e, b);
-                    let r = |k: usize| V3::new(w[k][0], w[k][1], w[k][2]);
-                    ExtWrench {
-                        force_world: r(0),
-                        point_body: r(1),
-                        torque_world: r(2),
-                    }
-                })
-                .collect();
-            let mut ws = Workspace::<f32>::new(&model);
-            dynamics::forward_dynamics(&model, &mut ws, &base, &q, &qd, &tau, &ext);
-            for k in 0..model.nv() {
-                assert_eq!(ws.rhs[k], data.qdd[k * s + e], "env {e} dof {k}");
-            }
-        }
-    }
 }
 
 /// Forward kinematics for every environment: fills the body poses in `data`.
@@ -608,6 +555,69 @@ impl StateOut {
             for j in 0..model.n_joints() {
                 self.q.store(j * s + e0, &g.q[j]);
                 self.qd.store(j * s + e0, &g.qd[j]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::randomize;
+    use crate::model::BaseKind;
+
+    /// The lane-vector path must give exactly what the scalar f32 path gives per environment.
+    #[test]
+    fn batched_forward_dynamics_equals_single_env_f32() {
+        let model = crate::g1::load(BaseKind::Floating).unwrap();
+        let n = 13; // not a multiple of the lane width
+        let mut state = State::new(&model, n);
+        let mut data = Data::new(&model, &state);
+        randomize(&model, &mut state, &mut data, 7);
+        data.set_external_force(3, 29, [0.0, 20.0, -5.0], [0.05, 0.0, 0.0]);
+        forward_dynamics(&model, &state, &mut data);
+        let s = state.stride;
+        for e in 0..n {
+            let v = |buf: &[f32], c: usize| buf[c * s + e];
+            let base = BaseState {
+                pos: V3::new(
+                    v(&state.base_pos, 0),
+                    v(&state.base_pos, 1),
+                    v(&state.base_pos, 2),
+                ),
+                quat: std::array::from_fn(|c| v(&state.base_quat, c)),
+                twist: Sv {
+                    ang: V3::new(
+                        v(&state.base_ang_vel_body, 0),
+                        v(&state.base_ang_vel_body, 1),
+                        v(&state.base_ang_vel_body, 2),
+                    ),
+                    lin: V3::new(
+                        v(&state.base_lin_vel_body, 0),
+                        v(&state.base_lin_vel_body, 1),
+                        v(&state.base_lin_vel_body, 2),
+                    ),
+                },
+            };
+            let nj = model.n_joints();
+            let q: Vec<f32> = (0..nj).map(|j| v(&state.q, j)).collect();
+            let qd: Vec<f32> = (0..nj).map(|j| v(&state.qd, j)).collect();
+            let tau: Vec<f32> = (0..nj).map(|j| v(&data.tau, j)).collect();
+            let ext: Vec<ExtWrench<f32>> = (0..model.n_bodies())
+                .map(|b| {
+                    let w = data.external_wrench(e, b);
+                    let r = |k: usize| V3::new(w[k][0], w[k][1], w[k][2]);
+                    ExtWrench {
+                        force_world: r(0),
+                        point_body: r(1),
+                        torque_world: r(2),
+                    }
+                })
+                .collect();
+            let mut ws = Workspace::<f32>::new(&model);
+            dynamics::forward_dynamics(&model, &mut ws, &base, &q, &qd, &tau, &ext);
+            for k in 0..model.nv() {
+                assert_eq!(ws.rhs[k], data.qdd[k * s + e], "env {e} dof {k}");
             }
         }
     }

@@ -148,7 +148,7 @@ pub fn step(
         let mut rng = SplitMix64::new(1);
         let mut k = 0usize;
         let mut advance = |state: &mut State, data: &mut Data, k: &mut usize| {
-            if scenario == Scenario::Swing && *k % 4 == 0 {
+            if scenario == Scenario::Swing && (*k).is_multiple_of(4) {
                 swing_targets(model, data, envs, &mut rng);
             }
             batch::step(model, cfg, state, data);

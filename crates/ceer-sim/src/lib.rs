@@ -6,6 +6,10 @@
 //! validation and on SIMD lane vectors of `f32` environments; [`batch`] holds the struct-of-arrays
 //! [`State`] and [`Data`] of N environments and runs the algorithms over them with rayon.
 
+// Index loops mirror the algorithms' equations (Featherstone's notation), and the spatial types'
+// by-value `add`/`sub`/`neg` are plain methods on purpose (no operator overloading on structs).
+#![allow(clippy::needless_range_loop, clippy::should_implement_trait)]
+
 pub mod batch;
 pub mod bench;
 pub mod dynamics;

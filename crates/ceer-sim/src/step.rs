@@ -308,8 +308,8 @@ pub fn step<S: HasParams>(
         solve_constraints(model, cfg, sc, inp.friction);
     }
     // 5. Integrate.
+    qd[..nj].copy_from_slice(&sc.v[nb0..nb0 + nj]);
     for j in 0..nj {
-        qd[j] = sc.v[nb0 + j];
         q[j] += h * qd[j];
     }
     if model.base == BaseKind::Floating {

@@ -155,11 +155,11 @@ fn check_joint_types(text: &str) -> Result<(), ModelError> {
                 rest[..rest.find('"').unwrap_or(rest.len())].to_string()
             })
         };
-        if let Some(kind) = attr("type") {
-            if !KNOWN.contains(&kind.as_str()) {
-                let joint = attr("name").unwrap_or_else(|| "<unnamed>".into());
-                return Err(ModelError::UnknownJointType { joint, kind });
-            }
+        if let Some(kind) = attr("type")
+            && !KNOWN.contains(&kind.as_str())
+        {
+            let joint = attr("name").unwrap_or_else(|| "<unnamed>".into());
+            return Err(ModelError::UnknownJointType { joint, kind });
         }
     }
     Ok(())

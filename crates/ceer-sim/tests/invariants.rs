@@ -3,6 +3,8 @@
 //! hand-derived equations of motion, bad URDFs are rejected with errors that name the culprit, and
 //! the built-in G1 has the expected structure.
 
+#![allow(clippy::needless_range_loop)]
+
 use std::collections::HashMap;
 
 use ceer_sim::dynamics::{

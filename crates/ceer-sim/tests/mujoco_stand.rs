@@ -2,6 +2,8 @@
 //! fixture `tests/fixtures/g1_stand_mujoco.json`): steady-state base height and per-foot vertical
 //! force within 5 %.
 
+#![allow(clippy::needless_range_loop)]
+
 use ceer_sim::batch::{self, Data, State};
 use ceer_sim::scenario::setup_stand;
 use ceer_sim::step::StepConfig;

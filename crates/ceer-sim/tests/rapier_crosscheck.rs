@@ -21,6 +21,8 @@
 //! Scenarios: free swing (with armature), constant joint torques (with armature), free swing
 //! without armature, and the negative control (rapier given a 5 % heavier torso).
 
+#![allow(clippy::needless_range_loop)]
+
 use ceer_sim::dynamics::{BaseState, ExtWrench, Workspace, forward_dynamics, kinematics};
 use ceer_sim::model::Pose as SimPose;
 use ceer_sim::spatial::{Sv, V3};
@@ -245,6 +247,7 @@ fn accel(model: &Model, ws: &mut Workspace<f64>, q: &[f64], qd: &[f64], tau: &[f
 }
 
 /// Our trajectory sampled every `sample_every` steps of size dt (semi-implicit Euler or RK4).
+#[allow(clippy::too_many_arguments)]
 fn our_trajectory(
     model: &Model,
     q0: &[f64],

@@ -5,6 +5,8 @@
 //!
 //! Every test states its tolerance and the value measured when it was written.
 
+#![allow(clippy::needless_range_loop)]
+
 use ceer_sim::batch::{self, Data, State};
 use ceer_sim::dynamics::{BaseState, ExtWrench, Workspace, external_wrenches, kinematics, rnea};
 use ceer_sim::rng::SplitMix64;
