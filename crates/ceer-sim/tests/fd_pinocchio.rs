@@ -79,3 +79,57 @@ fn g1_forward_dynamics_matches_pinocchio_with_armature() {
 fn g1_forward_dynamics_matches_pinocchio_without_armature() {
     check("g1_fd_no_armature.json", 1e-3, 1e-9);
 }
+
+/// Bad inputs name the sample and the field instead of panicking.
+#[test]
+fn bad_forward_dynamics_inputs_name_sample_and_field() {
+    let model = g1::load(BaseKind::Floating).unwrap();
+    let good = load_fixture("g1_fd_armature.json").input;
+    let cases: [(&str, fn(&mut FdInput), &str); 5] = [
+        (
+            "unknown joint",
+            |i| {
+                i.samples[3].joint_pos.insert("elbow".into(), 0.1);
+            },
+            "sample 3, field 'joint_pos.elbow'",
+        ),
+        (
+            "short vector",
+            |i| i.samples[1].base_pos.truncate(2),
+            "sample 1, field 'base_pos'",
+        ),
+        (
+            "non-unit quaternion",
+            |i| i.samples[2].base_quat_wxyz = vec![1.0, 0.1, 0.0, 0.0],
+            "sample 2, field 'base_quat_wxyz'",
+        ),
+        (
+            "unknown link",
+            |i| {
+                i.samples[5].external_forces = vec![ceer_sim::fd_json::ForceIn {
+                    link: "nose".into(),
+                    force_world: vec![0.0, 0.0, 1.0],
+                    point_world: None,
+                }]
+            },
+            "sample 5, field 'external_forces[0].link'",
+        ),
+        (
+            "NaN torque",
+            |i| {
+                i.samples[0]
+                    .joint_torque
+                    .insert("left_knee_joint".into(), f64::NAN);
+            },
+            "sample 0, field 'joint_torque.left_knee_joint'",
+        ),
+    ];
+    for (what, edit, expected) in cases {
+        let mut input = good.clone();
+        edit(&mut input);
+        let err = run(&model, &input, Precision::F64)
+            .expect_err(what)
+            .to_string();
+        assert!(err.starts_with(expected), "{what}: {err}");
+    }
+}
