@@ -22,6 +22,8 @@ pub struct TrainArgs {
 enum TrainTask {
     /// PPO on gymnasium's Pendulum-v1 (exact port).
     Pendulum(PendulumArgs),
+    /// PPO balancing the project simulator's cart-pole (`assets/cartpole`).
+    Cartpole(super::cartpole::CartPoleArgs),
     /// Time one PPO update (epochs × minibatches) on random data.
     BenchUpdate(BenchArgs),
     /// Stage 1: the stiff low-level whole-body tracker (teacher PPO → student distillation →
@@ -95,6 +97,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     match args.task {
         TrainTask::Pendulum(a) => pendulum(a),
         TrainTask::BenchUpdate(a) => bench(a),
+        TrainTask::Cartpole(a) => super::cartpole::run(a),
         TrainTask::Stage1(a) => super::stage1::run(a),
     }
 }

@@ -12,6 +12,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod bench;
+pub mod cartpole;
 pub mod commands;
 pub mod env;
 pub mod perturbation;
