@@ -144,6 +144,11 @@ impl Default for Stage1Config {
         teacher.policy.actor_hidden = vec![256, 128, 128];
         teacher.policy.critic_hidden = vec![256, 128, 128];
         teacher.ppo.entropy_coef = 0.005;
+        // Raw G1 observations span rad/s, N and m: normalise them (running mean/var, saved).
+        teacher.policy.obs_normalization = true;
+        // Start near the PD stand: with std 1 (±0.25 rad of joint noise) every episode ends in a
+        // fall within a second and the tracking terms never get a chance.
+        teacher.policy.init_noise_std = 0.3;
         let mut finetune = teacher.clone();
         finetune.ppo.learning_rate = 2e-4;
         finetune.policy.init_noise_std = 0.3;
@@ -338,8 +343,24 @@ fn ppo_phase(
         }
         let m = runner.iterate();
         progress.update(&m);
+        if runner.iteration % 10 == 0 {
+            // A plain log line too: the progress bar is hidden when stderr is not a terminal.
+            eprintln!(
+                "stage1 {name} it {}: {} env steps, {:.0} steps/s, return {}, episode length {}, kl {:.4}, lr {:.2e}, std {:.3}",
+                m.iteration,
+                m.env_steps,
+                m.steps_per_s,
+                m.mean_return.map_or("-".into(), |r| format!("{r:.3}")),
+                m.mean_episode_length
+                    .map_or("-".into(), |l| format!("{l:.1}")),
+                m.kl,
+                m.learning_rate,
+                m.action_std
+            );
+        }
         if runner.iteration % save_every == 0 {
             runner.save_checkpoint(&ckpt)?;
+            write_csv(&out.join(format!("{name}_metrics.csv")), &runner.history)?;
         }
     }
     progress.finish();
