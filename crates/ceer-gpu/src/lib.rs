@@ -1,0 +1,15 @@
+//! wgpu compute backend of the ceer-sim batched simulator.
+//!
+//! The CPU backend ([`ceer_sim::batch`]) is the reference; every kernel in `shaders/` mirrors one
+//! of its stages, one GPU thread per environment, reading the same struct-of-arrays buffers
+//! (`buf[row * stride + env]`). [`GpuContext`] finds an adapter (or says which backends it tried),
+//! [`GpuSim`] uploads the model once and runs the stages, [`parity`] compares the two backends on
+//! random G1 states and [`bench`] measures kernel throughput.
+
+pub mod bench;
+pub mod context;
+pub mod parity;
+pub mod sim;
+
+pub use context::{GpuContext, GpuError};
+pub use sim::{BodyPoses, GpuSim, Stage};
