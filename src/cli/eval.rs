@@ -25,6 +25,8 @@ pub struct EvalArgs {
 enum EvalCommand {
     /// Apparent stiffness per hand and root-frame axis under the paper's perturbation protocol.
     Stiffness(StiffnessArgs),
+    /// The Stage-1 backbone characterisation: the protocol on the trained student, PD beside it.
+    Backbone(super::backbone::BackboneArgs),
 }
 
 /// Which controller to evaluate.
@@ -66,6 +68,7 @@ struct StiffnessArgs {
 pub fn run(args: EvalArgs) -> Result<()> {
     match args.command {
         EvalCommand::Stiffness(a) => stiffness(a),
+        EvalCommand::Backbone(a) => super::backbone::run(a),
     }
 }
 

@@ -1,5 +1,6 @@
 //! One module per top-level command.
 
+pub mod backbone;
 pub mod cartpole;
 pub mod eval;
 pub mod sim;

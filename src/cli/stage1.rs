@@ -179,7 +179,7 @@ enum ActorView {
 }
 
 /// `G1Env` seen through `ceer_learn::VecEnv`.
-struct G1VecEnv {
+pub(crate) struct G1VecEnv {
     env: G1Env,
     view: ActorView,
 }
@@ -272,6 +272,18 @@ fn load_config(args: &Stage1Args) -> Result<Stage1Config> {
     cfg.finetune.runner.num_envs = cfg.env.num_envs;
     cfg.finetune.policy = cfg.student.clone();
     Ok(cfg)
+}
+
+/// Reads a Stage-1 config file.
+pub(crate) fn load_stage1_config(path: &Path) -> Result<Stage1Config> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    toml::from_str::<Stage1Config>(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// The student's environments (proprioceptive actor observation) for `cfg`.
+pub(crate) fn student_env(cfg: &Stage1Config) -> Result<G1VecEnv> {
+    make_env(cfg, ActorView::Proprioceptive, 2)
 }
 
 fn make_env(cfg: &Stage1Config, view: ActorView, seed_offset: u64) -> Result<G1VecEnv> {
