@@ -10,8 +10,10 @@
 struct Params {
     n_envs: u32,
     stride: u32,
-    n_substeps: u32,
-    _pad: u32,
+    // First environment of this dispatch (large batches run in chunks that share the scratch).
+    env_offset: u32,
+    // Column count of the scratch buffer (the chunk width).
+    scratch_stride: u32,
 }
 
 // Model parameters, f32. Per body b at b * BODY_F: tree_rot (9, row-major), tree_pos (3), axis (3),
@@ -49,10 +51,11 @@ const OFF_RHS: u32 = OFF_MASS + MAX_NNZ;
 const OFF_TAU: u32 = OFF_RHS + MAX_NV;
 const SCRATCH_SLOTS: u32 = OFF_TAU + MAX_JOINTS;
 
-// The environment this thread works on (set once by the entry point).
+// The environment this thread works on and its scratch column (set once by the entry point).
 var<private> g_env: u32;
+var<private> g_col: u32;
 
-fn si(slot: u32) -> u32 { return slot * params.stride + g_env; }
+fn si(slot: u32) -> u32 { return slot * params.scratch_stride + g_col; }
 fn sget(slot: u32) -> f32 { return scratch[si(slot)]; }
 fn sset(slot: u32, v: f32) { scratch[si(slot)] = v; }
 fn sget3(slot: u32) -> vec3<f32> { return vec3<f32>(sget(slot), sget(slot + 1u), sget(slot + 2u)); }

@@ -212,11 +212,12 @@ fn solve() {
 
 @compute @workgroup_size(WORKGROUP)
 fn forward_dynamics_main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let env = gid.x;
+    let env = gid.x + params.env_offset;
     if (env >= params.n_envs) {
         return;
     }
     g_env = env;
+    g_col = gid.x;
     let nj = n_joints();
     for (var j = 0u; j < nj; j++) {
         set_tau_j(j, inp(j, env));

@@ -75,11 +75,12 @@ fn store_poses(env: u32) {
 
 @compute @workgroup_size(WORKGROUP)
 fn kinematics_main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let env = gid.x;
+    let env = gid.x + params.env_offset;
     if (env >= params.n_envs) {
         return;
     }
     g_env = env;
+    g_col = gid.x;
     kinematics(env);
     store_poses(env);
 }

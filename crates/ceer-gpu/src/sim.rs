@@ -57,8 +57,8 @@ pub struct BodyPoses {
 struct Params {
     n_envs: u32,
     stride: u32,
-    n_substeps: u32,
-    _pad: u32,
+    env_offset: u32,
+    scratch_stride: u32,
 }
 
 /// The model's parameters flattened for upload: (f32 buffer, u32 buffer); layouts documented in
@@ -141,7 +141,8 @@ pub struct GpuSim {
     outputs: wgpu::Buffer,
     _scratch: wgpu::Buffer,
     readback: wgpu::Buffer,
-    bind_group: wgpu::BindGroup,
+    /// One bind group per chunk of environments, with its width.
+    bind_groups: Vec<(wgpu::BindGroup, usize)>,
     kinematics: wgpu::ComputePipeline,
     forward_dynamics: wgpu::ComputePipeline,
 }
@@ -183,12 +184,26 @@ impl GpuSim {
             }
             Ok(bytes)
         };
-        let (state_bytes, input_bytes, output_bytes, scratch_bytes) = (
+        let (state_bytes, input_bytes, output_bytes, _) = (
             sized("state", state_rows)?,
             sized("inputs", input_rows)?,
             sized("outputs", output_rows)?,
-            sized("scratch", scratch_rows)?,
+            0,
         );
+        // The scratch holds `chunk` environments; larger batches dispatch chunk by chunk.
+        let max_bytes = limit.min(ctx.limits.max_buffer_size);
+        let chunk = ((max_bytes / (4 * scratch_rows.max(1) as u64)) as usize / WORKGROUP as usize
+            * WORKGROUP as usize)
+            .min(stride)
+            .max(WORKGROUP as usize);
+        let scratch_bytes = (scratch_rows * chunk * 4) as u64;
+        if scratch_bytes > max_bytes {
+            return Err(GpuError::TooLarge {
+                what: "scratch".into(),
+                bytes: scratch_bytes,
+                limit: max_bytes,
+            });
+        }
         let (mf, mu) = model_buffers(model);
         let init = |label: &str, contents: &[u8], usage| {
             dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -206,16 +221,6 @@ impl GpuSim {
             "model_u",
             bytemuck::cast_slice(&mu),
             wgpu::BufferUsages::STORAGE,
-        );
-        let params = init(
-            "params",
-            bytemuck::bytes_of(&Params {
-                n_envs: n_envs as u32,
-                stride: stride as u32,
-                n_substeps: 1,
-                _pad: 0,
-            }),
-            wgpu::BufferUsages::UNIFORM,
         );
         let rw = wgpu::BufferUsages::STORAGE
             | wgpu::BufferUsages::COPY_DST
@@ -258,20 +263,36 @@ impl GpuSim {
                 storage(false, 6),
             ],
         });
-        let bind_group = dev.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("ceer-gpu"),
-            layout: &layout,
-            entries: &[
-                &model_f, &model_u, &state, &inputs, &outputs, &params, &scratch,
-            ]
-            .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: b.as_entire_binding(),
+        let bind_groups = (0..n_envs.div_ceil(chunk).max(1))
+            .map(|c| {
+                let params = init(
+                    "params",
+                    bytemuck::bytes_of(&Params {
+                        n_envs: n_envs as u32,
+                        stride: stride as u32,
+                        env_offset: (c * chunk) as u32,
+                        scratch_stride: chunk as u32,
+                    }),
+                    wgpu::BufferUsages::UNIFORM,
+                );
+                let entries: Vec<_> = [
+                    &model_f, &model_u, &state, &inputs, &outputs, &params, &scratch,
+                ]
+                .iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource: b.as_entire_binding(),
+                })
+                .collect();
+                let group = dev.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("ceer-gpu"),
+                    layout: &layout,
+                    entries: &entries,
+                });
+                (group, n_envs.saturating_sub(c * chunk).min(chunk))
             })
-            .collect::<Vec<_>>(),
-        });
+            .collect();
         let pipeline_layout = dev.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("ceer-gpu"),
             bind_group_layouts: &[Some(&layout)],
@@ -312,7 +333,7 @@ impl GpuSim {
             outputs,
             _scratch: scratch,
             readback,
-            bind_group,
+            bind_groups,
             kinematics,
             forward_dynamics,
         })
@@ -394,10 +415,13 @@ impl GpuSim {
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
         for _ in 0..repeats {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
-            pass.set_pipeline(pipeline);
-            pass.set_bind_group(0, &self.bind_group, &[]);
-            pass.dispatch_workgroups((self.n_envs as u32).div_ceil(WORKGROUP), 1, 1);
+            for (group, width) in &self.bind_groups {
+                // One pass per chunk: passes are ordered, so chunks may share the scratch.
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
+                pass.set_pipeline(pipeline);
+                pass.set_bind_group(0, group, &[]);
+                pass.dispatch_workgroups((*width as u32).div_ceil(WORKGROUP), 1, 1);
+            }
         }
         self.ctx.queue.submit([enc.finish()]);
     }
