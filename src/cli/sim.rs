@@ -156,6 +156,27 @@ enum SimCommand {
         model: ModelArgs,
         #[command(flatten)]
         physics: StepArgs,
+        /// Backend: the CPU batch path or the wgpu kernels (`--stage forward-dynamics` only).
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: BackendArg,
+    },
+    /// Runs the same random G1 states on the CPU and the GPU backend and reports the largest
+    /// relative difference per stage.
+    Parity {
+        /// Backend compared with the CPU reference.
+        #[arg(long, value_enum, default_value = "wgpu")]
+        backend: BackendArg,
+        /// Number of environments.
+        #[arg(long, default_value_t = 1024)]
+        envs: usize,
+        /// Seed of the random states.
+        #[arg(long, default_value_t = 11)]
+        seed: u64,
+        /// One JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        model: ModelArgs,
     },
     /// Runs a scenario and writes environment 0's trajectory (CSV, one row per policy step).
     Rollout {
@@ -203,6 +224,7 @@ pub fn run(args: SimArgs) -> Result<()> {
             json,
             model,
             physics,
+            backend,
         } => {
             anyhow::ensure!(
                 envs > 0 && threads > 0,
@@ -210,6 +232,12 @@ pub fn run(args: SimArgs) -> Result<()> {
             );
             let model = model.load()?;
             let (line, value) = match stage {
+                Stage::ForwardDynamics if matches!(backend, BackendArg::Wgpu) => {
+                    gpu_bench_forward_dynamics(&model, envs, seconds)?
+                }
+                _ if matches!(backend, BackendArg::Wgpu) => {
+                    anyhow::bail!("--backend wgpu supports --stage forward-dynamics only so far")
+                }
                 Stage::ForwardDynamics => {
                     let r = bench::forward_dynamics(&model, envs, threads, seconds);
                     let line = format!(
@@ -263,6 +291,19 @@ pub fn run(args: SimArgs) -> Result<()> {
                 println!("{line}");
             }
             Ok(())
+        }
+        SimCommand::Parity {
+            backend,
+            envs,
+            seed,
+            json,
+            model,
+        } => {
+            anyhow::ensure!(
+                matches!(backend, BackendArg::Wgpu),
+                "sim parity compares the wgpu backend with the CPU (--backend wgpu)"
+            );
+            parity(&model.load()?, envs, seed, json)
         }
         SimCommand::Rollout {
             scenario,
@@ -412,5 +453,82 @@ fn rollout(
     }
     write_atomically(output, csv.as_bytes())?;
     eprintln!("wrote {} rows to {}", steps / 4, output.display());
+    Ok(())
+}
+
+/// Simulator backend.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum BackendArg {
+    /// The CPU batch path (rayon + SIMD lanes).
+    Cpu,
+    /// The wgpu compute kernels (`crates/ceer-gpu`).
+    Wgpu,
+}
+
+fn gpu_bench_forward_dynamics(
+    model: &Model,
+    envs: usize,
+    seconds: f64,
+) -> Result<(String, serde_json::Value)> {
+    let ctx = ceer_gpu::GpuContext::new()?;
+    let r = ceer_gpu::bench::run(&ctx, model, ceer_gpu::Stage::ForwardDynamics, envs, seconds)?;
+    let line = format!(
+        "forward dynamics (wgpu, {}): {} envs: {:.0} env evaluations/s ({:.3} µs per env)",
+        ctx.adapter_name(),
+        r.envs,
+        r.per_env_per_s,
+        1e6 / r.per_env_per_s
+    );
+    let value = serde_json::json!({
+        "stage": "forward-dynamics",
+        "backend": "wgpu",
+        "adapter": ctx.adapter_name(),
+        "envs": r.envs,
+        "iterations": r.iterations,
+        "seconds": r.seconds,
+        "per_env_per_s": r.per_env_per_s,
+        "us_per_env": 1e6 / r.per_env_per_s,
+    });
+    Ok((line, value))
+}
+
+fn parity(model: &Model, envs: usize, seed: u64, json: bool) -> Result<()> {
+    let ctx = ceer_gpu::GpuContext::new()?;
+    let report = ceer_gpu::parity::run(&ctx, model, envs, seed)?;
+    if json {
+        let stages: Vec<_> = report
+            .stages
+            .iter()
+            .map(|s| {
+                serde_json::json!({
+                    "stage": s.stage,
+                    "max_rel_diff": s.max_rel_diff,
+                    "max_rel_diff_elementwise": s.max_rel_diff_elementwise,
+                    "max_abs_diff": s.max_abs_diff,
+                    "max_abs_value": s.max_abs_value,
+                    "cpu_f32_vs_f64": s.cpu_f32_vs_f64,
+                    "count": s.count,
+                })
+            })
+            .collect();
+        let value = serde_json::json!({
+            "max_rel_diff": report.max_rel_diff(),
+            "adapter": report.adapter,
+            "backend": report.backend,
+            "envs": report.n_envs,
+            "seed": report.seed,
+            "stages": stages,
+        });
+        println!("{value}");
+    } else {
+        println!("adapter: {} ({})", report.adapter, report.backend);
+        for s in &report.stages {
+            println!(
+                "{:<17} max_rel_diff {:.3e} (element-wise {:.3e}, max abs {:.3e})",
+                s.stage, s.max_rel_diff, s.max_rel_diff_elementwise, s.max_abs_diff
+            );
+        }
+        println!("max_rel_diff {:.3e}", report.max_rel_diff());
+    }
     Ok(())
 }
