@@ -355,7 +355,7 @@ fn ppo_phase(
         }
         let m = runner.iterate();
         progress.update(&m);
-        if runner.iteration % 10 == 0 {
+        if runner.iteration.is_multiple_of(10) {
             // A plain log line too: the progress bar is hidden when stderr is not a terminal.
             eprintln!(
                 "stage1 {name} it {}: {} env steps, {:.0} steps/s, return {}, episode length {}, kl {:.4}, lr {:.2e}, std {:.3}",
@@ -370,7 +370,7 @@ fn ppo_phase(
                 m.action_std
             );
         }
-        if runner.iteration % save_every == 0 {
+        if runner.iteration.is_multiple_of(save_every) {
             runner.save_checkpoint(&ckpt)?;
             write_csv(&out.join(format!("{name}_metrics.csv")), &runner.history)?;
         }
