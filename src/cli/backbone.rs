@@ -16,9 +16,9 @@ use ceer_env::protocol::{
     run_g1_stiffness_protocol,
 };
 use ceer_env::terms::{EnvView, TermInputs, mat_to_quat};
+use ceer_learn::Runner;
 use ceer_learn::normalizer::RunningNorm;
 use ceer_learn::policy::ActorCritic;
-use ceer_learn::{Runner, VecEnv};
 use ceer_sim::batch::Data;
 use ceer_sim::g1;
 use ceer_sim::model::{BaseKind, Model};
@@ -29,7 +29,8 @@ use super::stage1::{Stage1Config, load_stage1_config, student_env};
 /// Arguments of `ceer eval backbone`.
 #[derive(Args, Debug)]
 pub struct BackboneArgs {
-    /// Fine-tuned student checkpoint (default: `experiments/stage1/run/finetune.ckpt`).
+    /// Student: a fine-tuning checkpoint (`*.ckpt`) or distilled parameters (`*.policy`);
+    /// default: the committed 3-kp student `experiments/stage1/run/student.policy`.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// The Stage-1 config the checkpoint was trained with (default: `config.toml` beside it).
@@ -188,14 +189,22 @@ impl Controller for PolicyController {
     }
 }
 
-/// Loads a fine-tuned student and its normaliser from a Stage-1 checkpoint.
+/// Loads a student: a fine-tuning checkpoint (`*.ckpt`, with its normaliser) or a distilled
+/// student's parameters (`student.policy`, raw observations).
 fn load_controller(checkpoint: &Path, cfg: Stage1Config) -> Result<PolicyController> {
     let mut small = cfg.clone();
     small.env.num_envs = cfg.finetune.runner.num_envs;
     let env = student_env(&small)?;
-    let runner = Runner::resume_with_config(env, Some(cfg.finetune.clone()), checkpoint)
-        .with_context(|| format!("loading {}", checkpoint.display()))?;
-    anyhow::ensure!(runner.env.obs_dim() > 0, "empty observation");
+    let (policy, norm) = if checkpoint.extension().is_some_and(|e| e == "policy") {
+        (
+            super::stage1::load_policy(&cfg, &env, checkpoint)?.valid(),
+            None,
+        )
+    } else {
+        let runner = Runner::resume_with_config(env, Some(cfg.finetune.clone()), checkpoint)
+            .with_context(|| format!("loading {}", checkpoint.display()))?;
+        (runner.ppo.model.valid(), runner.obs_norm.clone())
+    };
     let model = g1::load(BaseKind::Floating)?;
     let gains = g1::stand_gains(&model)
         .iter()
@@ -203,8 +212,8 @@ fn load_controller(checkpoint: &Path, cfg: Stage1Config) -> Result<PolicyControl
         .collect();
     Ok(PolicyController {
         name: format!("student:{}", checkpoint.display()),
-        policy: runner.ppo.model.valid(),
-        norm: runner.obs_norm.clone(),
+        policy,
+        norm,
         default_q: g1::stand_pose(&model),
         gains,
         frame_dim: 0,
@@ -213,6 +222,50 @@ fn load_controller(checkpoint: &Path, cfg: Stage1Config) -> Result<PolicyControl
         n_envs: 0,
         cfg,
     })
+}
+
+/// Fraction of `n` 20-s episodes (random standing and walking commands, no pushes, no
+/// randomisation) the student finishes without falling, and the count of falls.
+fn survival(cfg: &Stage1Config, ctl: &PolicyController, n: usize) -> Result<(f64, usize)> {
+    let mut c = cfg.clone();
+    c.env.num_envs = n;
+    c.env.perturb = false;
+    c.env.randomize = ceer_env::randomize::RandomizeConfig::none();
+    c.env.seed = 12_345;
+    c.env.commands.walk_probability = 0.5;
+    let mut env = student_env(&c)?;
+    let mut obs = ceer_learn::VecEnv::reset(&mut env).obs;
+    let steps = (c.env.terminations.episode_s / (c.env.physics.dt * c.env.decimation as f64))
+        .round() as usize;
+    let mut fell = vec![false; n];
+    let mut done = vec![false; n];
+    let device = ctl.policy.devices()[0].clone();
+    let dim = ceer_learn::VecEnv::obs_dim(&env);
+    for _ in 0..steps {
+        if let Some(norm) = &ctl.norm {
+            for row in obs.chunks_mut(dim) {
+                norm.normalize(row);
+            }
+        }
+        let x = Tensor::<2>::from_data(TensorData::new(obs, [n, dim]), &device);
+        let actions: Vec<f32> = ctl
+            .policy
+            .actor
+            .mean(x)
+            .into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| anyhow::anyhow!("policy output: {e:?}"))?;
+        let out = ceer_learn::VecEnv::step(&mut env, &actions);
+        for e in 0..n {
+            if !done[e] && (out.terminated[e] || out.truncated[e]) {
+                done[e] = true;
+                fell[e] = out.terminated[e];
+            }
+        }
+        obs = out.obs.obs;
+    }
+    let falls = fell.iter().filter(|f| **f).count();
+    Ok((1.0 - falls as f64 / n as f64, falls))
 }
 
 fn summary(r: &StiffnessReport) -> serde_json::Value {
@@ -232,7 +285,7 @@ pub fn run(args: BackboneArgs) -> Result<()> {
     let checkpoint = args
         .checkpoint
         .clone()
-        .unwrap_or_else(|| "experiments/stage1/run/finetune.ckpt".into());
+        .unwrap_or_else(|| "experiments/stage1/run/student.policy".into());
     anyhow::ensure!(
         checkpoint.exists(),
         "no checkpoint at {} (train with `ceer train stage1` first)",
@@ -251,9 +304,19 @@ pub fn run(args: BackboneArgs) -> Result<()> {
     let model = g1::load(BaseKind::Floating)?;
     let mut pd = PdController::g1_stand(&model);
     let pd_report = run_g1_stiffness_protocol(&mut pd, BaseKind::Floating, &protocol)?;
+    let episodes = 100;
+    let (upright, survival_falls) = survival(&student.cfg, &student, episodes)?;
+    eprintln!(
+        "student: {:.1} % of {episodes} 20-s episodes with random standing/walking commands stay up ({survival_falls} falls)",
+        100.0 * upright
+    );
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let both = serde_json::json!({ "student": summary(&learned), "pd_only": summary(&pd_report) });
+    let mut student_summary = summary(&learned);
+    student_summary["random_command_episodes"] = episodes.into();
+    student_summary["random_command_upright_fraction"] = upright.into();
+    let both =
+        serde_json::json!({ "student": student_summary.clone(), "pd_only": summary(&pd_report) });
     std::fs::write(
         args.out.join("backbone.json"),
         serde_json::to_string_pretty(&both)?,
@@ -266,6 +329,9 @@ pub fn run(args: BackboneArgs) -> Result<()> {
         args.out.join("pd_report.json"),
         serde_json::to_string_pretty(&pd_report)?,
     )?;
+    // Per-axis distributions (P5–P95 bar, IQR box, median) per hand: student and PD-only.
+    ceer_env::protocol::plot_stiffness(&learned, &args.out.join("stiffness_student.png"))?;
+    ceer_env::protocol::plot_stiffness(&pd_report, &args.out.join("stiffness_pd_only.png"))?;
     for (name, r) in [("student", &learned), ("pd-only", &pd_report)] {
         eprintln!(
             "{name}: nominal EE error {:.4} ± {:.4} m, apparent stiffness median {:.0} N/m, P95 {:.0} N/m, falls {}",
@@ -277,7 +343,7 @@ pub fn run(args: BackboneArgs) -> Result<()> {
         );
     }
     if args.json {
-        let mut s = summary(&learned);
+        let mut s = student_summary;
         s["pd_only"] = summary(&pd_report);
         println!("{s}");
     }

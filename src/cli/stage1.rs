@@ -271,11 +271,21 @@ fn load_config(args: &Stage1Args) -> Result<Stage1Config> {
     cfg.teacher.runner.num_envs = cfg.env.num_envs;
     cfg.finetune.runner.num_envs = cfg.env.num_envs;
     cfg.finetune.policy = cfg.student.clone();
+    // The distilled student learned on raw observations (the distiller normalises only the
+    // teacher's inputs); a fresh normaliser in fine-tuning would shift every input it knows.
+    cfg.finetune.policy.obs_normalization = false;
     Ok(cfg)
 }
 
 /// Reads a Stage-1 config file.
 pub(crate) fn load_stage1_config(path: &Path) -> Result<Stage1Config> {
+    let mut cfg = read_stage1_config(path)?;
+    cfg.finetune.policy = cfg.student.clone();
+    cfg.finetune.policy.obs_normalization = false;
+    Ok(cfg)
+}
+
+fn read_stage1_config(path: &Path) -> Result<Stage1Config> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     toml::from_str::<Stage1Config>(&text).with_context(|| format!("parsing {}", path.display()))
@@ -445,7 +455,7 @@ fn save_policy(policy: &ActorCritic, path: &Path) -> Result<()> {
 }
 
 /// Loads an actor-critic of the student's shape for `env` from `path`.
-fn load_policy(cfg: &Stage1Config, env: &G1VecEnv, path: &Path) -> Result<ActorCritic> {
+pub(crate) fn load_policy(cfg: &Stage1Config, env: &G1VecEnv, path: &Path) -> Result<ActorCritic> {
     let device = train_device(&cfg.finetune.runner.device)?;
     let mut rng = rng_from_seed(0, 0);
     let template = ActorCritic::new(
