@@ -16,7 +16,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::store::ModuleRecord;
-use burn::tensor::Bytes;
+use burn::tensor::{Bytes, Tensor, TensorData};
 use ceer_env::commands::Interface;
 use ceer_env::env::{EnvConfig, EnvStep, G1Env};
 use ceer_env::terms::ObsTerm;
@@ -131,6 +131,10 @@ pub struct Stage1Config {
     pub curriculum_start: f64,
     /// See `curriculum_start`.
     pub curriculum_iterations: usize,
+    /// Fine-tuning iterations that train only the (fresh) critic before the actor moves.
+    pub critic_warmup_iterations: usize,
+    /// Action noise σ at the start of fine-tuning.
+    pub finetune_noise_std: f64,
 }
 
 impl Default for Stage1Config {
@@ -150,7 +154,9 @@ impl Default for Stage1Config {
         // fall within a second and the tracking terms never get a chance.
         teacher.policy.init_noise_std = 0.3;
         let mut finetune = teacher.clone();
-        finetune.ppo.learning_rate = 2e-4;
+        // Fixed small lr: the adaptive-KL rule collapses it with 29 actions at σ ≈ 0.3.
+        finetune.ppo.learning_rate = 5e-5;
+        finetune.ppo.schedule = ceer_learn::LrSchedule::Fixed;
         finetune.policy.init_noise_std = 0.3;
         Self {
             env,
@@ -165,6 +171,8 @@ impl Default for Stage1Config {
             iterations: Iterations::default(),
             curriculum_start: 0.2,
             curriculum_iterations: 100,
+            critic_warmup_iterations: 30,
+            finetune_noise_std: 0.1,
         }
     }
 }
@@ -363,6 +371,9 @@ fn ppo_phase(
                 .env
                 .set_curriculum_scale(curriculum.0 + (1.0 - curriculum.0) * frac);
         }
+        if name == "finetune" {
+            runner.ppo.actor_frozen = runner.iteration < cfg.critic_warmup_iterations;
+        }
         let m = runner.iterate();
         progress.update(&m);
         if runner.iteration.is_multiple_of(10) {
@@ -530,7 +541,16 @@ fn finetune(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {
             "no student at {} (run --phase student first)",
             path.display()
         );
-        let policy = load_policy(cfg, &env, &path)?;
+        let mut policy = load_policy(cfg, &env, &path)?;
+        // Distillation never trains the log-std; explore around the student with a small noise
+        // (σ = 0.3 of the initial value lets the stochastic student fall where the mean does not).
+        let n = policy.actor.log_std.val().dims()[0];
+        let device = policy.actor.log_std.val().device();
+        let log_std = vec![(cfg.finetune_noise_std as f32).ln(); n];
+        policy.actor.log_std = burn::module::Param::from_tensor(Tensor::<1>::from_data(
+            TensorData::new(log_std, [n]),
+            &device,
+        ));
         Runner::from_model(env, cfg.finetune.clone(), policy)?
     };
     ppo_phase("finetune", runner, cfg.iterations.finetune, &args.out, cfg)

@@ -127,6 +127,9 @@ pub struct Ppo {
     pub cfg: PpoConfig,
     /// Training (autodiff) device.
     pub device: Device,
+    /// When set, updates train the critic only (value warm-up before fine-tuning a policy that
+    /// comes with a fresh critic); the actor and the learning rate stay as they are.
+    pub actor_frozen: bool,
 }
 
 impl Ppo {
@@ -138,6 +141,7 @@ impl Ppo {
             learning_rate: cfg.learning_rate,
             cfg,
             device,
+            actor_frozen: false,
         }
     }
 
@@ -180,7 +184,7 @@ impl Ppo {
             log_std.clone().detach(),
         )
         .into_scalar();
-        if cfg.schedule == LrSchedule::Adaptive {
+        if cfg.schedule == LrSchedule::Adaptive && !self.actor_frozen {
             self.learning_rate = adapt_learning_rate(self.learning_rate, kl as f64, cfg);
         }
         let logp = gaussian_log_prob(b.actions, mean.clone(), log_std);
@@ -194,8 +198,12 @@ impl Ppo {
             cfg.use_clipped_value_loss,
         );
         let ent = gaussian_entropy(actor.log_std.val(), mean.dims()[1]);
-        let loss = surr.clone() + vloss.clone().mul_scalar(cfg.value_loss_coef)
-            - ent.clone().mul_scalar(cfg.entropy_coef);
+        let loss = if self.actor_frozen {
+            vloss.clone().mul_scalar(cfg.value_loss_coef)
+        } else {
+            surr.clone() + vloss.clone().mul_scalar(cfg.value_loss_coef)
+                - ent.clone().mul_scalar(cfg.entropy_coef)
+        };
         let stats = UpdateStats {
             surrogate_loss: surr.into_scalar(),
             value_loss: vloss.into_scalar(),
