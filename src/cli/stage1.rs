@@ -398,6 +398,10 @@ fn ppo_phase(
     }
     progress.finish();
     runner.save_checkpoint(&ckpt)?;
+    if name == "finetune" {
+        // The deployable student alone (raw inputs, no normaliser), as `eval backbone` loads it.
+        save_policy(&runner.ppo.model, &out.join("finetune.policy"))?;
+    }
     write_csv(&out.join(format!("{name}_metrics.csv")), &runner.history)?;
     let curve = Curve::from_history(name, &runner.history);
     plot_curves(&out.join(format!("{name}_curve.png")), &[curve], None, 1e6)?;
