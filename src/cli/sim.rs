@@ -348,11 +348,10 @@ fn forward_dynamics(
     write_atomically(output, json.as_bytes())
 }
 
-/// Writes a file via a temporary sibling and a rename, so a crash never leaves half a file.
+/// Writes a file atomically (temporary sibling, fsync, rename; shared with the checkpoints).
 pub fn write_atomically(path: &PathBuf, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
+    ceer_learn::checkpoint::write_atomic(path, bytes)
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// What `sim rollout` runs.

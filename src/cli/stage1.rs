@@ -252,12 +252,7 @@ fn load_config(args: &Stage1Args) -> Result<Stage1Config> {
         .clone()
         .or_else(|| default_path.exists().then(|| default_path.to_path_buf()));
     let mut cfg = match &path {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str::<Stage1Config>(&text)
-                .with_context(|| format!("parsing {}", p.display()))?
-        }
+        Some(p) => read_stage1_config(p)?,
         None => Stage1Config::default(),
     };
     if let Some(n) = args.num_envs {
