@@ -349,7 +349,7 @@ fn forward_dynamics(
 }
 
 /// Writes a file atomically (temporary sibling, fsync, rename; shared with the checkpoints).
-pub fn write_atomically(path: &PathBuf, bytes: &[u8]) -> Result<()> {
+pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
     ceer_learn::checkpoint::write_atomic(path, bytes)
         .with_context(|| format!("writing {}", path.display()))
 }
