@@ -329,7 +329,7 @@ pub fn run(args: SimArgs) -> Result<()> {
 
 fn forward_dynamics(
     input: &PathBuf,
-    output: &PathBuf,
+    output: &std::path::Path,
     precision: PrecisionArg,
     model: &ModelArgs,
 ) -> Result<()> {
@@ -365,7 +365,7 @@ struct RolloutOptions {
 
 fn rollout(
     opts: &RolloutOptions,
-    output: &PathBuf,
+    output: &std::path::Path,
     record: Option<&std::path::Path>,
     cfg: &StepConfig,
 ) -> Result<()> {
