@@ -7,7 +7,7 @@ use anyhow::Context;
 use ceer_env::cartpole::{CartPoleConfig, CartPoleEnv, OBS_DIM};
 use ceer_learn::device::{init_threads, tune_allocator};
 use ceer_learn::logging::{Curve, Progress, plot_curves, write_csv};
-use ceer_learn::{EpisodeInfo, LrSchedule, Observations, Runner, StepResult, TrainConfig, VecEnv};
+use ceer_learn::{LrSchedule, Observations, Runner, StepResult, TrainConfig, VecEnv};
 use clap::Args;
 
 /// Arguments of `ceer train cartpole`.
@@ -55,24 +55,7 @@ impl VecEnv for CartPoleVecEnv {
     }
     fn step(&mut self, actions: &[f32]) -> StepResult {
         let out = self.0.step(actions);
-        StepResult {
-            obs: Observations {
-                obs: out.obs.clone(),
-                critic_obs: out.critic_obs.clone(),
-            },
-            rewards: out.rewards.clone(),
-            terminated: out.terminated.clone(),
-            truncated: out.truncated.clone(),
-            episodes: out
-                .episodes
-                .iter()
-                .map(|e| EpisodeInfo {
-                    env: e.env,
-                    ret: e.ret,
-                    length: e.length,
-                })
-                .collect(),
-        }
+        super::stage1::step_result(out, &out.obs)
     }
     fn randomize_episode_progress(&mut self) {
         self.0.randomize_episode_progress();

@@ -192,16 +192,34 @@ pub(crate) struct G1VecEnv {
     view: ActorView,
 }
 
-impl G1VecEnv {
-    fn observations(&self, out: &EnvStep) -> Observations {
-        let obs = match self.view {
-            ActorView::Privileged => out.critic_obs.clone(),
-            ActorView::Proprioceptive => out.obs.clone(),
-        };
-        Observations {
-            obs,
+/// The trainer's view of one environment step: `obs` as the actor observation, the privileged
+/// observation for the critic, and the rest unchanged (shared by every task adapter).
+pub(crate) fn step_result(out: &EnvStep, obs: &[f32]) -> StepResult {
+    StepResult {
+        obs: Observations {
+            obs: obs.to_vec(),
             critic_obs: out.critic_obs.clone(),
-        }
+        },
+        rewards: out.rewards.clone(),
+        terminated: out.terminated.clone(),
+        truncated: out.truncated.clone(),
+        episodes: out
+            .episodes
+            .iter()
+            .map(|e| EpisodeInfo {
+                env: e.env,
+                ret: e.ret,
+                length: e.length,
+            })
+            .collect(),
+    }
+}
+
+/// The actor observation of `view` in an environment step.
+fn actor_obs(view: ActorView, out: &EnvStep) -> &[f32] {
+    match view {
+        ActorView::Privileged => &out.critic_obs,
+        ActorView::Proprioceptive => &out.obs,
     }
 }
 
@@ -222,26 +240,17 @@ impl VecEnv for G1VecEnv {
         self.env.action_dim()
     }
     fn reset(&mut self) -> Observations {
-        let out = self.env.reset().clone();
-        self.observations(&out)
+        let view = self.view;
+        let out = self.env.reset();
+        Observations {
+            obs: actor_obs(view, out).to_vec(),
+            critic_obs: out.critic_obs.clone(),
+        }
     }
     fn step(&mut self, actions: &[f32]) -> StepResult {
-        let out = self.env.step(actions).clone();
-        StepResult {
-            obs: self.observations(&out),
-            rewards: out.rewards.clone(),
-            terminated: out.terminated.clone(),
-            truncated: out.truncated.clone(),
-            episodes: out
-                .episodes
-                .iter()
-                .map(|e| EpisodeInfo {
-                    env: e.env,
-                    ret: e.ret,
-                    length: e.length,
-                })
-                .collect(),
-        }
+        let view = self.view;
+        let out = self.env.step(actions);
+        step_result(out, actor_obs(view, out))
     }
 }
 
