@@ -18,11 +18,13 @@ struct Params {
 
 // Model parameters, f32. Per body b at b * BODY_F: tree_rot (9, row-major), tree_pos (3), axis (3),
 // mass (1), h = m·c (3), rotational inertia about the origin (xx, yy, zz, xy, xz, yz) (6). Then
-// armature per velocity (nv), gravity (3), then stage-specific tails.
+// armature per velocity (nv), gravity (3), then the step's tail: per contact candidate (sphere
+// centre in the body frame (3), radius (1)), per joint (lower, upper, damping, effort) and the
+// step settings (contact.wgsl, CFG_*; rewritten by the host when the StepConfig changes).
 @group(0) @binding(0) var<storage, read> model_f: array<f32>;
 // Model structure, u32: header [nb, nv, nb0, nj, nnz, n_cand, 0, 0], then parents (nb, root -> 0),
 // kinds (nb, 0 revolute / 1 prismatic), axis codes (nb), m_row_start (nv), m_row_len (nv),
-// m_col (nnz).
+// m_col (nnz), then the step's tail: candidate bodies (n_cand), joint has-limit flags (nj).
 @group(0) @binding(1) var<storage, read> model_u: array<u32>;
 // State rows: base_pos (3), base_quat (4, w x y z), base_lin_vel_body (3), base_ang_vel_body (3),
 // q (nj), qd (nj).
@@ -49,7 +51,24 @@ const OFF_COMP: u32 = OFF_SUB + 6u * MAX_BODIES;
 const OFF_MASS: u32 = OFF_COMP + 10u * MAX_BODIES;
 const OFF_RHS: u32 = OFF_MASS + MAX_NNZ;
 const OFF_TAU: u32 = OFF_RHS + MAX_NV;
-const SCRATCH_SLOTS: u32 = OFF_TAU + MAX_JOINTS;
+// Step-only slots (step.wgsl, contact.wgsl, solver.wgsl): implicit PD diagonal terms (nj),
+// generalised velocity v (nv), D⁻¹ of the factor (nv), the PGS accumulator u = Σ zᵢ λᵢ (nv), the
+// velocity change (nv); per constraint row: body, kind, candidate, b, R, A_ii, λ (MAX_ROWS each);
+// then each row's Z = L⁻ᵀ Jᵀ compacted onto its body's ancestor chain (MAX_ROWS × MAX_CHAIN).
+const OFF_IMPL: u32 = OFF_TAU + MAX_JOINTS;
+const OFF_V: u32 = OFF_IMPL + MAX_JOINTS;
+const OFF_DINV: u32 = OFF_V + MAX_NV;
+const OFF_U: u32 = OFF_DINV + MAX_NV;
+const OFF_DV: u32 = OFF_U + MAX_NV;
+const OFF_ROW_BODY: u32 = OFF_DV + MAX_NV;
+const OFF_ROW_KIND: u32 = OFF_ROW_BODY + MAX_ROWS;
+const OFF_ROW_CAND: u32 = OFF_ROW_KIND + MAX_ROWS;
+const OFF_ROW_B: u32 = OFF_ROW_CAND + MAX_ROWS;
+const OFF_ROW_R: u32 = OFF_ROW_B + MAX_ROWS;
+const OFF_ROW_DIAG: u32 = OFF_ROW_R + MAX_ROWS;
+const OFF_ROW_LAM: u32 = OFF_ROW_DIAG + MAX_ROWS;
+const OFF_Z: u32 = OFF_ROW_LAM + MAX_ROWS;
+const SCRATCH_SLOTS: u32 = OFF_Z + MAX_ROWS * MAX_CHAIN;
 
 // The environment this thread works on and its scratch column (set once by the entry point).
 var<private> g_env: u32;
@@ -129,6 +148,16 @@ fn axis_of(b: u32) -> vec3<f32> { return mf3(b * BODY_F + 12u); }
 fn body_inertia(b: u32) -> Inertia {
     let o = b * BODY_F + 15u;
     return Inertia(model_f[o], mf3(o + 1u), Sym3(mf3(o + 4u), mf3(o + 7u)));
+}
+// The payload point mass of the step (ceer_sim::Data::payload_*), added to one body's inertia.
+var<private> g_payload_body: u32 = 0xffffffffu;
+var<private> g_payload: Inertia;
+// Body inertia with this environment's payload (the step; other stages leave it off).
+fn body_inertia_p(b: u32) -> Inertia {
+    if (b == g_payload_body) {
+        return in_add(body_inertia(b), g_payload);
+    }
+    return body_inertia(b);
 }
 fn armature(k: u32) -> f32 { return model_f[n_bodies() * BODY_F + k]; }
 fn gravity() -> vec3<f32> { return mf3(n_bodies() * BODY_F + n_v()); }

@@ -53,7 +53,7 @@ fn bias_into_rhs(env: u32) {
     let a0 = Sv(vec3<f32>(0.0), m3_tmul_vec(x_world(0u).rot, -gravity()));
     set_vel(0u, v0);
     set_acc(0u, a0);
-    set_force(0u, body_force(body_inertia(0u), a0, v0, ext_body(0u)));
+    set_force(0u, body_force(body_inertia_p(0u), a0, v0, ext_body(0u)));
     for (var b = 1u; b < nb; b++) {
         let p = parent_of(b);
         let x = x_local(b);
@@ -62,7 +62,7 @@ fn bias_into_rhs(env: u32) {
         let a = sv_add(xf_motion_to_child(x, acc(p)), sv_cross_motion(v, vj));
         set_vel(b, v);
         set_acc(b, a);
-        set_force(b, body_force(body_inertia(b), a, v, ext_body(b)));
+        set_force(b, body_force(body_inertia_p(b), a, v, ext_body(b)));
     }
     for (var b = nb - 1u; b >= 1u; b--) {
         let p = parent_of(b);
@@ -99,7 +99,7 @@ fn mass_matrix() {
     for (var b = 0u; b < nb; b++) {
         let xw = x_world(b);
         let x = Xf(xw.rot, xw.pos - origin);
-        set_composite(b, in_to_parent(body_inertia(b), x));
+        set_composite(b, in_to_parent(body_inertia_p(b), x));
         set_subspace(b, world_motion_subspace(b, x));
     }
     for (var b = nb - 1u; b >= 1u; b--) {

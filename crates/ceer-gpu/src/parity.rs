@@ -1,9 +1,22 @@
 //! Stage-by-stage comparison of the GPU kernels with the CPU f32 batched path on the same random
-//! states (`ceer_sim::bench::randomize`).
+//! states (`ceer_sim::bench::randomize`), and of short stepped horizons from perturbed standing
+//! G1 states with ground contact, PD targets and hand forces ([`stepped_states`]).
+//!
+//! # Relative difference of states
+//! The state is split into component groups with a natural unit each: base position (m), base
+//! quaternion (1), base linear velocity (m/s), base angular velocity (rad/s), joint positions
+//! (rad), joint velocities (rad/s). Per environment and group the difference is
+//! `max_i |gpu_i − cpu_i| / max(max_i |cpu_i|, 1)`: relative to the group's scale in that
+//! environment, absolute (in the group's unit) below 1. A horizon's figure is the maximum over
+//! groups and environments.
 
 use ceer_sim::dynamics::{self, BaseState, ExtWrench, Workspace};
+use ceer_sim::model::HasParams;
+use ceer_sim::rng::SplitMix64;
+use ceer_sim::scenario::setup_stand;
 use ceer_sim::spatial::{Sv, V3};
-use ceer_sim::{Data, Model, State, batch, bench::randomize};
+use ceer_sim::step::{self as cstep, StepConfig, StepInputs, StepScratch, contact_candidates};
+use ceer_sim::{BaseKind, Data, Model, State, batch, bench::randomize, g1};
 
 use crate::{GpuContext, GpuError, GpuSim};
 
@@ -31,6 +44,24 @@ pub struct StageDiff {
     pub cpu_f32_vs_f64: Option<f64>,
 }
 
+/// The state difference after a number of steps from the same initial states.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HorizonDiff {
+    /// Physics steps (run on the GPU as one policy step of this many substeps: one submit).
+    pub steps: usize,
+    /// Largest relative difference over groups and environments (see the module docs).
+    pub max_rel_diff: f64,
+    /// The same per component group: (name, max_rel_diff).
+    pub groups: Vec<(String, f64)>,
+    /// The same measure between the CPU f32 step and an f64 step of the same initial states:
+    /// how far f32 rounding alone moves the state over the horizon.
+    pub cpu_f32_vs_f64: Option<f64>,
+    /// Environments whose state the CPU flagged non-finite (should be 0).
+    pub nonfinite_cpu: usize,
+    /// Environments the GPU flagged non-finite (should be 0).
+    pub nonfinite_gpu: usize,
+}
+
 /// Both backends on the same states.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ParityReport {
@@ -44,17 +75,23 @@ pub struct ParityReport {
     pub seed: u64,
     /// Per-stage differences.
     pub stages: Vec<StageDiff>,
+    /// Stepped horizons (floating base only; empty otherwise).
+    pub horizons: Vec<HorizonDiff>,
 }
 
 impl ParityReport {
-    /// The largest relative difference over all stages.
+    /// The largest relative difference over all stages and horizons.
     pub fn max_rel_diff(&self) -> f64 {
         self.stages
             .iter()
             .map(|s| s.max_rel_diff)
+            .chain(self.horizons.iter().map(|h| h.max_rel_diff))
             .fold(0.0, f64::max)
     }
 }
+
+/// Horizons compared by [`run`] (physics steps).
+pub const HORIZONS: [usize; 3] = [1, 5, 20];
 
 /// Compares `gpu` with `cpu` over the first `n_envs` columns of `rows` rows of stride `stride`.
 pub fn compare(
@@ -157,13 +194,483 @@ pub fn run(
     let floor64 = compare("", &data.qdd, &qdd64, model.nv(), s, n_envs, 1.0);
     fd.cpu_f32_vs_f64 = Some(floor64.max_rel_diff);
     stages.push(fd);
+
+    // Contacts on the stepped scenario's states (most candidates near the ground).
+    let cfg = StepConfig::default();
+    sim.set_step_config(&cfg)?;
+    let (state0, data0) = stepped_states(model, n_envs, seed);
+    let gpu_c = sim.contacts(&state0)?;
+    let cpu_c = contacts_f64(model, &cfg, &state0);
+    let nc = contact_candidates(model).len();
+    let pos = compare(
+        "contacts",
+        &gpu_c.point,
+        &cpu_c.point,
+        3 * nc,
+        s,
+        n_envs,
+        1.0,
+    );
+    let depth = compare("contacts", &gpu_c.depth, &cpu_c.depth, nc, s, n_envs, 1.0);
+    let vel = compare(
+        "contacts",
+        &gpu_c.velocity,
+        &cpu_c.velocity,
+        3 * nc,
+        s,
+        n_envs,
+        1.0,
+    );
+    stages.push(merge(merge(pos, depth), vel));
+
+    let mut horizons = Vec::new();
+    if model.base == BaseKind::Floating {
+        let (h, forces) = stepped(&sim, model, &cfg, &state0, &data0, &HORIZONS)?;
+        stages.push(forces);
+        horizons = h;
+    }
     Ok(ParityReport {
         adapter: ctx.adapter_name().into(),
         backend: ctx.backend(),
         n_envs,
         seed,
         stages,
+        horizons,
     })
+}
+
+/// Standing G1 states with everything the step reads switched on: the stand pose with joint
+/// offsets (±0.05 rad) and velocities, the base lowered 0–4 mm into the ground (feet in
+/// contact), random yaw and small tilt, base velocities; PD targets around the pose (upper body
+/// ±0.3 rad), gains scaled 0.8–1.2, feed-forward torques, friction 0.4–1.2, armature scale
+/// 0.8–1.2, a 0–3 kg torso payload, forces on both hands and a pelvis torque; every fifth
+/// environment has one joint just inside a limit and moving out of it (limit rows).
+pub fn stepped_states(model: &Model, n_envs: usize, seed: u64) -> (State, Data) {
+    let mut state = State::new(model, n_envs);
+    let mut data = Data::new(model, &state);
+    setup_stand(model, &mut state, &mut data);
+    let mut rng = SplitMix64::new(seed ^ 0x5eed);
+    let s = state.stride;
+    let nj = model.n_joints();
+    let body_point = |name: &str| {
+        model.frame_index(name).map(|f| {
+            let fr = &model.frames[f];
+            (fr.body, fr.pose.pos.map(|x| x as f32))
+        })
+    };
+    let hands: Vec<_> = g1::HAND_FRAMES
+        .iter()
+        .filter_map(|n| body_point(n))
+        .collect();
+    let torso = body_point("torso_link").map(|(b, _)| b);
+    data.payload_body = torso;
+    let q0 = g1::stand_pose(model);
+    for e in 0..n_envs {
+        state.base_pos[e] = rf(&mut rng, -0.5, 0.5);
+        state.base_pos[s + e] = rf(&mut rng, -0.5, 0.5);
+        state.base_pos[2 * s + e] -= rf(&mut rng, 0.0, 0.004);
+        let (yaw, roll, pitch) = (
+            rf(&mut rng, -3.0, 3.0),
+            rf(&mut rng, -0.02, 0.02),
+            rf(&mut rng, -0.02, 0.02),
+        );
+        let quat = [1.0, roll / 2.0, pitch / 2.0, 0.0f32];
+        let yq = [(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()];
+        // yq ⊗ quat, normalised.
+        let m = [
+            yq[0] * quat[0] - yq[3] * quat[3],
+            yq[0] * quat[1] - yq[3] * quat[2],
+            yq[0] * quat[2] + yq[3] * quat[1],
+            yq[0] * quat[3] + yq[3] * quat[0],
+        ];
+        let n = m.iter().map(|x| x * x).sum::<f32>().sqrt();
+        for (c, x) in m.iter().enumerate() {
+            state.base_quat[c * s + e] = x / n;
+        }
+        for c in 0..3 {
+            state.base_lin_vel_body[c * s + e] = rf(&mut rng, -0.1, 0.1);
+            state.base_ang_vel_body[c * s + e] = rf(&mut rng, -0.2, 0.2);
+        }
+        for (j, joint) in model.joints.iter().enumerate() {
+            let i = j * s + e;
+            let (lo, hi) = if joint.lower.is_finite() {
+                (joint.lower, joint.upper)
+            } else {
+                (-10.0, 10.0)
+            };
+            state.q[i] = (q0[j] + rng.range(-0.05, 0.05)).clamp(lo, hi) as f32;
+            state.qd[i] = rng.range(-0.3, 0.3) as f32;
+            let swing = if g1::is_upper_body(&joint.name) {
+                0.3
+            } else {
+                0.05
+            };
+            data.q_target[i] = (q0[j] + rng.range(-swing, swing)).clamp(lo, hi) as f32;
+            data.kp[i] *= rng.range(0.8, 1.2) as f32;
+            data.kd[i] *= rng.range(0.8, 1.2) as f32;
+            data.tau[i] = rng.range(-2.0, 2.0) as f32;
+            data.armature_scale[i] = rng.range(0.8, 1.2) as f32;
+        }
+        if e % 5 == 0 && nj > 0 {
+            let j = (e / 5) % nj;
+            let joint = &model.joints[j];
+            if joint.lower.is_finite() {
+                state.q[j * s + e] = (joint.lower + 0.001) as f32;
+                state.qd[j * s + e] = -1.0;
+            }
+        }
+        data.friction[e] = rng.range(0.4, 1.2) as f32;
+        data.payload_mass[e] = rng.range(0.0, 3.0) as f32;
+        for c in 0..3 {
+            data.payload_pos_body[c * s + e] = rng.range(-0.1, 0.1) as f32;
+        }
+        for &(body, point) in &hands {
+            let f = [
+                rf(&mut rng, -30.0, 30.0),
+                rf(&mut rng, -30.0, 30.0),
+                rf(&mut rng, -30.0, 30.0),
+            ];
+            data.set_external_force(e, body, f, point);
+        }
+        data.set_external_torque(
+            e,
+            0,
+            [
+                rf(&mut rng, -2.0, 2.0),
+                rf(&mut rng, -2.0, 2.0),
+                rf(&mut rng, -2.0, 2.0),
+            ],
+        );
+    }
+    (state, data)
+}
+
+fn rf(rng: &mut SplitMix64, lo: f64, hi: f64) -> f32 {
+    rng.range(lo, hi) as f32
+}
+
+/// Contact-stage reference in f64 from the f32 states: lowest sphere points, penetration and
+/// point velocities (from the body velocities, independent of the GPU's Jacobian rows).
+pub fn contacts_f64(model: &Model, cfg: &StepConfig, state: &State) -> crate::ContactPoints {
+    let s = state.stride;
+    let cands = contact_candidates(model);
+    let nc = cands.len();
+    let mut out = crate::ContactPoints {
+        point: vec![0.0; 3 * nc * s],
+        depth: vec![0.0; nc * s],
+        velocity: vec![0.0; 3 * nc * s],
+    };
+    let mut ws = Workspace::<f64>::new(model);
+    let n = V3::new(
+        cfg.ground_normal[0],
+        cfg.ground_normal[1],
+        cfg.ground_normal[2],
+    );
+    for e in 0..state.n_envs {
+        let (base, q, qd) = env_state_f64(model, state, e);
+        dynamics::kinematics(model, &mut ws, &base, &q);
+        dynamics::velocities(model, &mut ws, &base, &qd);
+        for (c, cand) in cands.iter().enumerate() {
+            let x = ws.x_world[cand.body];
+            let p = cand.pos_body;
+            let centre = x.apply_point(V3::new(p[0], p[1], p[2]));
+            let depth = cand.radius - (n.dot(centre) - cfg.ground_offset);
+            let point = centre.sub(n.scale(cand.radius));
+            let local = x.inv_apply_point(point);
+            let v = ws.vel[cand.body];
+            let vw = x.rot.mul_vec(v.lin.add(v.ang.cross(local)));
+            for (a, (pa, va)) in [(point.x, vw.x), (point.y, vw.y), (point.z, vw.z)]
+                .into_iter()
+                .enumerate()
+            {
+                out.point[(3 * c + a) * s + e] = pa as f32;
+                out.velocity[(3 * c + a) * s + e] = va as f32;
+            }
+            out.depth[c * s + e] = depth as f32;
+        }
+    }
+    out
+}
+
+fn env_state_f64(model: &Model, state: &State, e: usize) -> (BaseState<f64>, Vec<f64>, Vec<f64>) {
+    let s = state.stride;
+    let v = |buf: &[f32], c: usize| buf[c * s + e] as f64;
+    let v3 = |buf: &[f32], c: usize| V3::new(v(buf, c), v(buf, c + 1), v(buf, c + 2));
+    let base = BaseState {
+        pos: v3(&state.base_pos, 0),
+        quat: std::array::from_fn(|c| v(&state.base_quat, c)),
+        twist: Sv {
+            ang: v3(&state.base_ang_vel_body, 0),
+            lin: v3(&state.base_lin_vel_body, 0),
+        },
+    };
+    let nj = model.n_joints();
+    let q = (0..nj).map(|j| v(&state.q, j)).collect();
+    let qd = (0..nj).map(|j| v(&state.qd, j)).collect();
+    (base, q, qd)
+}
+
+/// The state's component groups: (name, buffer, rows).
+fn groups(state: &State) -> [(&'static str, &[f32], usize); 6] {
+    let nj = state.n_joints;
+    [
+        ("base_pos", &state.base_pos, 3),
+        ("base_quat", &state.base_quat, 4),
+        ("base_lin_vel", &state.base_lin_vel_body, 3),
+        ("base_ang_vel", &state.base_ang_vel_body, 3),
+        ("q", &state.q, nj),
+        ("qd", &state.qd, nj),
+    ]
+}
+
+/// Per-group and overall state difference (module docs).
+pub fn state_diff(gpu: &State, cpu: &State) -> (f64, Vec<(String, f64)>) {
+    let mut out = Vec::new();
+    let mut worst = 0.0f64;
+    for ((name, g, rows), (_, c, _)) in groups(gpu).into_iter().zip(groups(cpu)) {
+        let d = compare(name, g, c, rows, gpu.stride, gpu.n_envs, 1.0).max_rel_diff;
+        worst = worst.max(d);
+        out.push((name.to_string(), d));
+    }
+    (worst, out)
+}
+
+/// Runs `horizons` (ascending) on both backends from the same states; returns the horizon
+/// differences and the contact-force stage (after the first step; floor 1 N).
+fn stepped(
+    sim: &GpuSim,
+    model: &Model,
+    cfg: &StepConfig,
+    state0: &State,
+    data0: &Data,
+    horizons: &[usize],
+) -> Result<(Vec<HorizonDiff>, StageDiff), GpuError> {
+    let s = state0.stride;
+    let n_envs = state0.n_envs;
+    let nc = contact_candidates(model).len();
+    let last = horizons.iter().copied().max().unwrap_or(0);
+    // CPU f32 (the reference) and f64 (the rounding floor), recorded at each horizon.
+    let mut cpu_states = Vec::new();
+    let mut forces = None;
+    let mut state = state0.clone();
+    let mut data = Data::new(model, &state);
+    copy_inputs(data0, &mut data);
+    let mut f64_run = F64Run::new(model, cfg, state0, data0);
+    let mut f64_states = Vec::new();
+    for k in 1..=last {
+        batch::step(model, cfg, &mut state, &mut data);
+        f64_run.step();
+        if k == 1 {
+            forces = Some((
+                data.contact_normal_force.clone(),
+                data.contact_tangent_force.clone(),
+            ));
+        }
+        if horizons.contains(&k) {
+            let bad = data.nonfinite[..n_envs].iter().filter(|f| **f).count();
+            cpu_states.push((state.clone(), bad));
+            f64_states.push(f64_run.state());
+        }
+    }
+    let mut out = Vec::new();
+    let mut force_diff = None;
+    for ((&steps, (cpu, bad_cpu)), st64) in horizons.iter().zip(&cpu_states).zip(&f64_states) {
+        let mut gstate = state0.clone();
+        let mut gdata = Data::new(model, &gstate);
+        copy_inputs(data0, &mut gdata);
+        sim.upload_state(state0)?;
+        sim.step(&mut gstate, &mut gdata, steps)?;
+        let (max_rel_diff, groups) = state_diff(&gstate, cpu);
+        let (floor, _) = state_diff(st64, cpu);
+        if steps == 1 {
+            let (normal, tangent) = forces.as_ref().expect("first step recorded");
+            let fnorm = compare(
+                "contact-forces",
+                &gdata.contact_normal_force,
+                normal,
+                nc,
+                s,
+                n_envs,
+                1.0,
+            );
+            let ftan = compare(
+                "contact-forces",
+                &gdata.contact_tangent_force,
+                tangent,
+                3 * nc,
+                s,
+                n_envs,
+                1.0,
+            );
+            force_diff = Some(merge(fnorm, ftan));
+        }
+        out.push(HorizonDiff {
+            steps,
+            max_rel_diff,
+            groups,
+            cpu_f32_vs_f64: Some(floor),
+            nonfinite_cpu: *bad_cpu,
+            nonfinite_gpu: gdata.nonfinite[..n_envs].iter().filter(|f| **f).count(),
+        });
+    }
+    let force_diff =
+        force_diff.unwrap_or_else(|| compare("contact-forces", &[], &[], 0, s, 0, 1.0));
+    Ok((out, force_diff))
+}
+
+/// Copies the step inputs of `src` into `dst` (same model and stride).
+fn copy_inputs(src: &Data, dst: &mut Data) {
+    dst.tau.copy_from_slice(&src.tau);
+    dst.q_target.copy_from_slice(&src.q_target);
+    dst.kp.copy_from_slice(&src.kp);
+    dst.kd.copy_from_slice(&src.kd);
+    dst.friction.copy_from_slice(&src.friction);
+    dst.armature_scale.copy_from_slice(&src.armature_scale);
+    dst.payload_body = src.payload_body;
+    dst.payload_mass.copy_from_slice(&src.payload_mass);
+    dst.payload_pos_body.copy_from_slice(&src.payload_pos_body);
+    for e in 0..src.stride {
+        for b in 0..src.ext_used.len() {
+            if src.ext_used[b] {
+                let [f, p, t] = src.external_wrench(e, b);
+                dst.set_external_force(e, b, f, p);
+                dst.set_external_torque(e, b, t);
+            }
+        }
+    }
+}
+
+/// The CPU step in f64, environment by environment (scalar `ceer_sim::step::step`).
+struct F64Run<'a> {
+    model: &'a Model,
+    cfg: &'a StepConfig,
+    template: State,
+    envs: Vec<F64Env>,
+    sc: StepScratch<f64>,
+    cands: Vec<cstep::ContactCandidate>,
+}
+
+struct F64Env {
+    base: BaseState<f64>,
+    q: Vec<f64>,
+    qd: Vec<f64>,
+    q_target: Vec<f64>,
+    kp: Vec<f64>,
+    kd: Vec<f64>,
+    armature_extra: Vec<f64>,
+    tau: Vec<f64>,
+    ext: Vec<ExtWrench<f64>>,
+    friction: f64,
+    payload: Option<(usize, ceer_sim::spatial::Inertia<f64>)>,
+}
+
+impl<'a> F64Run<'a> {
+    fn new(model: &'a Model, cfg: &'a StepConfig, state: &State, data: &Data) -> Self {
+        let s = state.stride;
+        let nj = model.n_joints();
+        let nb0 = model.n_base_dofs();
+        let arm = &<f64 as HasParams>::params(model).armature_dof;
+        let envs = (0..state.n_envs)
+            .map(|e| {
+                let (base, q, qd) = env_state_f64(model, state, e);
+                let col =
+                    |buf: &[f32]| -> Vec<f64> { (0..nj).map(|j| buf[j * s + e] as f64).collect() };
+                let ext = (0..model.n_bodies())
+                    .map(|b| {
+                        let w = data.external_wrench(e, b);
+                        let r = |k: usize| V3::new(w[k][0] as f64, w[k][1] as f64, w[k][2] as f64);
+                        ExtWrench {
+                            force_world: r(0),
+                            point_body: r(1),
+                            torque_world: r(2),
+                        }
+                    })
+                    .collect();
+                let payload = data.payload_body.map(|b| {
+                    let p = V3::new(
+                        data.payload_pos_body[e] as f64,
+                        data.payload_pos_body[s + e] as f64,
+                        data.payload_pos_body[2 * s + e] as f64,
+                    );
+                    (b, dynamics::point_mass(data.payload_mass[e] as f64, p))
+                });
+                F64Env {
+                    base,
+                    q,
+                    qd,
+                    q_target: col(&data.q_target),
+                    kp: col(&data.kp),
+                    kd: col(&data.kd),
+                    armature_extra: (0..nj)
+                        .map(|j| (data.armature_scale[j * s + e] as f64 - 1.0) * arm[nb0 + j])
+                        .collect(),
+                    tau: col(&data.tau),
+                    ext,
+                    friction: data.friction[e] as f64,
+                    payload,
+                }
+            })
+            .collect();
+        let cands = contact_candidates(model);
+        F64Run {
+            model,
+            cfg,
+            template: state.clone(),
+            envs,
+            sc: StepScratch::new(model, cands.len()),
+            cands,
+        }
+    }
+
+    fn step(&mut self) {
+        for env in &mut self.envs {
+            self.sc.ws.payload = env.payload;
+            let inputs = StepInputs {
+                q_target: &env.q_target,
+                kp: &env.kp,
+                kd: &env.kd,
+                armature_extra: &env.armature_extra,
+                tau_ff: &env.tau,
+                ext: &env.ext,
+                friction: env.friction,
+            };
+            cstep::step(
+                self.model,
+                self.cfg,
+                &self.cands,
+                &mut self.sc,
+                &mut env.base,
+                &mut env.q,
+                &mut env.qd,
+                &inputs,
+            );
+        }
+    }
+
+    /// The f64 states rounded to f32 in a `State`.
+    fn state(&self) -> State {
+        let mut st = self.template.clone();
+        let s = st.stride;
+        for (e, env) in self.envs.iter().enumerate() {
+            let b = &env.base;
+            for (c, v) in [b.pos.x, b.pos.y, b.pos.z].into_iter().enumerate() {
+                st.base_pos[c * s + e] = v as f32;
+            }
+            for c in 0..4 {
+                st.base_quat[c * s + e] = b.quat[c] as f32;
+            }
+            let (l, a) = (b.twist.lin, b.twist.ang);
+            for (c, (lv, av)) in [(l.x, a.x), (l.y, a.y), (l.z, a.z)].into_iter().enumerate() {
+                st.base_lin_vel_body[c * s + e] = lv as f32;
+                st.base_ang_vel_body[c * s + e] = av as f32;
+            }
+            for j in 0..env.q.len() {
+                st.q[j * s + e] = env.q[j] as f32;
+                st.qd[j * s + e] = env.qd[j] as f32;
+            }
+        }
+        st
+    }
 }
 
 fn merge(a: StageDiff, b: StageDiff) -> StageDiff {

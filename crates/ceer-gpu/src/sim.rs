@@ -2,6 +2,7 @@
 //! backend's struct-of-arrays layout, and the stage kernels (one thread per environment).
 
 use ceer_sim::model::{BaseKind, JointKind, Model};
+use ceer_sim::step::{StepConfig, contact_candidates};
 use ceer_sim::{Data, State};
 use wgpu::util::DeviceExt;
 
@@ -13,6 +14,12 @@ pub const COMMON_WGSL: &str = include_str!("../../../shaders/common.wgsl");
 pub const KINEMATICS_WGSL: &str = include_str!("../../../shaders/kinematics.wgsl");
 /// Forward-dynamics kernel (bias RNEA + CRBA + LᵀDL + solve).
 pub const DYNAMICS_WGSL: &str = include_str!("../../../shaders/dynamics.wgsl");
+/// Contact candidates, penetration and constraint rows of the step (and the contact stage).
+pub const CONTACT_WGSL: &str = include_str!("../../../shaders/contact.wgsl");
+/// PGS contact/friction/limit solve of the step.
+pub const SOLVER_WGSL: &str = include_str!("../../../shaders/solver.wgsl");
+/// The fused physics step (implicit PD, constraints, integration).
+pub const STEP_WGSL: &str = include_str!("../../../shaders/step.wgsl");
 
 /// Threads per workgroup of every kernel.
 pub const WORKGROUP: u32 = 64;
@@ -23,6 +30,10 @@ const BASE_ROWS: usize = 13;
 const BODY_F: usize = 25;
 /// u32 header words of the model structure buffer.
 const HDR: usize = 8;
+/// Floats of the step settings at the end of the model's f32 buffer (`CFG_*` in contact.wgsl).
+const CFG_FLOATS: usize = 20;
+/// Index of the payload body among the step settings.
+const CFG_PAYLOAD_BODY: usize = 19;
 
 /// A pipeline stage with its own kernel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -31,6 +42,10 @@ pub enum Stage {
     Kinematics,
     /// Forward dynamics: `q̈`.
     ForwardDynamics,
+    /// Contact candidates: lowest points, penetration, point velocities.
+    Contacts,
+    /// One physics step (the fused step kernel; state advanced in place).
+    Step,
 }
 
 impl Stage {
@@ -39,8 +54,22 @@ impl Stage {
         match self {
             Stage::Kinematics => "kinematics",
             Stage::ForwardDynamics => "forward-dynamics",
+            Stage::Contacts => "contacts",
+            Stage::Step => "step",
         }
     }
+}
+
+/// The contact stage's outputs, `[rows][stride]` each, candidates in
+/// `ceer_sim::step::contact_candidates` order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ContactPoints {
+    /// Lowest point of each candidate's sphere, world (m), `[n_candidates * 3][stride]`.
+    pub point: Vec<f32>,
+    /// Penetration below the ground plane (m; negative when clear), `[n_candidates][stride]`.
+    pub depth: Vec<f32>,
+    /// Velocity of that point (fixed to its body), world (m/s), `[n_candidates * 3][stride]`.
+    pub velocity: Vec<f32>,
 }
 
 /// Body poses read back from the GPU, in `ceer_sim::Data`'s layout.
@@ -80,6 +109,20 @@ pub fn model_buffers(model: &Model) -> (Vec<f32>, Vec<u32>) {
     }
     f.extend_from_slice(&p.armature_dof);
     f.extend(model.gravity.iter().map(|&g| g as f32));
+    let candidates = contact_candidates(model);
+    for c in &candidates {
+        f.extend(c.pos_body.iter().map(|&x| x as f32));
+        f.push(c.radius as f32);
+    }
+    for j in &model.joints {
+        let (lo, hi) = if j.lower.is_finite() {
+            (j.lower as f32, j.upper as f32)
+        } else {
+            (0.0, 0.0)
+        };
+        f.extend_from_slice(&[lo, hi, j.damping as f32, j.effort.min(1e30) as f32]);
+    }
+    f.extend_from_slice(&step_config_floats(&StepConfig::default(), None));
     let nb0 = match model.base {
         BaseKind::Floating => 6,
         BaseKind::Fixed => 0,
@@ -90,7 +133,7 @@ pub fn model_buffers(model: &Model) -> (Vec<f32>, Vec<u32>) {
         nb0,
         model.n_joints() as u32,
         model.m_nnz() as u32,
-        0,
+        candidates.len() as u32,
         0,
         0,
     ];
@@ -104,7 +147,80 @@ pub fn model_buffers(model: &Model) -> (Vec<f32>, Vec<u32>) {
     u.extend(model.m_row_start.iter().map(|&x| x as u32));
     u.extend(model.m_row_len.iter().map(|&x| x as u32));
     u.extend(model.m_col.iter().map(|&x| x as u32));
+    u.extend(candidates.iter().map(|c| c.body as u32));
+    u.extend(model.joints.iter().map(|j| u32::from(j.lower.is_finite())));
     (f, u)
+}
+
+/// Two unit tangents orthogonal to the unit normal `n` (as `ceer_sim::step`'s, in f64).
+fn tangents(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+    let helper = if n[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let t1 = cross(n, helper);
+    let norm = (t1[0] * t1[0] + t1[1] * t1[1] + t1[2] * t1[2]).sqrt();
+    let t1 = t1.map(|x| x / norm);
+    (t1, cross(n, t1))
+}
+
+/// The step settings as the kernels read them (`CFG_*` in contact.wgsl), rounded to f32 the way
+/// `ceer_sim::step` rounds them (constants in f64, then f32; `R_t = f32(R_n) · f32(ε)`).
+pub fn step_config_floats(cfg: &StepConfig, payload_body: Option<usize>) -> [f32; CFG_FLOATS] {
+    let (k, c, dt) = (cfg.contact_stiffness, cfg.contact_damping, cfg.dt);
+    let h = dt as f32;
+    let r_normal = (1.0 / (dt * (c + dt * k))) as f32;
+    let (t1, t2) = tangents(cfg.ground_normal);
+    let mut out = [0.0f32; CFG_FLOATS];
+    out[..9].copy_from_slice(&[
+        h,
+        1.0 / h,
+        (k / (c + dt * k)) as f32,
+        r_normal,
+        r_normal * cfg.friction_regularization as f32,
+        cfg.ground_offset as f32,
+        (1.0 / dt) as f32,
+        cfg.solver_iterations as f32,
+        if cfg.joint_limits { 1.0 } else { 0.0 },
+    ]);
+    for i in 0..3 {
+        out[9 + i] = cfg.ground_normal[i] as f32;
+        out[12 + i] = t1[i] as f32;
+        out[15 + i] = t2[i] as f32;
+    }
+    out[18] = 1e-6;
+    out[CFG_PAYLOAD_BODY] = payload_body.map_or(-1.0, |b| b as f32);
+    out
+}
+
+/// Longest ancestor chain of any body in velocities (its joints plus the base's).
+fn max_chain(model: &Model) -> usize {
+    (0..model.n_bodies())
+        .map(|b| {
+            let mut depth = 0;
+            let mut x = b;
+            while x != 0 {
+                depth += 1;
+                x = model.bodies[x].parent.unwrap_or(0);
+            }
+            depth + model.n_base_dofs()
+        })
+        .max()
+        .unwrap_or(0)
+        .max(1)
+}
+
+/// Most constraint rows one environment can have: three per candidate, one per joint.
+fn max_rows(model: &Model) -> usize {
+    (3 * contact_candidates(model).len() + model.n_joints()).max(1)
 }
 
 /// The WGSL module of all stages for `model`: compile-time bounds of the per-thread scratch,
@@ -112,19 +228,38 @@ pub fn model_buffers(model: &Model) -> (Vec<f32>, Vec<u32>) {
 pub fn shader_source(model: &Model) -> String {
     format!(
         "const MAX_BODIES: u32 = {}u;\nconst MAX_NV: u32 = {}u;\nconst MAX_NNZ: u32 = {}u;\n\
-         const MAX_JOINTS: u32 = {}u;\nconst WORKGROUP: u32 = {WORKGROUP}u;\n\n{COMMON_WGSL}\n\
-         {KINEMATICS_WGSL}\n{DYNAMICS_WGSL}",
+         const MAX_JOINTS: u32 = {}u;\nconst MAX_ROWS: u32 = {}u;\nconst MAX_CHAIN: u32 = {}u;\n\
+         const WORKGROUP: u32 = {WORKGROUP}u;\n\n{COMMON_WGSL}\n{KINEMATICS_WGSL}\n{DYNAMICS_WGSL}\n\
+         {CONTACT_WGSL}\n{SOLVER_WGSL}\n{STEP_WGSL}",
         model.n_bodies().max(1),
         model.nv().max(1),
         model.m_nnz().max(1),
         model.n_joints().max(1),
+        max_rows(model),
+        max_chain(model),
     )
 }
 
 /// Per-environment scratch floats of the kernels (slot layout in `shaders/common.wgsl`).
 pub fn scratch_slots(model: &Model) -> usize {
     let nb = model.n_bodies().max(1);
-    (12 + 12 + 6 * 4 + 10) * nb + model.m_nnz().max(1) + model.nv().max(1) + model.n_joints().max(1)
+    let (nv, nj) = (model.nv().max(1), model.n_joints().max(1));
+    let dynamics = (12 + 12 + 6 * 4 + 10) * nb + model.m_nnz().max(1) + nv + nj;
+    let rows = max_rows(model);
+    dynamics + nj + 4 * nv + 7 * rows + rows * max_chain(model)
+}
+
+/// Rows of the input buffer: tau (nj), external force/point/torque (3·nb each), q_target, kp,
+/// kd, armature scale (nj each), friction, payload mass, payload position (3).
+fn input_rows(model: &Model) -> usize {
+    5 * model.n_joints() + 9 * model.n_bodies() + 5
+}
+
+/// Rows the step writes to the output buffer: normal force (n_cand), tangential force
+/// (3·n_cand), non-finite flag (1). The stages' outputs share the buffer (each from row 0,
+/// forward dynamics after the poses), valid until another stage runs.
+fn step_output_rows(n_cand: usize) -> usize {
+    4 * n_cand + 1
 }
 
 /// The GPU simulator of `n_envs` environments of one model.
@@ -136,6 +271,10 @@ pub struct GpuSim {
     n_bodies: usize,
     nv: usize,
     nj: usize,
+    n_cand: usize,
+    /// Byte offset of the step settings in `model_f`.
+    cfg_offset: u64,
+    model_f: wgpu::Buffer,
     state: wgpu::Buffer,
     inputs: wgpu::Buffer,
     outputs: wgpu::Buffer,
@@ -145,6 +284,9 @@ pub struct GpuSim {
     bind_groups: Vec<(wgpu::BindGroup, usize)>,
     kinematics: wgpu::ComputePipeline,
     forward_dynamics: wgpu::ComputePipeline,
+    contacts: wgpu::ComputePipeline,
+    step: wgpu::ComputePipeline,
+    cfg: std::sync::Mutex<StepConfig>,
 }
 
 fn storage(read_only: bool, binding: u32) -> wgpu::BindGroupLayoutEntry {
@@ -168,9 +310,10 @@ impl GpuSim {
         let dev = &ctx.device;
         let stride = n_envs.div_ceil(ceer_sim::scalar::LANES) * ceer_sim::scalar::LANES;
         let (nb, nv, nj) = (model.n_bodies(), model.nv(), model.n_joints());
+        let n_cand = contact_candidates(model).len();
         let state_rows = BASE_ROWS + 2 * nj;
-        let input_rows = nj + 9 * nb;
-        let output_rows = 12 * nb + nv;
+        let input_rows = input_rows(model);
+        let output_rows = (12 * nb + nv).max(7 * n_cand).max(step_output_rows(n_cand));
         let scratch_rows = scratch_slots(model);
         let limit = ctx.limits.max_storage_buffer_binding_size;
         let sized = |what: &str, rows: usize| -> Result<u64, GpuError> {
@@ -205,6 +348,7 @@ impl GpuSim {
             });
         }
         let (mf, mu) = model_buffers(model);
+        let cfg_offset = (4 * (mf.len() - CFG_FLOATS)) as u64;
         let init = |label: &str, contents: &[u8], usage| {
             dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(label),
@@ -215,7 +359,7 @@ impl GpuSim {
         let model_f = init(
             "model_f",
             bytemuck::cast_slice(&mf),
-            wgpu::BufferUsages::STORAGE,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
         );
         let model_u = init(
             "model_u",
@@ -237,9 +381,10 @@ impl GpuSim {
         let inputs = buffer("inputs", input_bytes, rw);
         let outputs = buffer("outputs", output_bytes, rw);
         let scratch = buffer("scratch", scratch_bytes, wgpu::BufferUsages::STORAGE);
+        let step_out_bytes = (step_output_rows(n_cand) * stride * 4) as u64;
         let readback = buffer(
             "readback",
-            output_bytes.max(state_bytes),
+            output_bytes.max(state_bytes + step_out_bytes),
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         );
         let layout = dev.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -315,9 +460,11 @@ impl GpuSim {
         };
         let kinematics = pipeline("kinematics_main");
         let forward_dynamics = pipeline("forward_dynamics_main");
+        let contacts = pipeline("contacts_main");
+        let step = pipeline("step_main");
         if let Some(err) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Shader {
-                stage: "kinematics/dynamics".into(),
+                stage: "kinematics/dynamics/contacts/step".into(),
                 message: err.to_string(),
             });
         }
@@ -328,6 +475,9 @@ impl GpuSim {
             n_bodies: nb,
             nv,
             nj,
+            n_cand,
+            cfg_offset,
+            model_f,
             state,
             inputs,
             outputs,
@@ -336,6 +486,9 @@ impl GpuSim {
             bind_groups,
             kinematics,
             forward_dynamics,
+            contacts,
+            step,
+            cfg: std::sync::Mutex::new(StepConfig::default()),
         })
     }
 
@@ -409,6 +562,8 @@ impl GpuSim {
         let pipeline = match stage {
             Stage::Kinematics => &self.kinematics,
             Stage::ForwardDynamics => &self.forward_dynamics,
+            Stage::Contacts => &self.contacts,
+            Stage::Step => &self.step,
         };
         let mut enc = self
             .ctx
@@ -428,18 +583,22 @@ impl GpuSim {
 
     /// Reads `n_rows` rows of the output buffer from row `first_row` (waits for queued work).
     fn read_outputs(&self, first_row: usize, n_rows: usize) -> Result<Vec<f32>, GpuError> {
-        let bytes = (n_rows * self.stride * 4) as u64;
+        let row = (self.stride * 4) as u64;
+        self.read_back(&[(&self.outputs, first_row as u64 * row, n_rows as u64 * row)])
+    }
+
+    /// Copies `(buffer, byte offset, bytes)` ranges one after the other into the read-back
+    /// buffer in one submit and returns them concatenated (waits for queued work).
+    fn read_back(&self, ranges: &[(&wgpu::Buffer, u64, u64)]) -> Result<Vec<f32>, GpuError> {
         let mut enc = self
             .ctx
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
-        enc.copy_buffer_to_buffer(
-            &self.outputs,
-            (first_row * self.stride * 4) as u64,
-            &self.readback,
-            0,
-            bytes,
-        );
+        let mut bytes = 0u64;
+        for (buf, off, len) in ranges {
+            enc.copy_buffer_to_buffer(buf, *off, &self.readback, bytes, *len);
+            bytes += len;
+        }
         self.ctx.queue.submit([enc.finish()]);
         let slice = self.readback.slice(..bytes);
         let (tx, rx) = std::sync::mpsc::channel();
@@ -477,5 +636,137 @@ impl GpuSim {
         self.upload_inputs(data)?;
         self.dispatch(Stage::ForwardDynamics, 1);
         self.read_outputs(12 * self.n_bodies, self.nv)
+    }
+
+    /// Contact candidates of every environment of `state` (the contact stage on its own): lowest
+    /// sphere points, penetration and point velocities, against the current step settings' plane.
+    pub fn contacts(&self, state: &State) -> Result<ContactPoints, GpuError> {
+        self.upload_state(state)?;
+        self.write_step_config(None);
+        self.dispatch(Stage::Contacts, 1);
+        let nc = self.n_cand;
+        let mut point = self.read_outputs(0, 7 * nc)?;
+        let mut depth = point.split_off(3 * nc * self.stride);
+        let velocity = depth.split_off(nc * self.stride);
+        Ok(ContactPoints {
+            point,
+            depth,
+            velocity,
+        })
+    }
+
+    /// Sets the contact and solver settings of later steps (default: `StepConfig::default()`).
+    pub fn set_step_config(&self, cfg: &StepConfig) -> Result<(), GpuError> {
+        if !(cfg.dt > 0.0 && cfg.dt.is_finite()) {
+            return Err(GpuError::Layout(format!(
+                "step dt must be positive, got {}",
+                cfg.dt
+            )));
+        }
+        *self.cfg.lock().expect("config lock") = cfg.clone();
+        Ok(())
+    }
+
+    /// The step settings in use.
+    pub fn step_config(&self) -> StepConfig {
+        self.cfg.lock().expect("config lock").clone()
+    }
+
+    fn write_step_config(&self, payload_body: Option<usize>) {
+        let floats = step_config_floats(&self.step_config(), payload_body);
+        self.ctx.queue.write_buffer(
+            &self.model_f,
+            self.cfg_offset,
+            bytemuck::cast_slice(&floats),
+        );
+    }
+
+    /// Writes every per-step input of `data` (as `ceer_sim::batch::step` reads them): feed-forward
+    /// torques, external wrenches, PD targets and gains, armature scale, friction, payload; and
+    /// the step settings. Called once per policy step by [`GpuSim::step`].
+    pub fn upload_step_inputs(&self, data: &Data) -> Result<(), GpuError> {
+        self.check_stride("data", data.stride)?;
+        if let Some(b) = data.payload_body
+            && b >= self.n_bodies
+        {
+            return Err(GpuError::Layout(format!(
+                "payload body {b} out of range ({} bodies)",
+                self.n_bodies
+            )));
+        }
+        let [force, point, torque] = data.ext_buffers();
+        let mut off = 0u64;
+        for buf in [
+            &data.tau[..],
+            force,
+            point,
+            torque,
+            &data.q_target,
+            &data.kp,
+            &data.kd,
+            &data.armature_scale,
+            &data.friction,
+            &data.payload_mass,
+            &data.payload_pos_body,
+        ] {
+            self.ctx
+                .queue
+                .write_buffer(&self.inputs, off, bytemuck::cast_slice(buf));
+            off += 4 * buf.len() as u64;
+        }
+        self.write_step_config(data.payload_body);
+        Ok(())
+    }
+
+    /// Queues `n_substeps` physics steps of every environment in one command buffer and one
+    /// submit (the state stays on the device between them; nothing is read back).
+    pub fn dispatch_steps(&self, n_substeps: usize) {
+        self.dispatch(Stage::Step, n_substeps);
+    }
+
+    /// Reads the device state into `state` and the last step's contact forces and non-finite
+    /// flags into `data` (one read-back).
+    pub fn download_step(&self, state: &mut State, data: &mut Data) -> Result<(), GpuError> {
+        self.check_stride("state", state.stride)?;
+        self.check_stride("data", data.stride)?;
+        let s = self.stride;
+        let state_bytes = ((BASE_ROWS + 2 * self.nj) * s * 4) as u64;
+        let out_bytes = (step_output_rows(self.n_cand) * s * 4) as u64;
+        let all =
+            self.read_back(&[(&self.state, 0, state_bytes), (&self.outputs, 0, out_bytes)])?;
+        let mut rest = &all[..];
+        let mut take = |dst: &mut [f32]| {
+            let (a, b) = rest.split_at(dst.len());
+            dst.copy_from_slice(a);
+            rest = b;
+        };
+        take(&mut state.base_pos);
+        take(&mut state.base_quat);
+        take(&mut state.base_lin_vel_body);
+        take(&mut state.base_ang_vel_body);
+        take(&mut state.q);
+        take(&mut state.qd);
+        take(&mut data.contact_normal_force);
+        take(&mut data.contact_tangent_force);
+        for (flag, v) in data.nonfinite.iter_mut().zip(&rest[..s]) {
+            *flag = *v != 0.0;
+        }
+        Ok(())
+    }
+
+    /// One policy step of `n_substeps` physics steps (`cfg.dt` each) of every environment, with
+    /// `ceer_sim::batch::step`'s semantics: uploads `data`'s inputs once, runs the substeps in one
+    /// submit, then reads the state back into `state` and the last substep's contact forces and
+    /// non-finite flags into `data`. The device state is the simulator's: after changing `state`
+    /// on the host (resets), call [`GpuSim::upload_state`].
+    pub fn step(
+        &self,
+        state: &mut State,
+        data: &mut Data,
+        n_substeps: usize,
+    ) -> Result<(), GpuError> {
+        self.upload_step_inputs(data)?;
+        self.dispatch_steps(n_substeps);
+        self.download_step(state, data)
     }
 }

@@ -11,6 +11,13 @@ const TOL_KINEMATICS: f64 = 1e-6;
 /// 1 rad/s²). Measured on lavapipe: 5.1e-6 floating, 4.7e-6 fixed; the CPU f32 path itself is
 /// 1.5e-5 from f64 on the same states.
 const TOL_FORWARD_DYNAMICS: f64 = 1e-4;
+/// Contact stage: candidate points, penetration (m, floor 1 m) and point velocities (m/s, floor
+/// 1 m/s) against an f64 evaluation of the same states.
+const TOL_CONTACTS: f64 = 1e-5;
+/// Contact forces after one step, relative to each environment's largest force (floor 1 N).
+const TOL_CONTACT_FORCES: f64 = 1e-3;
+/// Stepped horizons (1, 5, 20 steps): state groups relative to their scale (floor 1 unit).
+const TOL_HORIZON: f64 = 1e-3;
 
 #[test]
 fn gpu_stages_match_cpu_f32() {
@@ -25,8 +32,8 @@ fn gpu_stages_match_cpu_f32() {
     println!("adapter: {}", ctx.describe());
     for base in [BaseKind::Floating, BaseKind::Fixed] {
         let model = ceer_sim::g1::load(base).unwrap();
-        // 333: not a multiple of the workgroup or lane width.
-        let report = parity::run(&ctx, &model, 333, 11).unwrap();
+        // 133: not a multiple of the workgroup or lane width.
+        let report = parity::run(&ctx, &model, 133, 11).unwrap();
         for s in &report.stages {
             println!(
                 "{base:?} {:<17} max_rel_diff {:.3e} (element-wise {:.3e})  max_abs_diff {:.3e}  (|cpu| up to {:.3e}, {} values; cpu f32 vs f64 {:?})",
@@ -40,6 +47,8 @@ fn gpu_stages_match_cpu_f32() {
             );
             let tol = match s.stage.as_str() {
                 "kinematics" => TOL_KINEMATICS,
+                "contacts" => TOL_CONTACTS,
+                "contact-forces" => TOL_CONTACT_FORCES,
                 _ => TOL_FORWARD_DYNAMICS,
             };
             assert!(
@@ -49,5 +58,24 @@ fn gpu_stages_match_cpu_f32() {
                 s.max_rel_diff
             );
         }
+        for h in &report.horizons {
+            println!(
+                "{base:?} step x{:<3} max_rel_diff {:.3e} (cpu f32 vs f64 {:?}; non-finite cpu {} gpu {}) {:?}",
+                h.steps,
+                h.max_rel_diff,
+                h.cpu_f32_vs_f64,
+                h.nonfinite_cpu,
+                h.nonfinite_gpu,
+                h.groups
+            );
+            assert_eq!((h.nonfinite_cpu, h.nonfinite_gpu), (0, 0));
+            assert!(
+                h.max_rel_diff <= TOL_HORIZON,
+                "{base:?} {} steps: max_rel_diff {} > {TOL_HORIZON}",
+                h.steps,
+                h.max_rel_diff
+            );
+        }
+        assert_eq!(report.horizons.is_empty(), base == BaseKind::Fixed);
     }
 }
