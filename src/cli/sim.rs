@@ -156,7 +156,7 @@ enum SimCommand {
         model: ModelArgs,
         #[command(flatten)]
         physics: StepArgs,
-        /// Backend: the CPU batch path or the wgpu kernels (`--stage forward-dynamics` only).
+        /// Backend: the CPU batch path or the wgpu kernels (`--stage forward-dynamics|step`).
         #[arg(long, value_enum, default_value = "cpu")]
         backend: BackendArg,
     },
@@ -203,6 +203,10 @@ enum SimCommand {
         record: Option<PathBuf>,
         #[command(flatten)]
         physics: StepArgs,
+        /// Backend: the CPU batch path or the wgpu kernels (4 substeps per submit, state read
+        /// back once per policy step).
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: BackendArg,
     },
 }
 
@@ -235,8 +239,23 @@ pub fn run(args: SimArgs) -> Result<()> {
                 Stage::ForwardDynamics if matches!(backend, BackendArg::Wgpu) => {
                     gpu_bench_forward_dynamics(&model, envs, seconds)?
                 }
+                Stage::Step if matches!(backend, BackendArg::Wgpu) => {
+                    anyhow::ensure!(
+                        model.base == BaseKind::Floating,
+                        "--stage step needs the floating-base G1"
+                    );
+                    gpu_bench_step(
+                        &model,
+                        &physics.config()?,
+                        scenario.scenario(),
+                        envs,
+                        seconds,
+                    )?
+                }
                 _ if matches!(backend, BackendArg::Wgpu) => {
-                    anyhow::bail!("--backend wgpu supports --stage forward-dynamics only so far")
+                    anyhow::bail!(
+                        "--backend wgpu supports --stage forward-dynamics and --stage step (the environment layer runs on the CPU)"
+                    )
                 }
                 Stage::ForwardDynamics => {
                     let r = bench::forward_dynamics(&model, envs, threads, seconds);
@@ -314,6 +333,7 @@ pub fn run(args: SimArgs) -> Result<()> {
             output,
             record,
             physics,
+            backend,
         } => {
             let opts = RolloutOptions {
                 scenario: scenario.scenario(),
@@ -321,6 +341,7 @@ pub fn run(args: SimArgs) -> Result<()> {
                 envs,
                 push_n,
                 push_link,
+                backend,
             };
             rollout(&opts, &output, record.as_deref(), &physics.config()?)
         }
@@ -361,6 +382,38 @@ struct RolloutOptions {
     envs: usize,
     push_n: f64,
     push_link: String,
+    backend: BackendArg,
+}
+
+/// Physics steps per policy step of the wgpu rollout (one upload, one submit, one read-back).
+const GPU_SUBSTEPS: usize = 4;
+
+/// `batch::step` on the CPU, or the wgpu simulator holding the state on the device.
+enum Stepper {
+    Cpu,
+    Gpu(Box<ceer_gpu::GpuSim>),
+}
+
+impl Stepper {
+    /// Advances `n` physics steps with the inputs in `data` (the GPU in one submit).
+    fn step(
+        &self,
+        model: &Model,
+        cfg: &StepConfig,
+        state: &mut State,
+        data: &mut Data,
+        n: usize,
+    ) -> Result<()> {
+        match self {
+            Stepper::Cpu => {
+                for _ in 0..n {
+                    batch::step(model, cfg, state, data);
+                }
+            }
+            Stepper::Gpu(sim) => sim.step(state, data, n)?,
+        }
+        Ok(())
+    }
 }
 
 fn rollout(
@@ -376,6 +429,7 @@ fn rollout(
         envs,
         push_n,
         ref push_link,
+        backend,
     } = *opts;
     anyhow::ensure!(envs > 0, "--envs must be positive");
     let model = g1::load(BaseKind::Floating)?;
@@ -405,25 +459,49 @@ fn rollout(
         ),
         None => None,
     };
-    for k in 0..steps {
-        let t = k as f64 * cfg.dt;
-        let push = if (1.0..2.0).contains(&t) {
+    let push_at = |k: usize| {
+        if (1.0..2.0).contains(&(k as f64 * cfg.dt)) {
             push_n as f32
         } else {
             0.0
-        };
+        }
+    };
+    // The CPU steps one physics step at a time; the GPU one policy step (4 substeps) per call,
+    // split only where the push switches on or off inside it, so both see the same inputs.
+    let (stepper, chunk) = match backend {
+        BackendArg::Cpu => (Stepper::Cpu, 1),
+        BackendArg::Wgpu => {
+            let ctx = ceer_gpu::GpuContext::new()?;
+            let sim = ceer_gpu::GpuSim::new(&ctx, &model, envs)?;
+            sim.set_step_config(cfg)?;
+            sim.upload_state(&state)?;
+            eprintln!("wgpu backend: {}", ctx.describe());
+            (Stepper::Gpu(Box::new(sim)), GPU_SUBSTEPS)
+        }
+    };
+    let mut k = 0;
+    while k < steps {
+        let t = k as f64 * cfg.dt;
+        let push = push_at(k);
+        let mut n = 1;
+        while n < chunk && k + n < steps && (k + n) % 4 != 0 && push_at(k + n) == push {
+            n += 1;
+        }
         for e in 0..envs {
             data.set_external_force(e, push_body, [push, 0.0, 0.0], push_point);
         }
         if scenario == Scenario::Swing && k % 4 == 0 {
             swing_targets(&model, &mut data, envs, &mut rng);
         }
-        batch::step(&model, cfg, &mut state, &mut data);
+        stepper.step(&model, cfg, &mut state, &mut data, n)?;
+        k += n;
         anyhow::ensure!(
             !data.nonfinite[0],
-            "environment 0 became non-finite at t = {t:.3} s"
+            "environment 0 became non-finite at t = {:.3} s",
+            (k - 1) as f64 * cfg.dt
         );
-        if k % 4 == 3 {
+        let t = t + (n - 1) as f64 * cfg.dt;
+        if (k - 1) % 4 == 3 {
             let fz: f32 = (0..data.candidates.len())
                 .map(|c| data.contact_normal_force[c * s])
                 .sum();
@@ -464,6 +542,48 @@ enum BackendArg {
     Wgpu,
 }
 
+fn gpu_bench_step(
+    model: &Model,
+    cfg: &StepConfig,
+    scenario: Scenario,
+    envs: usize,
+    seconds: f64,
+) -> Result<(String, serde_json::Value)> {
+    let ctx = ceer_gpu::GpuContext::new()?;
+    let r = ceer_gpu::bench::step(&ctx, model, cfg, scenario, envs, GPU_SUBSTEPS, 100, seconds)?;
+    let line = format!(
+        "step ({}, wgpu, {}): {} envs, {} substeps per policy step, dt {}: {:.0} env-steps/s ({:.0} policy steps/s; step kernel alone {:.0} env-steps/s), {:.1} active contacts, {} B/env",
+        r.scenario,
+        ctx.adapter_name(),
+        r.envs,
+        r.substeps,
+        r.dt,
+        r.per_env_per_s,
+        r.policy_steps_per_s,
+        r.kernel_per_env_per_s,
+        r.mean_active_contacts,
+        r.bytes_per_env
+    );
+    let value = serde_json::json!({
+        "scenario": r.scenario,
+        "backend": "wgpu",
+        "adapter": ctx.adapter_name(),
+        "envs": r.envs,
+        "substeps": r.substeps,
+        "dt": r.dt,
+        "iterations": r.iterations * r.substeps,
+        "policy_iterations": r.iterations,
+        "seconds": r.seconds,
+        "per_env_per_s": r.per_env_per_s,
+        "policy_steps_per_s": r.policy_steps_per_s,
+        "kernel_per_env_per_s": r.kernel_per_env_per_s,
+        "mean_active_contacts": r.mean_active_contacts,
+        "nonfinite_envs": r.nonfinite_envs,
+        "bytes_per_env": r.bytes_per_env,
+    });
+    Ok((line, value))
+}
+
 fn gpu_bench_forward_dynamics(
     model: &Model,
     envs: usize,
@@ -501,6 +621,7 @@ fn parity(model: &Model, envs: usize, seed: u64, json: bool) -> Result<()> {
             .map(|s| {
                 serde_json::json!({
                     "stage": s.stage,
+                    "tolerance": ceer_gpu::parity::tolerance(&s.stage),
                     "max_rel_diff": s.max_rel_diff,
                     "max_rel_diff_elementwise": s.max_rel_diff_elementwise,
                     "max_abs_diff": s.max_abs_diff,
@@ -510,13 +631,30 @@ fn parity(model: &Model, envs: usize, seed: u64, json: bool) -> Result<()> {
                 })
             })
             .collect();
+        let horizons: Vec<_> = report
+            .horizons
+            .iter()
+            .map(|h| {
+                serde_json::json!({
+                    "steps": h.steps,
+                    "tolerance": ceer_gpu::parity::tolerance("step"),
+                    "max_rel_diff": h.max_rel_diff,
+                    "groups": h.groups.iter().map(|(k, v)| (k.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
+                    "cpu_f32_vs_f64": h.cpu_f32_vs_f64,
+                    "nonfinite_cpu": h.nonfinite_cpu,
+                    "nonfinite_gpu": h.nonfinite_gpu,
+                })
+            })
+            .collect();
         let value = serde_json::json!({
             "max_rel_diff": report.max_rel_diff(),
+            "passes": report.passes(),
             "adapter": report.adapter,
             "backend": report.backend,
             "envs": report.n_envs,
             "seed": report.seed,
             "stages": stages,
+            "horizons": horizons,
         });
         println!("{value}");
     } else {
@@ -527,7 +665,19 @@ fn parity(model: &Model, envs: usize, seed: u64, json: bool) -> Result<()> {
                 s.stage, s.max_rel_diff, s.max_rel_diff_elementwise, s.max_abs_diff
             );
         }
+        for h in &report.horizons {
+            println!(
+                "step x{:<11} max_rel_diff {:.3e} (cpu f32 vs f64 {:.3e})",
+                h.steps,
+                h.max_rel_diff,
+                h.cpu_f32_vs_f64.unwrap_or(f64::NAN)
+            );
+        }
         println!("max_rel_diff {:.3e}", report.max_rel_diff());
     }
+    anyhow::ensure!(
+        report.passes(),
+        "GPU/CPU parity outside the tolerances (ceer_gpu::parity::tolerance)"
+    );
     Ok(())
 }

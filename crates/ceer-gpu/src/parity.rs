@@ -90,6 +90,31 @@ impl ParityReport {
     }
 }
 
+/// The acceptance tolerance of a stage or horizon figure (`max_rel_diff`): 1e-6 kinematics (the
+/// kernels are bit-identical on lavapipe), 1e-4 forward dynamics, 1e-5 contact points, 1e-3
+/// contact forces and stepped states.
+pub fn tolerance(stage: &str) -> f64 {
+    match stage {
+        "kinematics" => 1e-6,
+        "forward-dynamics" => 1e-4,
+        "contacts" => 1e-5,
+        _ => 1e-3,
+    }
+}
+
+impl ParityReport {
+    /// Whether every stage and horizon is within [`tolerance`] and no environment went
+    /// non-finite.
+    pub fn passes(&self) -> bool {
+        self.stages
+            .iter()
+            .all(|s| s.max_rel_diff <= tolerance(&s.stage))
+            && self.horizons.iter().all(|h| {
+                h.max_rel_diff <= tolerance("step") && h.nonfinite_cpu == 0 && h.nonfinite_gpu == 0
+            })
+    }
+}
+
 /// Horizons compared by [`run`] (physics steps).
 pub const HORIZONS: [usize; 3] = [1, 5, 20];
 

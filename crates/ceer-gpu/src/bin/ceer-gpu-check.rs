@@ -1,25 +1,34 @@
-//! `ceer-gpu-check [--seconds S] [ENVS...]`: the device check of the GPU backend. Prints the
-//! adapter, the GPU/CPU parity of every GPU stage on random G1 states, and a table of kernel
-//! throughput per stage for each environment count (default 4096 16384 65536). Exits non-zero
-//! when no adapter exists or parity exceeds 1e-4. Needs only this crate (no burn), so a GPU
-//! machine builds it in a minute or two.
+//! `ceer-gpu-check [--seconds S] [--parity-envs N] [ENVS...]`: the device check of the GPU
+//! backend. Prints the adapter, the GPU/CPU parity of every GPU stage and of 1/5/20-step
+//! horizons, a table of kernel throughput per stage, and a table of physics step throughput
+//! (policy step = 4 substeps) for each environment count (default 4096 16384 65536). Exits
+//! non-zero when no adapter exists or parity exceeds `ceer_gpu::parity::tolerance`. Needs only
+//! this crate (no burn), so a GPU machine builds it in a minute or two.
 
 use std::process::ExitCode;
 
 use ceer_gpu::{GpuContext, Stage, bench, parity};
 use ceer_sim::BaseKind;
+use ceer_sim::scenario::Scenario;
+use ceer_sim::step::StepConfig;
 
 fn main() -> ExitCode {
     let mut seconds = 2.0;
+    let mut parity_envs = 1024;
     let mut envs = Vec::new();
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         if a == "--seconds" {
             seconds = args.next().and_then(|s| s.parse().ok()).unwrap_or(seconds);
+        } else if a == "--parity-envs" {
+            parity_envs = args
+                .next()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(parity_envs);
         } else if let Ok(n) = a.parse::<usize>() {
             envs.push(n);
         } else {
-            eprintln!("usage: ceer-gpu-check [--seconds S] [ENVS...]");
+            eprintln!("usage: ceer-gpu-check [--seconds S] [--parity-envs N] [ENVS...]");
             return ExitCode::from(2);
         }
     }
@@ -36,19 +45,37 @@ fn main() -> ExitCode {
     println!("adapter: {}", ctx.describe());
     let model = ceer_sim::g1::load(BaseKind::Floating).expect("built-in G1");
     let mut ok = true;
-    match parity::run(&ctx, &model, 1024, 11) {
+    match parity::run(&ctx, &model, parity_envs, 11) {
         Ok(r) => {
             for s in &r.stages {
                 println!(
-                    "parity {:<17} max_rel_diff {:.3e} (element-wise {:.3e}; cpu f32 vs f64 {})",
+                    "parity {:<17} max_rel_diff {:.3e} (element-wise {:.3e}; cpu f32 vs f64 {}; tolerance {:.0e})",
                     s.stage,
                     s.max_rel_diff,
                     s.max_rel_diff_elementwise,
                     s.cpu_f32_vs_f64
-                        .map_or("-".to_string(), |v| format!("{v:.3e}"))
+                        .map_or("-".to_string(), |v| format!("{v:.3e}")),
+                    parity::tolerance(&s.stage)
                 );
             }
-            ok &= r.max_rel_diff() <= 1e-4;
+            for h in &r.horizons {
+                println!(
+                    "parity step x{:<3}           max_rel_diff {:.3e} (cpu f32 vs f64 {}; non-finite cpu {} gpu {}; tolerance {:.0e})",
+                    h.steps,
+                    h.max_rel_diff,
+                    h.cpu_f32_vs_f64
+                        .map_or("-".to_string(), |v| format!("{v:.3e}")),
+                    h.nonfinite_cpu,
+                    h.nonfinite_gpu,
+                    parity::tolerance("step")
+                );
+            }
+            println!(
+                "parity max_rel_diff {:.3e} ({} envs)",
+                r.max_rel_diff(),
+                r.n_envs
+            );
+            ok &= r.passes();
         }
         Err(e) => {
             eprintln!("parity failed: {e}");
@@ -71,6 +98,33 @@ fn main() -> ExitCode {
                 ),
                 Err(e) => println!("| {} | {} | error: {e} | | |", stage.name(), n),
             }
+        }
+    }
+    println!();
+    println!(
+        "physics step (swing scenario, dt 0.005, policy step = 4 substeps in one submit; end to end = host targets + upload + substeps + read-back per policy step)"
+    );
+    println!(
+        "| envs | physics env-steps/s (end to end) | policy env-steps/s (end to end) | physics env-steps/s (kernel only) | µs per env-step (kernel) | policy steps timed | active contacts |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|");
+    let cfg = StepConfig::default();
+    for &n in &envs {
+        match bench::step(&ctx, &model, &cfg, Scenario::Swing, n, 4, 100, seconds) {
+            Ok(b) => {
+                println!(
+                    "| {} | {:.0} | {:.0} | {:.0} | {:.4} | {} | {:.1} |",
+                    n,
+                    b.per_env_per_s,
+                    b.policy_steps_per_s,
+                    b.kernel_per_env_per_s,
+                    1e6 / b.kernel_per_env_per_s,
+                    b.iterations,
+                    b.mean_active_contacts
+                );
+                ok &= b.nonfinite_envs == 0;
+            }
+            Err(e) => println!("| {n} | error: {e} | | | | | |"),
         }
     }
     if ok {
