@@ -641,6 +641,8 @@ fn parity(model: &Model, envs: usize, seed: u64, json: bool) -> Result<()> {
                     "max_rel_diff": h.max_rel_diff,
                     "groups": h.groups.iter().map(|(k, v)| (k.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
                     "cpu_f32_vs_f64": h.cpu_f32_vs_f64,
+                    "max_rel_diff_all_envs": h.max_rel_diff_all_envs,
+                    "rounding_sensitive_envs": h.rounding_sensitive_envs,
                     "nonfinite_cpu": h.nonfinite_cpu,
                     "nonfinite_gpu": h.nonfinite_gpu,
                 })
@@ -667,10 +669,12 @@ fn parity(model: &Model, envs: usize, seed: u64, json: bool) -> Result<()> {
         }
         for h in &report.horizons {
             println!(
-                "step x{:<11} max_rel_diff {:.3e} (cpu f32 vs f64 {:.3e})",
+                "step x{:<11} max_rel_diff {:.3e} (cpu f32 vs f64 {:.3e}; all envs {:.3e}, {} rounding-sensitive)",
                 h.steps,
                 h.max_rel_diff,
-                h.cpu_f32_vs_f64.unwrap_or(f64::NAN)
+                h.cpu_f32_vs_f64.unwrap_or(f64::NAN),
+                h.max_rel_diff_all_envs,
+                h.rounding_sensitive_envs
             );
         }
         println!("max_rel_diff {:.3e}", report.max_rel_diff());

@@ -8,7 +8,13 @@
 //! (rad), joint velocities (rad/s). Per environment and group the difference is
 //! `max_i |gpu_i − cpu_i| / max(max_i |cpu_i|, 1)`: relative to the group's scale in that
 //! environment, absolute (in the group's unit) below 1. A horizon's figure is the maximum over
-//! groups and environments.
+//! groups and environments, leaving out the *rounding-sensitive* environments: those whose CPU
+//! f32 trajectory is already further than the tolerance from the CPU f64 trajectory of the same
+//! initial state. They sit on a discontinuity of the step (an actuator crossing its effort limit
+//! drops the implicit PD term; a contact or limit row switching on) that f32 rounding decides,
+//! so no f32 implementation can be expected to follow them; they are counted
+//! ([`HorizonDiff::rounding_sensitive_envs`], about 1 in 9000 at 5 steps in [`stepped_states`])
+//! and the all-environment figure is reported beside.
 
 use ceer_sim::dynamics::{self, BaseState, ExtWrench, Workspace};
 use ceer_sim::model::HasParams;
@@ -49,12 +55,19 @@ pub struct StageDiff {
 pub struct HorizonDiff {
     /// Physics steps (run on the GPU as one policy step of this many substeps: one submit).
     pub steps: usize,
-    /// Largest relative difference over groups and environments (see the module docs).
+    /// Largest relative difference over groups and the environments that are not rounding
+    /// sensitive (see the module docs); the figure the tolerance applies to.
     pub max_rel_diff: f64,
     /// The same per component group: (name, max_rel_diff).
     pub groups: Vec<(String, f64)>,
-    /// The same measure between the CPU f32 step and an f64 step of the same initial states:
-    /// how far f32 rounding alone moves the state over the horizon.
+    /// The largest difference over all environments, rounding-sensitive ones included.
+    pub max_rel_diff_all_envs: f64,
+    /// Environments whose CPU f32 trajectory is already more than the tolerance away from the
+    /// CPU f64 trajectory of the same initial state (a rounding-decided discontinuity).
+    pub rounding_sensitive_envs: usize,
+    /// The same measure between the CPU f32 step and an f64 step of the same initial states
+    /// (over the environments that are not rounding sensitive): how far f32 rounding alone moves
+    /// the state over the horizon.
     pub cpu_f32_vs_f64: Option<f64>,
     /// Environments whose state the CPU flagged non-finite (should be 0).
     pub nonfinite_cpu: usize,
@@ -77,6 +90,8 @@ pub struct ParityReport {
     pub stages: Vec<StageDiff>,
     /// Stepped horizons (floating base only; empty otherwise).
     pub horizons: Vec<HorizonDiff>,
+    /// Dispatch chunks the GPU ran the batch in (more than one exercises the chunked scratch).
+    pub n_chunks: usize,
 }
 
 impl ParityReport {
@@ -261,6 +276,7 @@ pub fn run(
         seed,
         stages,
         horizons,
+        n_chunks: sim.n_chunks(),
     })
 }
 
@@ -450,14 +466,60 @@ fn groups(state: &State) -> [(&'static str, &[f32], usize); 6] {
 
 /// Per-group and overall state difference (module docs).
 pub fn state_diff(gpu: &State, cpu: &State) -> (f64, Vec<(String, f64)>) {
-    let mut out = Vec::new();
-    let mut worst = 0.0f64;
-    for ((name, g, rows), (_, c, _)) in groups(gpu).into_iter().zip(groups(cpu)) {
-        let d = compare(name, g, c, rows, gpu.stride, gpu.n_envs, 1.0).max_rel_diff;
-        worst = worst.max(d);
-        out.push((name.to_string(), d));
+    let all = vec![true; gpu.n_envs];
+    state_diff_over(&env_diffs(gpu, cpu), &all)
+}
+
+/// Names of the state's component groups, in [`env_diffs`] order.
+pub const GROUPS: [&str; 6] = [
+    "base_pos",
+    "base_quat",
+    "base_lin_vel",
+    "base_ang_vel",
+    "q",
+    "qd",
+];
+
+/// Per environment, the relative difference of each component group (module docs).
+pub fn env_diffs(gpu: &State, cpu: &State) -> Vec<[f64; 6]> {
+    let s = gpu.stride;
+    let mut out = vec![[0.0; 6]; gpu.n_envs];
+    for (gi, ((_, g, rows), (_, c, _))) in groups(gpu).into_iter().zip(groups(cpu)).enumerate() {
+        for (e, d) in out.iter_mut().enumerate() {
+            let (mut abs, mut scale) = (0.0f64, 1.0f64);
+            for r in 0..rows {
+                let (x, y) = (g[r * s + e] as f64, c[r * s + e] as f64);
+                let a = if x.to_bits() == y.to_bits() {
+                    0.0
+                } else if x.is_finite() && y.is_finite() {
+                    (x - y).abs()
+                } else {
+                    f64::INFINITY
+                };
+                abs = abs.max(a);
+                scale = scale.max(y.abs());
+            }
+            d[gi] = abs / scale;
+        }
     }
-    (worst, out)
+    out
+}
+
+/// Overall and per-group maxima of `diffs` over the environments where `include` holds.
+fn state_diff_over(diffs: &[[f64; 6]], include: &[bool]) -> (f64, Vec<(String, f64)>) {
+    let mut per_group = [0.0f64; 6];
+    for (d, _) in diffs.iter().zip(include).filter(|(_, i)| **i) {
+        for (p, x) in per_group.iter_mut().zip(d) {
+            *p = p.max(*x);
+        }
+    }
+    let worst = per_group.iter().copied().fold(0.0, f64::max);
+    let named = GROUPS
+        .iter()
+        .zip(per_group)
+        .map(|(n, d)| (n.to_string(), d))
+        .collect();
+    (worst, named)
 }
 
 /// Runs `horizons` (ascending) on both backends from the same states; returns the horizon
@@ -505,8 +567,20 @@ fn stepped(
         copy_inputs(data0, &mut gdata);
         sim.upload_state(state0)?;
         sim.step(&mut gstate, &mut gdata, steps)?;
-        let (max_rel_diff, groups) = state_diff(&gstate, cpu);
-        let (floor, _) = state_diff(st64, cpu);
+        // Environments where the CPU's own f32 and f64 trajectories already differ by more than
+        // the tolerance sit on a discontinuity (an actuator crossing its effort limit switches
+        // the implicit PD term off, a contact or limit row switches on) that rounding alone
+        // decides; they are counted, and excluded from the headline figure.
+        let gpu_env = env_diffs(&gstate, cpu);
+        let floor_env = env_diffs(st64, cpu);
+        let tol = tolerance("step");
+        let well: Vec<bool> = floor_env
+            .iter()
+            .map(|d| d.iter().all(|x| *x <= tol))
+            .collect();
+        let (max_rel_diff, groups) = state_diff_over(&gpu_env, &well);
+        let (max_rel_diff_all_envs, _) = state_diff_over(&gpu_env, &vec![true; n_envs]);
+        let (floor, _) = state_diff_over(&floor_env, &well);
         if steps == 1 {
             let (normal, tangent) = forces.as_ref().expect("first step recorded");
             let fnorm = compare(
@@ -533,6 +607,8 @@ fn stepped(
             steps,
             max_rel_diff,
             groups,
+            max_rel_diff_all_envs,
+            rounding_sensitive_envs: well.iter().filter(|w| !**w).count(),
             cpu_f32_vs_f64: Some(floor),
             nonfinite_cpu: *bad_cpu,
             nonfinite_gpu: gdata.nonfinite[..n_envs].iter().filter(|f| **f).count(),

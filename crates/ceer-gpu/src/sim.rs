@@ -502,6 +502,17 @@ impl GpuSim {
         self.n_envs
     }
 
+    /// Environments per dispatch: batches whose scratch would exceed the device's binding limit
+    /// run in chunks of this many environments (one compute pass each, sharing the scratch).
+    pub fn chunk_envs(&self) -> usize {
+        self.bind_groups.first().map_or(0, |(_, w)| *w)
+    }
+
+    /// Number of chunks per dispatch.
+    pub fn n_chunks(&self) -> usize {
+        self.bind_groups.len()
+    }
+
     /// Storage stride (environments rounded up to the CPU lane width).
     pub fn stride(&self) -> usize {
         self.stride

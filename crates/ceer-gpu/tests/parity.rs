@@ -12,11 +12,14 @@ const TOL_KINEMATICS: f64 = 1e-6;
 /// 1.5e-5 from f64 on the same states.
 const TOL_FORWARD_DYNAMICS: f64 = 1e-4;
 /// Contact stage: candidate points, penetration (m, floor 1 m) and point velocities (m/s, floor
-/// 1 m/s) against an f64 evaluation of the same states.
+/// 1 m/s) against an f64 evaluation of the same states. Measured on lavapipe: 3.0e-7.
 const TOL_CONTACTS: f64 = 1e-5;
 /// Contact forces after one step, relative to each environment's largest force (floor 1 N).
+/// Measured on lavapipe: 2.6e-5 (133 envs), 2.0e-4 (9000 envs).
 const TOL_CONTACT_FORCES: f64 = 1e-3;
-/// Stepped horizons (1, 5, 20 steps): state groups relative to their scale (floor 1 unit).
+/// Stepped horizons (1, 5, 20 steps): state groups relative to their scale (floor 1 unit), over
+/// the environments that are not rounding sensitive (`ceer_gpu::parity` module docs). Measured
+/// on lavapipe (133 envs): 2.7e-6, 1.5e-5, 1.6e-4, all envs well conditioned.
 const TOL_HORIZON: f64 = 1e-3;
 
 #[test]
@@ -60,10 +63,12 @@ fn gpu_stages_match_cpu_f32() {
         }
         for h in &report.horizons {
             println!(
-                "{base:?} step x{:<3} max_rel_diff {:.3e} (cpu f32 vs f64 {:?}; non-finite cpu {} gpu {}) {:?}",
+                "{base:?} step x{:<3} max_rel_diff {:.3e} (cpu f32 vs f64 {:?}; all envs {:.3e}, {} rounding-sensitive; non-finite cpu {} gpu {}) {:?}",
                 h.steps,
                 h.max_rel_diff,
                 h.cpu_f32_vs_f64,
+                h.max_rel_diff_all_envs,
+                h.rounding_sensitive_envs,
                 h.nonfinite_cpu,
                 h.nonfinite_gpu,
                 h.groups

@@ -1,4 +1,4 @@
-//! `ceer-gpu-check [--seconds S] [--parity-envs N] [ENVS...]`: the device check of the GPU
+//! `ceer-gpu-check [--seconds S] [--parity-envs N] [--settle STEPS] [ENVS...]`: the device check of the GPU
 //! backend. Prints the adapter, the GPU/CPU parity of every GPU stage and of 1/5/20-step
 //! horizons, a table of kernel throughput per stage, and a table of physics step throughput
 //! (policy step = 4 substeps) for each environment count (default 4096 16384 65536). Exits
@@ -15,11 +15,14 @@ use ceer_sim::step::StepConfig;
 fn main() -> ExitCode {
     let mut seconds = 2.0;
     let mut parity_envs = 1024;
+    let mut settle = 100;
     let mut envs = Vec::new();
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         if a == "--seconds" {
             seconds = args.next().and_then(|s| s.parse().ok()).unwrap_or(seconds);
+        } else if a == "--settle" {
+            settle = args.next().and_then(|s| s.parse().ok()).unwrap_or(settle);
         } else if a == "--parity-envs" {
             parity_envs = args
                 .next()
@@ -28,7 +31,9 @@ fn main() -> ExitCode {
         } else if let Ok(n) = a.parse::<usize>() {
             envs.push(n);
         } else {
-            eprintln!("usage: ceer-gpu-check [--seconds S] [--parity-envs N] [ENVS...]");
+            eprintln!(
+                "usage: ceer-gpu-check [--seconds S] [--parity-envs N] [--settle STEPS] [ENVS...]"
+            );
             return ExitCode::from(2);
         }
     }
@@ -44,6 +49,11 @@ fn main() -> ExitCode {
     };
     println!("adapter: {}", ctx.describe());
     let model = ceer_sim::g1::load(BaseKind::Floating).expect("built-in G1");
+    println!(
+        "scratch: {} floats per env; storage binding limit {} MiB",
+        ceer_gpu::sim::scratch_slots(&model),
+        ctx.limits.max_storage_buffer_binding_size >> 20
+    );
     let mut ok = true;
     match parity::run(&ctx, &model, parity_envs, 11) {
         Ok(r) => {
@@ -60,20 +70,23 @@ fn main() -> ExitCode {
             }
             for h in &r.horizons {
                 println!(
-                    "parity step x{:<3}           max_rel_diff {:.3e} (cpu f32 vs f64 {}; non-finite cpu {} gpu {}; tolerance {:.0e})",
+                    "parity step x{:<3}           max_rel_diff {:.3e} (cpu f32 vs f64 {}; all envs {:.3e}, {} rounding-sensitive; non-finite cpu {} gpu {}; tolerance {:.0e})",
                     h.steps,
                     h.max_rel_diff,
                     h.cpu_f32_vs_f64
                         .map_or("-".to_string(), |v| format!("{v:.3e}")),
+                    h.max_rel_diff_all_envs,
+                    h.rounding_sensitive_envs,
                     h.nonfinite_cpu,
                     h.nonfinite_gpu,
                     parity::tolerance("step")
                 );
             }
             println!(
-                "parity max_rel_diff {:.3e} ({} envs)",
+                "parity max_rel_diff {:.3e} ({} envs, {} dispatch chunk(s))",
                 r.max_rel_diff(),
-                r.n_envs
+                r.n_envs,
+                r.n_chunks
             );
             ok &= r.passes();
         }
@@ -110,7 +123,7 @@ fn main() -> ExitCode {
     println!("|---:|---:|---:|---:|---:|---:|---:|");
     let cfg = StepConfig::default();
     for &n in &envs {
-        match bench::step(&ctx, &model, &cfg, Scenario::Swing, n, 4, 100, seconds) {
+        match bench::step(&ctx, &model, &cfg, Scenario::Swing, n, 4, settle, seconds) {
             Ok(b) => {
                 println!(
                     "| {} | {:.0} | {:.0} | {:.0} | {:.4} | {} | {:.1} |",
