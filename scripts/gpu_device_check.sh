@@ -1,9 +1,16 @@
 #!/usr/bin/env bash
-# GPU device check of the wgpu backend (issue 7): adapter, GPU/CPU parity per stage, and a table
-# of kernel throughput (env evaluations/s) for 4096 / 16384 / 65536 G1 environments.
-# One command, well under 5 minutes on a GPU machine (about 1 minute on lavapipe).
+# GPU device check of the wgpu backend (issue 7), one command, well under 5 minutes on a GPU
+# machine:
+#   * adapter and scratch/chunk sizes;
+#   * GPU/CPU parity per stage (kinematics, forward dynamics, contact candidates, contact forces)
+#     and of stepped horizons (1, 5, 20 physics steps, each one submit) from perturbed standing
+#     G1 states with ground contact, PD targets, hand forces, payload and joint limits; exits
+#     non-zero when a figure exceeds ceer_gpu::parity::tolerance (1e-3 for states);
+#   * kernel throughput (env evaluations/s) of kinematics and forward dynamics, and a table of
+#     physics env-steps/s and policy env-steps/s (policy step = 4 substeps in one submit; end to
+#     end with upload + read-back, and the step kernel alone) for 4096 / 16384 / 65536 envs.
 #
-#   scripts/gpu_device_check.sh [--seconds S] [ENVS...]
+#   scripts/gpu_device_check.sh [--seconds S] [--settle STEPS] [--parity-envs N] [ENVS...]
 #
 # It builds `ceer-gpu-check` (crates/ceer-gpu only, no burn) when cargo and the crates are
 # available; device machines have no network and usually no cargo registry, so prepare a
@@ -52,7 +59,8 @@ fi
 [ -n "$bin" ] || { echo "no ceer-gpu-check binary (build it and carry .gpu-bin)" >&2; exit 1; }
 
 command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader
+# Default: 2 s per measurement, 1024 parity envs, 4096 16384 65536 envs.
 if [ $# -eq 0 ]; then
     set -- 4096 16384 65536
 fi
-timeout 240 "$bin" "$@"
+timeout 270 "$bin" "$@"

@@ -1,7 +1,7 @@
 //! GPU ↔ CPU parity of every GPU stage on random G1 states (one test, one process: the software
 //! adapter compiles kernels slowly). Without an adapter the test says it was skipped and passes.
 
-use ceer_gpu::{GpuContext, GpuError, parity};
+use ceer_gpu::{GpuContext, GpuError, GpuSim, parity};
 use ceer_sim::BaseKind;
 
 /// Kinematics: body positions (m) and rotation entries agree to this, relative to each
@@ -83,4 +83,43 @@ fn gpu_stages_match_cpu_f32() {
         }
         assert_eq!(report.horizons.is_empty(), base == BaseKind::Fixed);
     }
+}
+
+/// A policy step of four substeps in one submit is four one-substep calls, bit for bit; bad
+/// inputs are errors, not panics.
+#[test]
+fn gpu_substeps_in_one_submit_equal_single_steps() {
+    let ctx = match GpuContext::new() {
+        Ok(ctx) => ctx,
+        Err(GpuError::NoAdapter { tried, reason }) => {
+            println!("skipped: no GPU adapter (tried: {tried}): {reason}");
+            return;
+        }
+        Err(e) => panic!("GPU context failed: {e}"),
+    };
+    let model = ceer_sim::g1::load(BaseKind::Floating).unwrap();
+    let n = 37;
+    let sim = GpuSim::new(&ctx, &model, n).unwrap();
+    let (state0, mut data_a) = parity::stepped_states(&model, n, 5);
+    let (_, mut data_b) = parity::stepped_states(&model, n, 5);
+    let mut a = state0.clone();
+    sim.upload_state(&state0).unwrap();
+    sim.step(&mut a, &mut data_a, 4).unwrap();
+    let mut b = state0.clone();
+    sim.upload_state(&state0).unwrap();
+    for _ in 0..4 {
+        sim.step(&mut b, &mut data_b, 1).unwrap();
+    }
+    assert_eq!(a, b);
+    assert_eq!(data_a.contact_normal_force, data_b.contact_normal_force);
+    assert!(a != state0, "the state moved");
+    assert!(
+        data_a.contact_normal_force.iter().any(|f| *f > 0.0),
+        "feet in contact"
+    );
+    data_a.payload_body = Some(model.n_bodies());
+    assert!(matches!(
+        sim.step(&mut a, &mut data_a, 1),
+        Err(GpuError::Layout(_))
+    ));
 }
