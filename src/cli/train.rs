@@ -8,7 +8,7 @@ use ceer_learn::bench::{BenchSpec, bench_update};
 use ceer_learn::device::{init_threads, tune_allocator};
 use ceer_learn::logging::{Curve, Progress, plot_curves, write_csv};
 use ceer_learn::tasks::pendulum::{PendulumObs, PendulumVecEnv, anchor_config};
-use ceer_learn::{Runner, TrainConfig, VecEnv};
+use ceer_learn::{Runner, TrainConfig, UpdateEngine, VecEnv};
 use clap::{Args, Subcommand};
 
 /// Arguments of `ceer train`.
@@ -84,12 +84,23 @@ struct BenchArgs {
     /// Timed updates after one warm-up.
     #[arg(long, default_value_t = 3)]
     repeats: usize,
-    /// Backend.
+    /// Backend of the burn engine.
     #[arg(long, default_value = "ndarray")]
     device: String,
+    /// Update implementation: `fused` (hand-fused CPU kernels) or `burn` (autodiff).
+    #[arg(long, default_value = "fused", value_parser = parse_engine)]
+    engine: UpdateEngine,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
+}
+
+fn parse_engine(s: &str) -> Result<UpdateEngine, String> {
+    match s {
+        "fused" => Ok(UpdateEngine::Fused),
+        "burn" => Ok(UpdateEngine::Burn),
+        other => Err(format!("unknown engine `{other}` (expected `fused` or `burn`)")),
+    }
 }
 
 /// Runs `ceer train`.
@@ -217,11 +228,13 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
         num_steps: a.steps,
         repeats: a.repeats.max(1),
         device: a.device,
+        engine: a.engine,
     };
     let r = bench_update(&spec)?;
     eprintln!(
-        "bench-update {:?} obs {} act {} batch {}×{}: median {:.3} s/update → {:.0} samples/s ({} threads)",
+        "bench-update {:?} ({:?}) obs {} act {} batch {}×{}: median {:.3} s/update → {:.0} samples/s ({} threads)",
         spec.hidden,
+        spec.engine,
         spec.obs_dim,
         spec.action_dim,
         spec.num_envs,

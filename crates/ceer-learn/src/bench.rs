@@ -5,7 +5,7 @@ use std::time::Instant;
 use rand::Rng;
 use serde::Serialize;
 
-use crate::config::{PolicyConfig, PpoConfig};
+use crate::config::{PolicyConfig, PpoConfig, UpdateEngine};
 use crate::device::train_device;
 use crate::error::Result;
 use crate::policy::ActorCritic;
@@ -28,8 +28,10 @@ pub struct BenchSpec {
     pub num_steps: usize,
     /// Timed updates (after one warm-up).
     pub repeats: usize,
-    /// Backend name.
+    /// Backend name (the burn engine's device).
     pub device: String,
+    /// Update implementation.
+    pub engine: UpdateEngine,
 }
 
 /// Benchmark result.
@@ -82,7 +84,10 @@ pub fn random_storage(spec: &BenchSpec, seed: u64) -> RolloutStorage {
 /// Times `repeats` PPO updates (rsl_rl defaults: 5 epochs × 4 minibatches) after one warm-up.
 pub fn bench_update(spec: &BenchSpec) -> Result<BenchResult> {
     let device = train_device(&spec.device)?;
-    let cfg = PpoConfig::default();
+    let cfg = PpoConfig {
+        engine: spec.engine,
+        ..PpoConfig::default()
+    };
     let pcfg = PolicyConfig {
         actor_hidden: spec.hidden.clone(),
         critic_hidden: spec.hidden.clone(),

@@ -14,8 +14,9 @@ use burn::tensor::Bytes;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::TrainConfig;
+use crate::config::{TrainConfig, UpdateEngine};
 use crate::error::{LearnError, Result};
+use crate::fused::{FusedPpo, adam_from_bytes, adam_to_bytes, host_from_burn};
 use crate::normalizer::RunningNorm;
 use crate::policy::NetShape;
 use crate::ppo::adam;
@@ -223,6 +224,9 @@ impl<E: VecEnv> Runner<E> {
             ("obs".to_string(), f32_bytes(&self.obs.obs)),
             ("critic_obs".to_string(), f32_bytes(&self.obs.critic_obs)),
         ];
+        if let Some(fused) = &self.ppo.fused {
+            s.push(("fused_adam".to_string(), adam_to_bytes(&fused.adam)));
+        }
         if let Some(env) = self.env.save_state() {
             s.push(("env".to_string(), env));
         }
@@ -288,6 +292,7 @@ impl<E: VecEnv> Runner<E> {
         self.ppo.optim = adam(&self.cfg.ppo)
             .from_bytes(optim_bytes)
             .map_err(record_err)?;
+        self.restore_fused(sections, header.iteration, path)?;
         self.obs.obs = bytes_f32(section("obs")?);
         self.obs.critic_obs = bytes_f32(section("critic_obs")?);
         if let Some(env) = sections.get("env") {
@@ -301,6 +306,37 @@ impl<E: VecEnv> Runner<E> {
         self.critic_norm = header.critic_norm;
         self.recent = header.recent;
         self.history = header.history;
+        Ok(())
+    }
+}
+
+impl<E: VecEnv> Runner<E> {
+    /// Restores the fused engine's Adam state. A checkpoint past iteration 0 without it was
+    /// written by the burn engine (or before the fused one existed): the run then continues on
+    /// the burn engine, whose optimiser state the checkpoint holds, so that it resumes exactly.
+    fn restore_fused(&mut self, sections: &Sections, iteration: usize, path: &Path) -> Result<()> {
+        match sections.get("fused_adam") {
+            Some(bytes) => {
+                let host = host_from_burn(&self.ppo.model);
+                let lengths: Vec<usize> = host.tensors().iter().map(|t| t.len()).collect();
+                let adam = adam_from_bytes(bytes, &lengths).map_err(|e| {
+                    LearnError::CorruptCheckpoint {
+                        path: path.to_path_buf(),
+                        message: e.to_string(),
+                    }
+                })?;
+                let mut fused = FusedPpo::new(host, adam.epsilon);
+                fused.adam = adam;
+                self.ppo.fused = Some(fused);
+            }
+            None => {
+                self.ppo.fused = None;
+                if iteration > 0 && self.ppo.cfg.engine == UpdateEngine::Fused {
+                    self.ppo.cfg.engine = UpdateEngine::Burn;
+                    self.cfg.ppo.engine = UpdateEngine::Burn;
+                }
+            }
+        }
         Ok(())
     }
 }

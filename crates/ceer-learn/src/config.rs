@@ -16,6 +16,18 @@ pub enum LrSchedule {
     Fixed,
 }
 
+/// Which implementation runs the PPO update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum UpdateEngine {
+    /// burn autodiff on `runner.device` (any backend).
+    Burn,
+    /// The hand-fused CPU update ([`crate::fused`]): the same computation, several times faster
+    /// on CPU; the burn model stays the model of record.
+    #[default]
+    Fused,
+}
+
 /// PPO hyperparameters (defaults = rsl_rl's `PPO` defaults).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -56,6 +68,8 @@ pub struct PpoConfig {
     pub normalize_advantage: bool,
     /// Adam ε (PyTorch's default 1e-8; burn's own default is 1e-5).
     pub adam_epsilon: f32,
+    /// Implementation of the update (`"fused"` CPU kernels or `"burn"` autodiff).
+    pub engine: UpdateEngine,
 }
 
 impl Default for PpoConfig {
@@ -79,6 +93,7 @@ impl Default for PpoConfig {
             use_clipped_value_loss: true,
             normalize_advantage: true,
             adam_epsilon: 1e-8,
+            engine: UpdateEngine::Fused,
         }
     }
 }

@@ -12,6 +12,7 @@ pub mod config;
 pub mod device;
 pub mod distill;
 pub mod error;
+pub mod fused;
 pub mod logging;
 pub mod normalizer;
 pub mod policy;
@@ -22,7 +23,9 @@ pub mod storage;
 pub mod tasks;
 pub mod vec_env;
 
-pub use config::{LrSchedule, PolicyConfig, PpoConfig, RunnerConfig, StdKind, TrainConfig};
+pub use config::{
+    LrSchedule, PolicyConfig, PpoConfig, RunnerConfig, StdKind, TrainConfig, UpdateEngine,
+};
 pub use error::{LearnError, Result};
 pub use runner::{IterationMetrics, Runner};
 pub use vec_env::{EpisodeInfo, Observations, StepResult, VecEnv};

@@ -6,7 +6,8 @@ use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{LrSchedule, PpoConfig};
+use crate::config::{LrSchedule, PpoConfig, UpdateEngine};
+use crate::fused::{FusedPpo, HostActorCritic, host_from_burn, write_to_burn};
 use crate::policy::{ActorCritic, to_tensor, to_tensor1};
 use crate::random::permutation;
 use crate::storage::RolloutStorage;
@@ -130,6 +131,8 @@ pub struct Ppo {
     /// When set, updates train the critic only (value warm-up before fine-tuning a policy that
     /// comes with a fresh critic); the actor and the learning rate stay as they are.
     pub actor_frozen: bool,
+    /// State of the fused CPU engine (its Adam moments), once it has run.
+    pub fused: Option<FusedPpo>,
 }
 
 impl Ppo {
@@ -142,11 +145,42 @@ impl Ppo {
             cfg,
             device,
             actor_frozen: false,
+            fused: None,
         }
     }
 
-    /// Runs `epochs × minibatches` gradient steps on a full storage with returns computed.
+    /// Runs `epochs × minibatches` gradient steps on a full storage with returns computed, with
+    /// the configured engine.
     pub fn update(&mut self, storage: &RolloutStorage, rng: &mut ChaCha8Rng) -> UpdateStats {
+        match self.cfg.engine {
+            UpdateEngine::Burn => self.update_burn(storage, rng),
+            UpdateEngine::Fused => self.update_fused(storage, rng),
+        }
+    }
+
+    /// The update on the fused CPU engine: weights in from the burn model, out again after.
+    fn update_fused(&mut self, storage: &RolloutStorage, rng: &mut ChaCha8Rng) -> UpdateStats {
+        let host = host_from_burn(&self.model);
+        let fused = match &mut self.fused {
+            Some(f) if same_layout(&f.net, &host) => {
+                f.net = host;
+                f
+            }
+            slot => slot.insert(FusedPpo::new(host, self.cfg.adam_epsilon)),
+        };
+        let stats = fused.update(
+            storage,
+            rng,
+            &mut self.learning_rate,
+            &self.cfg,
+            self.actor_frozen,
+        );
+        self.model = write_to_burn(&fused.net, self.model.clone());
+        stats
+    }
+
+    /// The update with burn autodiff on the model's device.
+    pub fn update_burn(&mut self, storage: &RolloutStorage, rng: &mut ChaCha8Rng) -> UpdateStats {
         let n = storage.len();
         let mb = n / self.cfg.num_mini_batches;
         let mut sum = UpdateStats::default();
@@ -173,6 +207,49 @@ impl Ppo {
     }
 
     fn step(&mut self, b: Minibatch) -> UpdateStats {
+        let (loss, stats) = self.loss(b);
+        if self.cfg.schedule == LrSchedule::Adaptive && !self.actor_frozen {
+            self.learning_rate =
+                adapt_learning_rate(self.learning_rate, stats.kl as f64, &self.cfg);
+        }
+        let cfg = &self.cfg;
+        let mut grads = GradientsParams::from_grads(loss.backward(), &self.model);
+        clip_grad_norm(&mut grads, &self.model.actor, cfg.max_grad_norm);
+        clip_grad_norm(&mut grads, &self.model.critic, cfg.max_grad_norm);
+        let model = self.model.clone();
+        self.model = self.optim.step(self.learning_rate, model, grads);
+        UpdateStats {
+            learning_rate: self.learning_rate,
+            ..stats
+        }
+    }
+
+    /// Gradients (before clipping) and loss terms of the minibatch `idx` of `storage`, by burn
+    /// autodiff — the reference the fused engine is tested against.
+    pub fn burn_gradients(
+        &self,
+        storage: &RolloutStorage,
+        idx: &[usize],
+    ) -> (HostActorCritic, UpdateStats) {
+        let (loss, stats) = self.loss(gather(storage, idx, &self.device));
+        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
+        let mut out = host_from_burn(&self.model);
+        let mut read = GradReader {
+            grads: &grads,
+            out: Vec::new(),
+        };
+        self.model.visit(&mut read);
+        for (dst, src) in out.tensors_mut().into_iter().zip(read.out) {
+            match src {
+                Some(g) => dst.copy_from_slice(&g),
+                None => dst.fill(0.0),
+            }
+        }
+        (out, stats)
+    }
+
+    /// The minibatch loss and its terms (the learning rate field is the current one).
+    fn loss(&self, b: Minibatch) -> (Tensor<1>, UpdateStats) {
         let cfg = &self.cfg;
         let actor = &self.model.actor;
         let mean = actor.mean(b.obs);
@@ -184,9 +261,6 @@ impl Ppo {
             log_std.clone().detach(),
         )
         .into_scalar();
-        if cfg.schedule == LrSchedule::Adaptive && !self.actor_frozen {
-            self.learning_rate = adapt_learning_rate(self.learning_rate, kl as f64, cfg);
-        }
         let logp = gaussian_log_prob(b.actions, mean.clone(), log_std);
         let surr = surrogate_loss(logp, b.old_log_prob, b.advantages, cfg.clip_param);
         let values = self.model.value(b.critic_obs);
@@ -211,13 +285,14 @@ impl Ppo {
             kl,
             learning_rate: self.learning_rate,
         };
-        let mut grads = GradientsParams::from_grads(loss.backward(), &self.model);
-        clip_grad_norm(&mut grads, &self.model.actor, cfg.max_grad_norm);
-        clip_grad_norm(&mut grads, &self.model.critic, cfg.max_grad_norm);
-        let model = self.model.clone();
-        self.model = self.optim.step(self.learning_rate, model, grads);
-        stats
+        (loss, stats)
     }
+}
+
+/// Whether two host networks have tensors of the same lengths (Adam state carries over).
+fn same_layout(a: &HostActorCritic, b: &HostActorCritic) -> bool {
+    let lengths = |n: &HostActorCritic| n.tensors().iter().map(|t| t.len()).collect::<Vec<_>>();
+    lengths(a) == lengths(b)
 }
 
 /// Adam with PyTorch's ε (no burn-side clipping: [`clip_grad_norm`] does the global norm).
@@ -281,6 +356,19 @@ impl ModuleVisitor for SquaredNorm<'_> {
         if let Some(g) = self.grads.get::<D>(param.id) {
             self.parts.push(g.square().sum());
         }
+    }
+}
+
+/// Reads every float parameter's gradient (if any) in visiting order.
+struct GradReader<'a> {
+    grads: &'a GradientsParams,
+    out: Vec<Option<Vec<f32>>>,
+}
+
+impl ModuleVisitor for GradReader<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let g = self.grads.get::<D>(param.id).map(crate::policy::to_vec);
+        self.out.push(g);
     }
 }
 

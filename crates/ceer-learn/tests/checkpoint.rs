@@ -6,7 +6,7 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::Tensor;
 use ceer_learn::policy::{ActorCritic, to_vec};
 use ceer_learn::tasks::pendulum::{PendulumObs, PendulumVecEnv, anchor_config};
-use ceer_learn::{LearnError, Runner, TrainConfig};
+use ceer_learn::{LearnError, Runner, TrainConfig, UpdateEngine};
 
 fn small_config(seed: u64) -> TrainConfig {
     let mut c = anchor_config(seed);
@@ -46,9 +46,41 @@ fn run(r: &mut Runner<PendulumVecEnv>, n: usize) {
 
 #[test]
 fn resumed_run_equals_uninterrupted_run_bit_for_bit() {
+    check_resume(UpdateEngine::Fused);
+}
+
+#[test]
+fn resumed_burn_engine_run_equals_uninterrupted_run_bit_for_bit() {
+    check_resume(UpdateEngine::Burn);
+}
+
+/// A checkpoint holding only burn optimiser state (written by the burn engine, or before the
+/// fused engine existed) continues on the burn engine even when the new config asks for the
+/// fused one, so the resumed run still equals the uninterrupted one.
+#[test]
+fn a_burn_checkpoint_resumes_on_the_burn_engine() {
     let dir = tempfile::tempdir().unwrap();
     let ckpt = dir.path().join("ck.ckpt");
-    let cfg = small_config(11);
+    let mut cfg = small_config(12);
+    cfg.ppo.engine = UpdateEngine::Burn;
+    let mut full = Runner::new(env(&cfg), cfg.clone()).unwrap();
+    run(&mut full, 4);
+    let mut first = Runner::new(env(&cfg), cfg.clone()).unwrap();
+    run(&mut first, 2);
+    first.save_checkpoint(&ckpt).unwrap();
+    let mut fused_cfg = cfg.clone();
+    fused_cfg.ppo.engine = UpdateEngine::Fused;
+    let mut resumed = Runner::resume_with_config(env(&cfg), Some(fused_cfg), &ckpt).unwrap();
+    assert_eq!(resumed.ppo.cfg.engine, UpdateEngine::Burn);
+    run(&mut resumed, 2);
+    assert_eq!(params(&full.ppo.model), params(&resumed.ppo.model));
+}
+
+fn check_resume(engine: UpdateEngine) {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("ck.ckpt");
+    let mut cfg = small_config(11);
+    cfg.ppo.engine = engine;
     let (k, m) = (3, 3);
 
     let mut full = Runner::new(env(&cfg), cfg.clone()).unwrap();

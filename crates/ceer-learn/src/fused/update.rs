@@ -1,0 +1,480 @@
+//! The PPO update on host buffers: minibatch gather, loss and its analytic gradient, per-network
+//! gradient-norm clipping and Adam — the same computation as [`crate::ppo::Ppo`]'s burn path.
+
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::mlp::{Activations, BackwardScratch, DenseMlp};
+use crate::config::{LrSchedule, PpoConfig};
+use crate::ppo::{HALF_LN_2PI, UpdateStats, adapt_learning_rate};
+use crate::random::permutation;
+use crate::storage::RolloutStorage;
+
+/// Actor mean network, log-std and critic on the host.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostActorCritic {
+    /// Mean network `[obs, hidden…, actions]`.
+    pub actor: DenseMlp,
+    /// Log-std, `[1]` (shared) or `[actions]`.
+    pub log_std: Vec<f32>,
+    /// Value network `[critic_obs, hidden…, 1]`.
+    pub critic: DenseMlp,
+}
+
+impl HostActorCritic {
+    /// Zeros of the same shape (a gradient buffer).
+    pub fn zeros_like(&self) -> Self {
+        Self {
+            actor: DenseMlp::zeros(&self.actor.dims),
+            log_std: vec![0.0; self.log_std.len()],
+            critic: DenseMlp::zeros(&self.critic.dims),
+        }
+    }
+
+    /// Parameter tensors in burn's visiting order: actor layers, log-std, critic layers.
+    pub fn tensors(&self) -> Vec<&[f32]> {
+        let mut t = self.actor.tensors();
+        t.push(&self.log_std);
+        t.extend(self.critic.tensors());
+        t
+    }
+
+    /// Mutable tensors in the order of [`HostActorCritic::tensors`].
+    pub fn tensors_mut(&mut self) -> Vec<&mut [f32]> {
+        let mut t = self.actor.tensors_mut();
+        t.push(&mut self.log_std);
+        t.extend(self.critic.tensors_mut());
+        t
+    }
+
+    /// Tensors of the actor (mean network and log-std): the first this many of `tensors()`.
+    pub fn num_actor_tensors(&self) -> usize {
+        2 * self.actor.num_layers() + 1
+    }
+}
+
+/// Adam moments of one parameter tensor (burn's `AdaptiveMomentumState`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdamMoments {
+    /// Steps taken (0 = no state yet).
+    pub time: u64,
+    /// First moment.
+    pub moment_1: Vec<f32>,
+    /// Second moment.
+    pub moment_2: Vec<f32>,
+}
+
+/// Adam with burn's update rule and PyTorch's defaults (β = 0.9, 0.999).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Adam {
+    /// ε of the denominator.
+    pub epsilon: f32,
+    /// One entry per parameter tensor, in [`HostActorCritic::tensors`] order.
+    pub moments: Vec<AdamMoments>,
+}
+
+const BETA_1: f32 = 0.9;
+const BETA_2: f32 = 0.999;
+
+impl Adam {
+    /// Fresh state for tensors of the given lengths.
+    pub fn new(epsilon: f32, lengths: &[usize]) -> Self {
+        Self {
+            epsilon,
+            moments: lengths
+                .iter()
+                .map(|&n| AdamMoments {
+                    time: 0,
+                    moment_1: vec![0.0; n],
+                    moment_2: vec![0.0; n],
+                })
+                .collect(),
+        }
+    }
+
+    /// One step on tensor `index`: burn's `AdaptiveMomentum` (bias corrections folded into the
+    /// step size and ε, in `f32`), then `p ← p − lr · Δ`.
+    pub fn step_tensor(&mut self, index: usize, lr: f64, param: &mut [f32], grad: &[f32]) {
+        let st = &mut self.moments[index];
+        st.time += 1;
+        let time = st.time as i32;
+        let bc2_sqrt = (1.0 - BETA_2.powi(time)).sqrt();
+        let factor = bc2_sqrt / (1.0 - BETA_1.powi(time));
+        let eps = self.epsilon * bc2_sqrt;
+        let lr = lr as f32;
+        for (((p, &g), m), v) in param
+            .iter_mut()
+            .zip(grad)
+            .zip(st.moment_1.iter_mut())
+            .zip(st.moment_2.iter_mut())
+        {
+            // From zero moments this equals burn's first step, `m = (1 − β₁) g`, exactly.
+            *m = *m * BETA_1 + g * (1.0 - BETA_1);
+            *v = *v * BETA_2 + g * g * (1.0 - BETA_2);
+            *p -= lr * (*m * factor / (v.sqrt() + eps));
+        }
+    }
+}
+
+/// Preallocated buffers of one minibatch step.
+#[derive(Debug, Default, Clone)]
+struct Workspace {
+    obs: Vec<f32>,
+    critic_obs: Vec<f32>,
+    actions: Vec<f32>,
+    old_mean: Vec<f32>,
+    old_log_prob: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+    old_values: Vec<f32>,
+    actor_acts: Activations,
+    critic_acts: Activations,
+    d_mean: Vec<f32>,
+    d_value: Vec<f32>,
+    scratch: BackwardScratch,
+}
+
+/// The fused CPU learner: host copy of the networks, Adam state and buffers.
+#[derive(Debug, Clone)]
+pub struct FusedPpo {
+    /// Current parameters.
+    pub net: HostActorCritic,
+    /// Gradients of the last minibatch.
+    pub grads: HostActorCritic,
+    /// Optimiser state.
+    pub adam: Adam,
+    ws: Workspace,
+}
+
+/// Loss terms of one minibatch.
+#[derive(Debug, Clone, Copy, Default)]
+struct MinibatchStats {
+    surrogate: f64,
+    value: f64,
+    entropy: f64,
+    kl: f64,
+}
+
+impl FusedPpo {
+    /// A learner for `net` with fresh Adam moments.
+    pub fn new(net: HostActorCritic, adam_epsilon: f32) -> Self {
+        let lengths: Vec<usize> = net.tensors().iter().map(|t| t.len()).collect();
+        Self {
+            grads: net.zeros_like(),
+            adam: Adam::new(adam_epsilon, &lengths),
+            net,
+            ws: Workspace::default(),
+        }
+    }
+
+    /// `epochs × minibatches` steps over `storage`, drawing the minibatch order from `rng`
+    /// exactly as the burn path does; `learning_rate` follows the adaptive schedule.
+    pub fn update(
+        &mut self,
+        storage: &RolloutStorage,
+        rng: &mut ChaCha8Rng,
+        learning_rate: &mut f64,
+        cfg: &PpoConfig,
+        actor_frozen: bool,
+    ) -> UpdateStats {
+        let n = storage.len();
+        let mb = n / cfg.num_mini_batches;
+        let mut sum = MinibatchStats::default();
+        let mut count = 0.0f64;
+        for _ in 0..cfg.num_learning_epochs {
+            let perm = permutation(rng, n);
+            for chunk in perm.chunks_exact(mb) {
+                self.gather(storage, chunk);
+                let s = self.step(storage, learning_rate, cfg, actor_frozen);
+                sum.surrogate += s.surrogate;
+                sum.value += s.value;
+                sum.entropy += s.entropy;
+                sum.kl += s.kl;
+                count += 1.0;
+            }
+        }
+        UpdateStats {
+            surrogate_loss: (sum.surrogate / count) as f32,
+            value_loss: (sum.value / count) as f32,
+            entropy: (sum.entropy / count) as f32,
+            kl: (sum.kl / count) as f32,
+            learning_rate: *learning_rate,
+        }
+    }
+
+    /// Gradients (before clipping) and loss terms of minibatch `idx` of `storage`, left in
+    /// `self.grads`; nothing is updated. For tests and diagnostics.
+    pub fn minibatch_gradients(
+        &mut self,
+        storage: &RolloutStorage,
+        idx: &[usize],
+        cfg: &PpoConfig,
+        actor_frozen: bool,
+    ) -> UpdateStats {
+        self.gather(storage, idx);
+        let s = self.gradients(&storage.log_std, cfg, actor_frozen);
+        UpdateStats {
+            surrogate_loss: s.surrogate as f32,
+            value_loss: s.value as f32,
+            entropy: s.entropy as f32,
+            kl: s.kl as f32,
+            learning_rate: 0.0,
+        }
+    }
+
+    fn gather(&mut self, s: &RolloutStorage, idx: &[usize]) {
+        let ws = &mut self.ws;
+        gather_rows(&mut ws.obs, &s.obs, s.obs_dim, idx);
+        gather_rows(&mut ws.critic_obs, &s.critic_obs, s.critic_obs_dim, idx);
+        gather_rows(&mut ws.actions, &s.actions, s.action_dim, idx);
+        gather_rows(&mut ws.old_mean, &s.action_mean, s.action_dim, idx);
+        gather_rows(&mut ws.old_log_prob, &s.log_prob, 1, idx);
+        gather_rows(&mut ws.advantages, &s.advantages, 1, idx);
+        gather_rows(&mut ws.returns, &s.returns, 1, idx);
+        gather_rows(&mut ws.old_values, &s.values, 1, idx);
+    }
+
+    fn step(
+        &mut self,
+        storage: &RolloutStorage,
+        learning_rate: &mut f64,
+        cfg: &PpoConfig,
+        actor_frozen: bool,
+    ) -> MinibatchStats {
+        let stats = self.gradients(&storage.log_std, cfg, actor_frozen);
+        if cfg.schedule == LrSchedule::Adaptive && !actor_frozen {
+            *learning_rate = adapt_learning_rate(*learning_rate, stats.kl, cfg);
+        }
+        let n_actor = self.net.num_actor_tensors();
+        let mut grads = self.grads.tensors_mut();
+        if !actor_frozen {
+            clip_grad_norm(&mut grads[..n_actor], cfg.max_grad_norm);
+        }
+        clip_grad_norm(&mut grads[n_actor..], cfg.max_grad_norm);
+        let first = if actor_frozen { n_actor } else { 0 };
+        for (i, (p, g)) in self
+            .net
+            .tensors_mut()
+            .into_iter()
+            .zip(grads)
+            .enumerate()
+            .skip(first)
+        {
+            self.adam.step_tensor(i, *learning_rate, p, g);
+        }
+        stats
+    }
+
+    /// Loss terms and the gradient of `surr + c_v·V_loss − c_e·H` (or `c_v·V_loss` alone with
+    /// `actor_frozen`) for the gathered minibatch, into `self.grads`.
+    fn gradients(
+        &mut self,
+        old_log_std: &[f32],
+        cfg: &PpoConfig,
+        actor_frozen: bool,
+    ) -> MinibatchStats {
+        let net = &self.net;
+        let ws = &mut self.ws;
+        let batch = ws.old_log_prob.len();
+        let a = net.actor.output_dim();
+        net.actor.forward(&ws.obs, batch, &mut ws.actor_acts);
+        net.critic
+            .forward(&ws.critic_obs, batch, &mut ws.critic_acts);
+        let log_std = expand(&net.log_std, a);
+        let old_log_std = expand(old_log_std, a);
+        ws.d_mean.resize(batch * a, 0.0);
+        let mut d_log_std = vec![0.0f64; a];
+        let (surrogate, kl) = actor_loss(
+            &ActorBatch {
+                mean: ws.actor_acts.output(),
+                actions: &ws.actions,
+                old_mean: &ws.old_mean,
+                old_log_prob: &ws.old_log_prob,
+                advantages: &ws.advantages,
+                log_std: &log_std,
+                old_log_std: &old_log_std,
+                clip: cfg.clip_param,
+            },
+            &mut ws.d_mean,
+            &mut d_log_std,
+        );
+        let n_std = net.log_std.len();
+        let entropy = net
+            .log_std
+            .iter()
+            .map(|&s| s as f64 + 0.5 + HALF_LN_2PI as f64)
+            .sum::<f64>()
+            * (a / n_std) as f64;
+        ws.d_value.resize(batch, 0.0);
+        let value = value_loss(
+            ws.critic_acts.output(),
+            &ws.old_values,
+            &ws.returns,
+            cfg,
+            &mut ws.d_value,
+        );
+        let grads = &mut self.grads;
+        net.critic.backward(
+            &ws.critic_obs,
+            &ws.critic_acts,
+            &mut ws.d_value,
+            &mut ws.scratch,
+            &mut grads.critic,
+        );
+        if !actor_frozen {
+            net.actor.backward(
+                &ws.obs,
+                &ws.actor_acts,
+                &mut ws.d_mean,
+                &mut ws.scratch,
+                &mut grads.actor,
+            );
+            grads.log_std.fill(0.0);
+            let ent_grad = -(cfg.entropy_coef as f64) * (a / n_std) as f64;
+            for (j, d) in d_log_std.iter().enumerate() {
+                grads.log_std[j % n_std] += *d as f32;
+            }
+            for g in &mut grads.log_std {
+                *g += ent_grad as f32;
+            }
+        }
+        MinibatchStats {
+            surrogate,
+            value,
+            entropy,
+            kl,
+        }
+    }
+}
+
+/// Per-sample inputs of the actor loss (`[B, A]` row-major, or `[B]`; `log_std` per action).
+struct ActorBatch<'a> {
+    mean: &'a [f32],
+    actions: &'a [f32],
+    old_mean: &'a [f32],
+    old_log_prob: &'a [f32],
+    advantages: &'a [f32],
+    log_std: &'a [f32],
+    old_log_std: &'a [f32],
+    clip: f32,
+}
+
+/// The clipped surrogate `mean_i max(−Aᵢρᵢ, −Aᵢ clip(ρᵢ))` and the mean KL(old ‖ new); writes
+/// `∂surr/∂μ` into `d_mean` and adds `∂surr/∂log σ` (per action) into `d_log_std`.
+fn actor_loss(b: &ActorBatch<'_>, d_mean: &mut [f32], d_log_std: &mut [f64]) -> (f64, f64) {
+    let a = b.log_std.len();
+    let batch = b.old_log_prob.len();
+    let inv_std: Vec<f32> = b.log_std.iter().map(|&s| (-s).exp()).collect();
+    let var: Vec<f32> = b.log_std.iter().map(|&s| (2.0 * s).exp()).collect();
+    let old_var: Vec<f32> = b.old_log_std.iter().map(|&s| (2.0 * s).exp()).collect();
+    let (lo, hi) = (1.0 - b.clip, 1.0 + b.clip);
+    let (mut surr_sum, mut kl_sum) = (0.0f64, 0.0f64);
+    let scale = 1.0 / batch as f32;
+    for i in 0..batch {
+        let row = i * a..(i + 1) * a;
+        let (mu, act, old_mu) = (
+            &b.mean[row.clone()],
+            &b.actions[row.clone()],
+            &b.old_mean[row.clone()],
+        );
+        let mut logp = 0.0f32;
+        let mut kl = 0.0f32;
+        for j in 0..a {
+            let z = (act[j] - mu[j]) * inv_std[j];
+            logp += -0.5 * z * z - b.log_std[j] - HALF_LN_2PI;
+            let dm = old_mu[j] - mu[j];
+            kl += (b.log_std[j] - b.old_log_std[j]) + (old_var[j] + dm * dm) / (2.0 * var[j]) - 0.5;
+        }
+        kl_sum += kl as f64;
+        let adv = b.advantages[i];
+        let ratio = (logp - b.old_log_prob[i]).exp();
+        let s1 = -adv * ratio;
+        let s2 = -adv * ratio.clamp(lo, hi);
+        surr_sum += s1.max(s2) as f64;
+        // d max(s1, s2) / dρ: the unclipped branch, or the clipped one (flat outside the range).
+        let d_ratio = if s1 >= s2 || (ratio > lo && ratio < hi) {
+            -adv
+        } else {
+            0.0
+        };
+        let d_logp = d_ratio * ratio * scale;
+        let dm_row = &mut d_mean[row];
+        for j in 0..a {
+            let z = (act[j] - mu[j]) * inv_std[j];
+            dm_row[j] = d_logp * z * inv_std[j];
+            d_log_std[j] += (d_logp * (z * z - 1.0)) as f64;
+        }
+    }
+    (surr_sum / batch as f64, kl_sum / batch as f64)
+}
+
+/// `mean((V − R)²)` or its clipped form, times nothing; writes `c_v · ∂loss/∂V` into `d_value`.
+fn value_loss(
+    values: &[f32],
+    old_values: &[f32],
+    returns: &[f32],
+    cfg: &PpoConfig,
+    d_value: &mut [f32],
+) -> f64 {
+    let batch = values.len();
+    let eps = cfg.clip_param;
+    let scale = cfg.value_loss_coef / batch as f32;
+    let mut sum = 0.0f64;
+    for i in 0..batch {
+        let (v, r, vo) = (values[i], returns[i], old_values[i]);
+        let d = v - r;
+        let plain = d * d;
+        let (loss, grad) = if cfg.use_clipped_value_loss {
+            let dv = v - vo;
+            let v_clip = vo + dv.clamp(-eps, eps);
+            let c = (v_clip - r) * (v_clip - r);
+            if plain >= c {
+                (plain, 2.0 * d)
+            } else if dv > -eps && dv < eps {
+                (c, 2.0 * (v_clip - r))
+            } else {
+                (c, 0.0)
+            }
+        } else {
+            (plain, 2.0 * d)
+        };
+        sum += loss as f64;
+        d_value[i] = grad * scale;
+    }
+    sum / batch as f64
+}
+
+/// Scales the gradients in `grads` so that their joint L2 norm is at most `max_norm`
+/// (`torch.nn.utils.clip_grad_norm_`, ε = 1e-6); returns the norm before clipping.
+pub fn clip_grad_norm(grads: &mut [&mut [f32]], max_norm: f32) -> f32 {
+    let sq: f64 = grads
+        .iter()
+        .flat_map(|g| g.iter())
+        .map(|&x| (x as f64) * (x as f64))
+        .sum();
+    let norm = sq.sqrt() as f32;
+    let coef = max_norm / (norm + 1e-6);
+    if coef < 1.0 {
+        for g in grads.iter_mut() {
+            g.iter_mut().for_each(|x| *x *= coef);
+        }
+    }
+    norm
+}
+
+/// `[1]` (shared) or `[n]` log-std as one value per action.
+fn expand(log_std: &[f32], n: usize) -> Vec<f32> {
+    if log_std.len() == n {
+        log_std.to_vec()
+    } else {
+        vec![log_std[0]; n]
+    }
+}
+
+fn gather_rows(dst: &mut Vec<f32>, src: &[f32], width: usize, idx: &[usize]) {
+    dst.clear();
+    dst.reserve(idx.len() * width);
+    for &i in idx {
+        dst.extend_from_slice(&src[i * width..(i + 1) * width]);
+    }
+}
