@@ -99,7 +99,9 @@ fn parse_engine(s: &str) -> Result<UpdateEngine, String> {
     match s {
         "fused" => Ok(UpdateEngine::Fused),
         "burn" => Ok(UpdateEngine::Burn),
-        other => Err(format!("unknown engine `{other}` (expected `fused` or `burn`)")),
+        other => Err(format!(
+            "unknown engine `{other}` (expected `fused` or `burn`)"
+        )),
     }
 }
 
