@@ -68,7 +68,9 @@ const OFF_ROW_R: u32 = OFF_ROW_B + MAX_ROWS;
 const OFF_ROW_DIAG: u32 = OFF_ROW_R + MAX_ROWS;
 const OFF_ROW_LAM: u32 = OFF_ROW_DIAG + MAX_ROWS;
 const OFF_Z: u32 = OFF_ROW_LAM + MAX_ROWS;
-const SCRATCH_SLOTS: u32 = OFF_Z + MAX_ROWS * MAX_CHAIN;
+// Row count, kept between the two halves of the split step (step.wgsl).
+const OFF_N_ROWS: u32 = OFF_Z + MAX_ROWS * MAX_CHAIN;
+const SCRATCH_SLOTS: u32 = OFF_N_ROWS + 1u;
 
 // The environment this thread works on and its scratch column (set once by the entry point).
 var<private> g_env: u32;

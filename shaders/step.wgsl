@@ -108,23 +108,22 @@ fn state_finite(env: u32) -> bool {
     return ok;
 }
 
-@compute @workgroup_size(WORKGROUP)
-fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let env = gid.x + params.env_offset;
-    if (env >= params.n_envs) {
-        return;
-    }
-    g_env = env;
-    g_col = gid.x;
+// Payload of this environment, when the step has one.
+fn load_payload(env: u32) {
     let pb = cfg_at(CFG_PAYLOAD_BODY);
     if (pb >= 0.0) {
         g_payload_body = u32(pb);
         g_payload = point_mass(inp(in_payload_mass(), env), inp3(in_payload_pos(), env));
     }
+}
+
+// First half of the step: kinematics, implicit PD, M̃ = M + diag(implicit) factorised,
+// v* = v + h M̃⁻¹ rhs, and the constraint rows. Returns the row count.
+fn step_dynamics_and_rows(env: u32) -> u32 {
+    load_payload(env);
     let h = cfg_at(CFG_H);
     let nb0 = n_base();
     let nj = n_joints();
-    // 1. Kinematics, explicit forces, implicit PD terms; M̃ = M + diag(implicit), v* = v + h M̃⁻¹ rhs.
     kinematics(env);
     pd_terms(env);
     bias_into_rhs(env);
@@ -149,17 +148,57 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var j = 0u; j < nj; j++) {
         set_vel_k(nb0 + j, st(qdr + j, env) + h * rhs(nb0 + j));
     }
-    // 2.–4. Constraints.
-    let rows = assemble_rows(env);
+    return assemble_rows(env);
+}
+
+// Second half: the impulses, contact forces, integration and the non-finite flag.
+fn step_solve_and_integrate(env: u32, rows: u32) {
     if (rows > 0u) {
         solve_constraints(rows, inp(in_friction(), env));
     }
     store_contact_forces(env, rows);
-    // 5. Integrate.
     integrate(env);
     var bad = 0.0;
     if (!state_finite(env)) {
         bad = 1.0;
     }
     outputs[(4u * n_cand()) * params.stride + env] = bad;
+}
+
+// The fused step: one dispatch per physics step.
+@compute @workgroup_size(WORKGROUP)
+fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let env = gid.x + params.env_offset;
+    if (env >= params.n_envs) {
+        return;
+    }
+    g_env = env;
+    g_col = gid.x;
+    let rows = step_dynamics_and_rows(env);
+    step_solve_and_integrate(env, rows);
+}
+
+// The split step, two dispatches per physics step (smaller kernels, for GPUs where register
+// pressure of the fused one limits occupancy): dynamics + rows, the row count kept in scratch ...
+@compute @workgroup_size(WORKGROUP)
+fn step_rows_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let env = gid.x + params.env_offset;
+    if (env >= params.n_envs) {
+        return;
+    }
+    g_env = env;
+    g_col = gid.x;
+    sset(OFF_N_ROWS, f32(step_dynamics_and_rows(env)));
+}
+
+// ... then the solve and the integration (scratch: factor, v*, rows, x_world of the root).
+@compute @workgroup_size(WORKGROUP)
+fn step_solve_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let env = gid.x + params.env_offset;
+    if (env >= params.n_envs) {
+        return;
+    }
+    g_env = env;
+    g_col = gid.x;
+    step_solve_and_integrate(env, u32(sget(OFF_N_ROWS)));
 }

@@ -84,6 +84,8 @@ pub struct GpuStepBench {
     pub policy_steps_per_s: f64,
     /// Physics env-steps per second of the step kernel alone (state resident, no host I/O).
     pub kernel_per_env_per_s: f64,
+    /// The same with the split step (two kernels per step, [`crate::StepKernel::Split`]).
+    pub kernel_split_per_env_per_s: f64,
     /// Mean number of candidates with a positive normal force per environment.
     pub mean_active_contacts: f64,
     /// Environments flagged non-finite at the end.
@@ -94,8 +96,8 @@ pub struct GpuStepBench {
 
 /// Times the GPU step on a scenario (as `ceer_sim::bench::step`: the stand pose under PD, swing
 /// re-draws upper-body targets every policy step) after `settle` physics steps. Each policy step
-/// uploads the inputs, runs `substeps` steps in one submit and reads the state back; the
-/// kernel-only rate is measured after it on the resident state.
+/// uploads the inputs, runs `substeps` steps in one submit and reads the state back (fused
+/// kernel); the kernel-only rates (fused and split) are measured after it on the resident state.
 #[allow(clippy::too_many_arguments)]
 pub fn step(
     ctx: &GpuContext,
@@ -141,19 +143,24 @@ pub fn step(
     let secs = start.elapsed().as_secs_f64();
     let rate = (envs * iterations * substeps) as f64 / secs;
     // Kernel only: the same substeps back to back on the resident state, one wait per batch.
-    let t = Instant::now();
-    sim.dispatch_steps(substeps);
-    ctx.wait()?;
-    let one = t.elapsed().as_secs_f64().max(1e-6);
-    let batch = ((seconds / 4.0 / one) as usize).clamp(1, 250) * substeps;
-    let start = Instant::now();
-    let mut kernel_steps = 0;
-    while start.elapsed().as_secs_f64() < seconds / 2.0 || kernel_steps == 0 {
-        sim.dispatch_steps(batch);
+    let kernel_rate = |kernel: crate::StepKernel| -> Result<f64, GpuError> {
+        sim.set_step_kernel(kernel);
+        let t = Instant::now();
+        sim.dispatch_steps(substeps);
         ctx.wait()?;
-        kernel_steps += batch;
-    }
-    let kernel_rate = (envs * kernel_steps) as f64 / start.elapsed().as_secs_f64();
+        let one = t.elapsed().as_secs_f64().max(1e-6);
+        let batch = ((seconds / 8.0 / one) as usize).clamp(1, 250) * substeps;
+        let start = Instant::now();
+        let mut kernel_steps = 0;
+        while start.elapsed().as_secs_f64() < seconds / 2.0 || kernel_steps == 0 {
+            sim.dispatch_steps(batch);
+            ctx.wait()?;
+            kernel_steps += batch;
+        }
+        Ok((envs * kernel_steps) as f64 / start.elapsed().as_secs_f64())
+    };
+    let kernel_split = kernel_rate(crate::StepKernel::Split)?;
+    let kernel_fused = kernel_rate(crate::StepKernel::Fused)?;
     Ok(GpuStepBench {
         scenario: format!("{scenario:?}").to_lowercase(),
         envs,
@@ -163,7 +170,8 @@ pub fn step(
         seconds: secs,
         per_env_per_s: rate,
         policy_steps_per_s: rate / substeps as f64,
-        kernel_per_env_per_s: kernel_rate,
+        kernel_per_env_per_s: kernel_fused,
+        kernel_split_per_env_per_s: kernel_split,
         mean_active_contacts: active as f64 / (iterations * envs) as f64,
         nonfinite_envs: data.nonfinite[..envs].iter().filter(|f| **f).count(),
         bytes_per_env: (state.buffer_bytes() + data.buffer_bytes()) / envs,

@@ -12,4 +12,4 @@ pub mod parity;
 pub mod sim;
 
 pub use context::{GpuContext, GpuError};
-pub use sim::{BodyPoses, ContactPoints, GpuSim, Stage};
+pub use sim::{BodyPoses, ContactPoints, GpuSim, Stage, StepKernel};

@@ -246,7 +246,7 @@ pub fn scratch_slots(model: &Model) -> usize {
     let (nv, nj) = (model.nv().max(1), model.n_joints().max(1));
     let dynamics = (12 + 12 + 6 * 4 + 10) * nb + model.m_nnz().max(1) + nv + nj;
     let rows = max_rows(model);
-    dynamics + nj + 4 * nv + 7 * rows + rows * max_chain(model)
+    dynamics + nj + 4 * nv + 7 * rows + rows * max_chain(model) + 1
 }
 
 /// Rows of the input buffer: tau (nj), external force/point/torque (3·nb each), q_target, kp,
@@ -286,7 +286,30 @@ pub struct GpuSim {
     forward_dynamics: wgpu::ComputePipeline,
     contacts: wgpu::ComputePipeline,
     step: wgpu::ComputePipeline,
+    step_rows: wgpu::ComputePipeline,
+    step_solve: wgpu::ComputePipeline,
+    split_step: std::sync::atomic::AtomicBool,
     cfg: std::sync::Mutex<StepConfig>,
+}
+
+/// How a physics step is dispatched (same functions, same results bit for bit).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StepKernel {
+    /// One kernel per step.
+    Fused,
+    /// Two kernels per step: dynamics + constraint rows, then solve + integration (smaller
+    /// kernels, state handed over in the scratch).
+    Split,
+}
+
+impl StepKernel {
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            StepKernel::Fused => "fused",
+            StepKernel::Split => "split",
+        }
+    }
 }
 
 fn storage(read_only: bool, binding: u32) -> wgpu::BindGroupLayoutEntry {
@@ -462,6 +485,8 @@ impl GpuSim {
         let forward_dynamics = pipeline("forward_dynamics_main");
         let contacts = pipeline("contacts_main");
         let step = pipeline("step_main");
+        let step_rows = pipeline("step_rows_main");
+        let step_solve = pipeline("step_solve_main");
         if let Some(err) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Shader {
                 stage: "kinematics/dynamics/contacts/step".into(),
@@ -488,6 +513,9 @@ impl GpuSim {
             forward_dynamics,
             contacts,
             step,
+            step_rows,
+            step_solve,
+            split_step: std::sync::atomic::AtomicBool::new(false),
             cfg: std::sync::Mutex::new(StepConfig::default()),
         })
     }
@@ -570,11 +598,13 @@ impl GpuSim {
 
     /// Queues `repeats` dispatches of `stage` over all environments (no upload, no readback).
     pub fn dispatch(&self, stage: Stage, repeats: usize) {
-        let pipeline = match stage {
-            Stage::Kinematics => &self.kinematics,
-            Stage::ForwardDynamics => &self.forward_dynamics,
-            Stage::Contacts => &self.contacts,
-            Stage::Step => &self.step,
+        let split = [&self.step_rows, &self.step_solve];
+        let pipelines: &[&wgpu::ComputePipeline] = match stage {
+            Stage::Kinematics => &[&self.kinematics],
+            Stage::ForwardDynamics => &[&self.forward_dynamics],
+            Stage::Contacts => &[&self.contacts],
+            Stage::Step if self.step_kernel() == StepKernel::Split => &split,
+            Stage::Step => &[&self.step],
         };
         let mut enc = self
             .ctx
@@ -582,14 +612,34 @@ impl GpuSim {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
         for _ in 0..repeats {
             for (group, width) in &self.bind_groups {
-                // One pass per chunk: passes are ordered, so chunks may share the scratch.
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
-                pass.set_pipeline(pipeline);
-                pass.set_bind_group(0, group, &[]);
-                pass.dispatch_workgroups((*width as u32).div_ceil(WORKGROUP), 1, 1);
+                for pipeline in pipelines {
+                    // One pass per chunk and kernel: passes are ordered, so chunks may share
+                    // the scratch and the split step's halves hand over through it.
+                    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
+                    pass.set_pipeline(pipeline);
+                    pass.set_bind_group(0, group, &[]);
+                    pass.dispatch_workgroups((*width as u32).div_ceil(WORKGROUP), 1, 1);
+                }
             }
         }
         self.ctx.queue.submit([enc.finish()]);
+    }
+
+    /// Which step kernel [`GpuSim::step`] dispatches (default [`StepKernel::Fused`]).
+    pub fn set_step_kernel(&self, kernel: StepKernel) {
+        self.split_step.store(
+            kernel == StepKernel::Split,
+            std::sync::atomic::Ordering::Relaxed,
+        );
+    }
+
+    /// The step kernel in use.
+    pub fn step_kernel(&self) -> StepKernel {
+        if self.split_step.load(std::sync::atomic::Ordering::Relaxed) {
+            StepKernel::Split
+        } else {
+            StepKernel::Fused
+        }
     }
 
     /// Reads `n_rows` rows of the output buffer from row `first_row` (waits for queued work).

@@ -1,7 +1,7 @@
 //! GPU ↔ CPU parity of every GPU stage on random G1 states (one test, one process: the software
 //! adapter compiles kernels slowly). Without an adapter the test says it was skipped and passes.
 
-use ceer_gpu::{GpuContext, GpuError, GpuSim, parity};
+use ceer_gpu::{GpuContext, GpuError, GpuSim, StepKernel, parity};
 use ceer_sim::BaseKind;
 
 /// Kinematics: body positions (m) and rotation entries agree to this, relative to each
@@ -85,8 +85,8 @@ fn gpu_stages_match_cpu_f32() {
     }
 }
 
-/// A policy step of four substeps in one submit is four one-substep calls, bit for bit; bad
-/// inputs are errors, not panics.
+/// A policy step of four substeps in one submit is four one-substep calls, bit for bit, and the
+/// split step kernel gives the fused one's result; bad inputs are errors, not panics.
 #[test]
 fn gpu_substeps_in_one_submit_equal_single_steps() {
     let ctx = match GpuContext::new() {
@@ -112,6 +112,15 @@ fn gpu_substeps_in_one_submit_equal_single_steps() {
     }
     assert_eq!(a, b);
     assert_eq!(data_a.contact_normal_force, data_b.contact_normal_force);
+    // The split step (two kernels per step) computes the same, bit for bit.
+    let (_, mut data_c) = parity::stepped_states(&model, n, 5);
+    let mut c = state0.clone();
+    sim.set_step_kernel(StepKernel::Split);
+    sim.upload_state(&state0).unwrap();
+    sim.step(&mut c, &mut data_c, 4).unwrap();
+    sim.set_step_kernel(StepKernel::Fused);
+    assert_eq!(a, c);
+    assert_eq!(data_a.contact_tangent_force, data_c.contact_tangent_force);
     assert!(a != state0, "the state moved");
     assert!(
         data_a.contact_normal_force.iter().any(|f| *f > 0.0),

@@ -118,26 +118,27 @@ fn main() -> ExitCode {
         "physics step (swing scenario, dt 0.005, policy step = 4 substeps in one submit; end to end = host targets + upload + substeps + read-back per policy step)"
     );
     println!(
-        "| envs | physics env-steps/s (end to end) | policy env-steps/s (end to end) | physics env-steps/s (kernel only) | µs per env-step (kernel) | policy steps timed | active contacts |"
+        "| envs | physics env-steps/s (end to end) | policy env-steps/s (end to end) | physics env-steps/s (kernel only) | µs per env-step (kernel) | kernel only, split step | policy steps timed | active contacts |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
     let cfg = StepConfig::default();
     for &n in &envs {
         match bench::step(&ctx, &model, &cfg, Scenario::Swing, n, 4, settle, seconds) {
             Ok(b) => {
                 println!(
-                    "| {} | {:.0} | {:.0} | {:.0} | {:.4} | {} | {:.1} |",
+                    "| {} | {:.0} | {:.0} | {:.0} | {:.4} | {:.0} | {} | {:.1} |",
                     n,
                     b.per_env_per_s,
                     b.policy_steps_per_s,
                     b.kernel_per_env_per_s,
                     1e6 / b.kernel_per_env_per_s,
+                    b.kernel_split_per_env_per_s,
                     b.iterations,
                     b.mean_active_contacts
                 );
                 ok &= b.nonfinite_envs == 0;
             }
-            Err(e) => println!("| {n} | error: {e} | | | | | |"),
+            Err(e) => println!("| {n} | error: {e} | | | | | | |"),
         }
     }
     if ok {
