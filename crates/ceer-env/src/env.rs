@@ -21,6 +21,7 @@ use ceer_sim::model::{BaseKind, Model};
 use ceer_sim::rng::SplitMix64;
 use ceer_sim::scenario::standing_base_height;
 use ceer_sim::step::StepConfig;
+use ceer_sim::{BackendError, CpuBackend, StepBackend};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -149,6 +150,9 @@ pub enum EnvError {
     /// A config value is out of range.
     #[error("invalid environment config: {0}")]
     Invalid(String),
+    /// The physics backend failed.
+    #[error(transparent)]
+    Backend(#[from] BackendError),
 }
 
 /// One finished episode.
@@ -222,6 +226,8 @@ pub struct G1Env {
     frame_dim: usize,
     critic_dim: usize,
     out: EnvStep,
+    /// Runs the physics substeps (the CPU unless [`G1Env::set_backend`] chose another).
+    backend: Box<dyn StepBackend>,
 }
 
 fn frame(model: &Model, name: &str) -> Result<usize, EnvError> {
@@ -337,7 +343,18 @@ impl G1Env {
             frame_dim,
             critic_dim,
             model,
+            backend: Box::new(CpuBackend),
         })
+    }
+
+    /// Runs the physics substeps on `backend` from now on (e.g. the wgpu backend of `ceer-gpu`).
+    pub fn set_backend(&mut self, backend: Box<dyn StepBackend>) {
+        self.backend = backend;
+    }
+
+    /// Name of the physics backend.
+    pub fn backend_name(&self) -> String {
+        self.backend.name()
     }
 
     /// Number of environments.
@@ -544,7 +561,18 @@ impl G1Env {
     }
 
     /// Applies actions and advances one policy step.
+    ///
+    /// # Panics
+    /// If the physics backend fails (a lost GPU device); [`G1Env::try_step`] returns that error.
     pub fn step(&mut self, actions: &[f32]) -> &EnvStep {
+        match self.try_step(actions) {
+            Ok(_) => &self.out,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    /// [`G1Env::step`], with a backend failure returned instead of a panic.
+    pub fn try_step(&mut self, actions: &[f32]) -> Result<&EnvStep, EnvError> {
         let n = self.num_envs();
         let nj = self.model.n_joints();
         assert_eq!(
@@ -556,14 +584,13 @@ impl G1Env {
         if self.cfg.perturb {
             self.perturbations.advance(&mut self.data);
         }
-        for _ in 0..self.cfg.decimation {
-            batch::step(
-                &self.model,
-                &self.cfg.physics,
-                &mut self.state,
-                &mut self.data,
-            );
-        }
+        self.backend.step(
+            &self.model,
+            &self.cfg.physics,
+            &mut self.state,
+            &mut self.data,
+            self.cfg.decimation,
+        )?;
         batch::kinematics(&self.model, &self.state, &mut self.data);
         self.commands.update(self.policy_dt());
         self.compute_rewards_and_dones();
@@ -580,7 +607,7 @@ impl G1Env {
             self.init_feet_and_history(Some(&done));
         }
         self.compute_observations();
-        &self.out
+        Ok(&self.out)
     }
 
     fn apply_actions(&mut self, actions: &[f32]) {

@@ -10,6 +10,7 @@
 // by-value `add`/`sub`/`neg` are plain methods on purpose (no operator overloading on structs).
 #![allow(clippy::needless_range_loop, clippy::should_implement_trait)]
 
+pub mod backend;
 pub mod batch;
 pub mod bench;
 pub mod dynamics;
@@ -23,6 +24,7 @@ pub mod spatial;
 pub mod step;
 pub mod urdf;
 
+pub use backend::{BackendError, CpuBackend, StepBackend};
 pub use batch::{Data, State};
 pub use model::{BaseKind, Model};
 pub use urdf::{LoadOptions, ModelError};
