@@ -80,12 +80,15 @@ fn g1_forward_dynamics_matches_pinocchio_without_armature() {
     check("g1_fd_no_armature.json", 1e-3, 1e-9);
 }
 
+/// A bad-input case: name, how it corrupts the input, the text the error must contain.
+type BadCase = (&'static str, fn(&mut FdInput), &'static str);
+
 /// Bad inputs name the sample and the field instead of panicking.
 #[test]
 fn bad_forward_dynamics_inputs_name_sample_and_field() {
     let model = g1::load(BaseKind::Floating).unwrap();
     let good = load_fixture("g1_fd_armature.json").input;
-    let cases: [(&str, fn(&mut FdInput), &str); 5] = [
+    let cases: [BadCase; 5] = [
         (
             "unknown joint",
             |i| {
