@@ -55,85 +55,55 @@ pub trait Real:
     }
 }
 
-impl Real for f64 {
-    type Elem = f64;
-    #[inline(always)]
-    fn splat(e: f64) -> Self {
-        e
-    }
-    #[inline(always)]
-    fn from_f64(x: f64) -> Self {
-        x
-    }
-    #[inline(always)]
-    fn sqrt(self) -> Self {
-        f64::sqrt(self)
-    }
-    #[inline(always)]
-    fn sin_cos(self) -> (Self, Self) {
-        f64::sin_cos(self)
-    }
-    #[inline(always)]
-    fn max(self, o: Self) -> Self {
-        if self > o { self } else { o }
-    }
-    #[inline(always)]
-    fn min(self, o: Self) -> Self {
-        if self < o { self } else { o }
-    }
-    #[inline(always)]
-    fn select_pos(cond: Self, a: Self, b: Self) -> Self {
-        if cond > 0.0 { a } else { b }
-    }
-    #[inline(always)]
-    fn any_pos(self) -> bool {
-        self > 0.0
-    }
-    #[inline(always)]
-    fn abs(self) -> Self {
-        self.abs()
-    }
+/// `Real` for a primitive float: everything but the conversion from `f64` and `sin_cos` is the
+/// same for both widths.
+macro_rules! impl_real_for_float {
+    ($t:ty, $from_f64:expr, $sin_cos:expr) => {
+        impl Real for $t {
+            type Elem = $t;
+            #[inline(always)]
+            fn splat(e: $t) -> Self {
+                e
+            }
+            #[inline(always)]
+            fn from_f64(x: f64) -> Self {
+                $from_f64(x)
+            }
+            #[inline(always)]
+            fn sqrt(self) -> Self {
+                <$t>::sqrt(self)
+            }
+            #[inline(always)]
+            fn sin_cos(self) -> (Self, Self) {
+                $sin_cos(self)
+            }
+            #[inline(always)]
+            fn max(self, o: Self) -> Self {
+                if self > o { self } else { o }
+            }
+            #[inline(always)]
+            fn min(self, o: Self) -> Self {
+                if self < o { self } else { o }
+            }
+            #[inline(always)]
+            fn select_pos(cond: Self, a: Self, b: Self) -> Self {
+                if cond > 0.0 { a } else { b }
+            }
+            #[inline(always)]
+            fn any_pos(self) -> bool {
+                self > 0.0
+            }
+            #[inline(always)]
+            fn abs(self) -> Self {
+                <$t>::abs(self)
+            }
+        }
+    };
 }
 
-impl Real for f32 {
-    type Elem = f32;
-    #[inline(always)]
-    fn splat(e: f32) -> Self {
-        e
-    }
-    #[inline(always)]
-    fn from_f64(x: f64) -> Self {
-        x as f32
-    }
-    #[inline(always)]
-    fn sqrt(self) -> Self {
-        f32::sqrt(self)
-    }
-    #[inline(always)]
-    fn sin_cos(self) -> (Self, Self) {
-        sin_cos_f32(self)
-    }
-    #[inline(always)]
-    fn max(self, o: Self) -> Self {
-        if self > o { self } else { o }
-    }
-    #[inline(always)]
-    fn min(self, o: Self) -> Self {
-        if self < o { self } else { o }
-    }
-    #[inline(always)]
-    fn select_pos(cond: Self, a: Self, b: Self) -> Self {
-        if cond > 0.0 { a } else { b }
-    }
-    #[inline(always)]
-    fn any_pos(self) -> bool {
-        self > 0.0
-    }
-    #[inline(always)]
-    fn abs(self) -> Self {
-        self.abs()
-    }
-}
+impl_real_for_float!(f64, |x: f64| x, f64::sin_cos);
+// f32 uses the vectorisable polynomial, so scalar and lane paths round identically.
+impl_real_for_float!(f32, |x: f64| x as f32, sin_cos_f32);
 
 /// Branch-free single-precision sine and cosine (Cephes' minimax polynomials after a three-part
 /// Cody–Waite reduction by π/2): within 2 ulp of the correctly rounded value for |x| < 8192, and,
