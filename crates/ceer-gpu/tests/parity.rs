@@ -1,8 +1,10 @@
 //! GPU ↔ CPU parity of every GPU stage on random G1 states (one test, one process: the software
 //! adapter compiles kernels slowly). Without an adapter the test says it was skipped and passes.
 
-use ceer_gpu::{GpuContext, GpuError, GpuSim, StepKernel, parity};
+use ceer_gpu::{GpuBackend, GpuContext, GpuError, GpuSim, StepKernel, parity};
 use ceer_sim::BaseKind;
+use ceer_sim::step::StepConfig;
+use ceer_sim::{CpuBackend, StepBackend};
 
 /// Kinematics: body positions (m) and rotation entries agree to this, relative to each
 /// environment's largest value with a 1 m floor (measured on lavapipe: 0, bit-identical).
@@ -126,9 +128,26 @@ fn gpu_substeps_in_one_submit_equal_single_steps() {
         data_a.contact_normal_force.iter().any(|f| *f > 0.0),
         "feet in contact"
     );
+    // Behind ceer_sim::StepBackend (host state authoritative): same as the CPU backend to
+    // the horizon tolerance after a policy step.
+    let mut gpu = GpuBackend::from_sim(sim, &model);
+    let cfg = StepConfig::default();
+    let (mut g, mut data_g) = parity::stepped_states(&model, n, 5);
+    let (mut cpu_state, mut data_cpu) = parity::stepped_states(&model, n, 5);
+    gpu.step(&model, &cfg, &mut g, &mut data_g, 4).unwrap();
+    CpuBackend
+        .step(&model, &cfg, &mut cpu_state, &mut data_cpu, 4)
+        .unwrap();
+    assert_eq!(g, a, "the backend uploads the host state");
+    let (diff, _) = parity::state_diff(&g, &cpu_state);
+    assert!(diff <= TOL_HORIZON, "GpuBackend vs CpuBackend: {diff}");
+    println!(
+        "{}: 4 substeps vs CpuBackend max_rel_diff {diff:.3e}",
+        gpu.name()
+    );
     data_a.payload_body = Some(model.n_bodies());
     assert!(matches!(
-        sim.step(&mut a, &mut data_a, 1),
+        gpu.sim().step(&mut a, &mut data_a, 1),
         Err(GpuError::Layout(_))
     ));
 }
