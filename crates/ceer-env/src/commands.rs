@@ -11,6 +11,7 @@
 //! are drawn per resample.
 
 use ceer_sim::rng::SplitMix64;
+use ceer_sim::spatial::M3;
 use serde::{Deserialize, Serialize};
 
 /// Which keypoints are commanded.
@@ -139,26 +140,11 @@ impl Command {
     }
 }
 
-/// Rotation matrix of a unit quaternion (w, x, y, z).
+/// Rotation matrix of a unit quaternion (w, x, y, z), row-major: the simulator's
+/// [`M3::from_quat`] as plain arrays.
 pub fn quat_to_mat(q: [f64; 4]) -> [[f64; 3]; 3] {
     let [w, x, y, z] = q;
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
+    M3::from_quat(w, x, y, z).r.map(|row| [row.x, row.y, row.z])
 }
 
 /// Hamilton product `a ⊗ b`.
