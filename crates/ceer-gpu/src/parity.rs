@@ -22,7 +22,7 @@ use ceer_sim::rng::SplitMix64;
 use ceer_sim::scenario::setup_stand;
 use ceer_sim::spatial::{Sv, V3};
 use ceer_sim::step::{self as cstep, StepConfig, StepInputs, StepScratch, contact_candidates};
-use ceer_sim::{BaseKind, Data, Model, State, batch, bench::randomize, g1};
+use ceer_sim::{Data, Model, State, batch, bench::randomize, g1};
 
 use crate::{GpuContext, GpuError, GpuSim};
 
@@ -88,7 +88,7 @@ pub struct ParityReport {
     pub seed: u64,
     /// Per-stage differences.
     pub stages: Vec<StageDiff>,
-    /// Stepped horizons (floating base only; empty otherwise).
+    /// Stepped horizons (for a fixed base the root stays welded; the legs still touch the ground).
     pub horizons: Vec<HorizonDiff>,
     /// Dispatch chunks the GPU ran the batch in (more than one exercises the chunked scratch).
     pub n_chunks: usize,
@@ -263,12 +263,8 @@ pub fn run(
     );
     stages.push(merge(merge(pos, depth), vel));
 
-    let mut horizons = Vec::new();
-    if model.base == BaseKind::Floating {
-        let (h, forces) = stepped(&sim, model, &cfg, &state0, &data0, &HORIZONS)?;
-        stages.push(forces);
-        horizons = h;
-    }
+    let (horizons, forces) = stepped(&sim, model, &cfg, &state0, &data0, &HORIZONS)?;
+    stages.push(forces);
     Ok(ParityReport {
         adapter: ctx.adapter_name().into(),
         backend: ctx.backend(),

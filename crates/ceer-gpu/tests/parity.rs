@@ -83,7 +83,7 @@ fn gpu_stages_match_cpu_f32() {
                 h.max_rel_diff
             );
         }
-        assert_eq!(report.horizons.is_empty(), base == BaseKind::Fixed);
+        assert_eq!(report.horizons.len(), parity::HORIZONS.len());
     }
 }
 
