@@ -641,6 +641,7 @@ fn parity(model: &Model, envs: usize, seed: u64, json: bool) -> Result<()> {
                     "max_rel_diff": h.max_rel_diff,
                     "groups": h.groups.iter().map(|(k, v)| (k.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
                     "cpu_f32_vs_f64": h.cpu_f32_vs_f64,
+                    "cpu_f32_vs_perturbed": h.cpu_f32_vs_perturbed,
                     "max_rel_diff_all_envs": h.max_rel_diff_all_envs,
                     "rounding_sensitive_envs": h.rounding_sensitive_envs,
                     "nonfinite_cpu": h.nonfinite_cpu,

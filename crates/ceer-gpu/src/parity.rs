@@ -10,11 +10,12 @@
 //! environment, absolute (in the group's unit) below 1. A horizon's figure is the maximum over
 //! groups and environments, leaving out the *rounding-sensitive* environments: those whose CPU
 //! f32 trajectory is already further than the tolerance from the CPU f64 trajectory of the same
-//! initial state. They sit on a discontinuity of the step (an actuator crossing its effort limit
-//! drops the implicit PD term; a contact or limit row switching on) that f32 rounding decides,
-//! so no f32 implementation can be expected to follow them; they are counted
-//! ([`HorizonDiff::rounding_sensitive_envs`], about 1 in 9000 at 5 steps in [`stepped_states`])
-//! and the all-environment figure is reported beside.
+//! initial state, or from the CPU f32 trajectory with the initial velocities perturbed by
+//! [`PERTURBATION`] (1e-6 relative). They sit on a discontinuity of the step (an actuator
+//! crossing its effort limit drops the implicit PD term; a contact or limit row switching on)
+//! that f32 rounding decides, so no f32 implementation can be expected to follow them; they are
+//! counted ([`HorizonDiff::rounding_sensitive_envs`]) and the all-environment figure is
+//! reported beside.
 
 use ceer_sim::dynamics::{self, BaseState, ExtWrench, Workspace};
 use ceer_sim::model::HasParams;
@@ -63,12 +64,16 @@ pub struct HorizonDiff {
     /// The largest difference over all environments, rounding-sensitive ones included.
     pub max_rel_diff_all_envs: f64,
     /// Environments whose CPU f32 trajectory is already more than the tolerance away from the
-    /// CPU f64 trajectory of the same initial state (a rounding-decided discontinuity).
+    /// CPU f64 trajectory of the same initial state, or from the CPU f32 trajectory with
+    /// velocities perturbed by [`PERTURBATION`] (a rounding-decided discontinuity).
     pub rounding_sensitive_envs: usize,
     /// The same measure between the CPU f32 step and an f64 step of the same initial states
     /// (over the environments that are not rounding sensitive): how far f32 rounding alone moves
     /// the state over the horizon.
     pub cpu_f32_vs_f64: Option<f64>,
+    /// The same between the CPU f32 step and itself from velocities perturbed by
+    /// [`PERTURBATION`] (relative).
+    pub cpu_f32_vs_perturbed: Option<f64>,
     /// Environments whose state the CPU flagged non-finite (should be 0).
     pub nonfinite_cpu: usize,
     /// Environments the GPU flagged non-finite (should be 0).
@@ -129,6 +134,9 @@ impl ParityReport {
             })
     }
 }
+
+/// Relative perturbation of the initial velocities of the second sensitivity probe (≈ 8 f32 ulp).
+pub const PERTURBATION: f64 = 1e-6;
 
 /// Horizons compared by [`run`] (physics steps).
 pub const HORIZONS: [usize; 3] = [1, 5, 20];
@@ -540,8 +548,22 @@ fn stepped(
     copy_inputs(data0, &mut data);
     let mut f64_run = F64Run::new(model, cfg, state0, data0);
     let mut f64_states = Vec::new();
+    // A second sensitivity probe: the CPU f32 step from velocities perturbed by 1e-6 relative.
+    let mut pstate = state0.clone();
+    for v in pstate
+        .qd
+        .iter_mut()
+        .chain(pstate.base_lin_vel_body.iter_mut())
+        .chain(pstate.base_ang_vel_body.iter_mut())
+    {
+        *v *= 1.0 + PERTURBATION as f32;
+    }
+    let mut pdata = Data::new(model, &pstate);
+    copy_inputs(data0, &mut pdata);
+    let mut perturbed_states = Vec::new();
     for k in 1..=last {
         batch::step(model, cfg, &mut state, &mut data);
+        batch::step(model, cfg, &mut pstate, &mut pdata);
         f64_run.step();
         if k == 1 {
             forces = Some((
@@ -553,30 +575,40 @@ fn stepped(
             let bad = data.nonfinite[..n_envs].iter().filter(|f| **f).count();
             cpu_states.push((state.clone(), bad));
             f64_states.push(f64_run.state());
+            perturbed_states.push(pstate.clone());
         }
     }
     let mut out = Vec::new();
     let mut force_diff = None;
-    for ((&steps, (cpu, bad_cpu)), st64) in horizons.iter().zip(&cpu_states).zip(&f64_states) {
+    for (((&steps, (cpu, bad_cpu)), st64), stp) in horizons
+        .iter()
+        .zip(&cpu_states)
+        .zip(&f64_states)
+        .zip(&perturbed_states)
+    {
         let mut gstate = state0.clone();
         let mut gdata = Data::new(model, &gstate);
         copy_inputs(data0, &mut gdata);
         sim.upload_state(state0)?;
         sim.step(&mut gstate, &mut gdata, steps)?;
-        // Environments where the CPU's own f32 and f64 trajectories already differ by more than
-        // the tolerance sit on a discontinuity (an actuator crossing its effort limit switches
-        // the implicit PD term off, a contact or limit row switches on) that rounding alone
-        // decides; they are counted, and excluded from the headline figure.
+        // Environments where the CPU f32 trajectory is already more than the tolerance from
+        // the f64 one, or from its own run with velocities perturbed by 1e-6, sit on a
+        // discontinuity (an actuator crossing its effort limit switches the implicit PD term
+        // off, a contact or limit row switches on) that rounding alone decides; they are
+        // counted, and excluded from the headline figure.
         let gpu_env = env_diffs(&gstate, cpu);
         let floor_env = env_diffs(st64, cpu);
+        let perturbed_env = env_diffs(stp, cpu);
         let tol = tolerance("step");
         let well: Vec<bool> = floor_env
             .iter()
-            .map(|d| d.iter().all(|x| *x <= tol))
+            .zip(&perturbed_env)
+            .map(|(a, b)| a.iter().chain(b).all(|x| *x <= tol))
             .collect();
         let (max_rel_diff, groups) = state_diff_over(&gpu_env, &well);
         let (max_rel_diff_all_envs, _) = state_diff_over(&gpu_env, &vec![true; n_envs]);
         let (floor, _) = state_diff_over(&floor_env, &well);
+        let (floor_perturbed, _) = state_diff_over(&perturbed_env, &well);
         if steps == 1 {
             let (normal, tangent) = forces.as_ref().expect("first step recorded");
             let fnorm = compare(
@@ -606,6 +638,7 @@ fn stepped(
             max_rel_diff_all_envs,
             rounding_sensitive_envs: well.iter().filter(|w| !**w).count(),
             cpu_f32_vs_f64: Some(floor),
+            cpu_f32_vs_perturbed: Some(floor_perturbed),
             nonfinite_cpu: *bad_cpu,
             nonfinite_gpu: gdata.nonfinite[..n_envs].iter().filter(|f| **f).count(),
         });

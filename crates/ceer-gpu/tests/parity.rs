@@ -65,10 +65,11 @@ fn gpu_stages_match_cpu_f32() {
         }
         for h in &report.horizons {
             println!(
-                "{base:?} step x{:<3} max_rel_diff {:.3e} (cpu f32 vs f64 {:?}; all envs {:.3e}, {} rounding-sensitive; non-finite cpu {} gpu {}) {:?}",
+                "{base:?} step x{:<3} max_rel_diff {:.3e} (cpu f32 vs f64 {:?}, vs perturbed {:?}; all envs {:.3e}, {} rounding-sensitive; non-finite cpu {} gpu {}) {:?}",
                 h.steps,
                 h.max_rel_diff,
                 h.cpu_f32_vs_f64,
+                h.cpu_f32_vs_perturbed,
                 h.max_rel_diff_all_envs,
                 h.rounding_sensitive_envs,
                 h.nonfinite_cpu,

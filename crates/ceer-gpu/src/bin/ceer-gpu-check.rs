@@ -70,10 +70,12 @@ fn main() -> ExitCode {
             }
             for h in &r.horizons {
                 println!(
-                    "parity step x{:<3}           max_rel_diff {:.3e} (cpu f32 vs f64 {}; all envs {:.3e}, {} rounding-sensitive; non-finite cpu {} gpu {}; tolerance {:.0e})",
+                    "parity step x{:<3}           max_rel_diff {:.3e} (cpu f32 vs f64 {}, vs perturbed {}; all envs {:.3e}, {} rounding-sensitive; non-finite cpu {} gpu {}; tolerance {:.0e})",
                     h.steps,
                     h.max_rel_diff,
                     h.cpu_f32_vs_f64
+                        .map_or("-".to_string(), |v| format!("{v:.3e}")),
+                    h.cpu_f32_vs_perturbed
                         .map_or("-".to_string(), |v| format!("{v:.3e}")),
                     h.max_rel_diff_all_envs,
                     h.rounding_sensitive_envs,
