@@ -290,6 +290,8 @@ pub struct GpuSim {
     step_solve: wgpu::ComputePipeline,
     split_step: std::sync::atomic::AtomicBool,
     cfg: std::sync::Mutex<StepConfig>,
+    /// Bodies whose external-wrench rows on the device may be non-zero.
+    ext_on_device: std::sync::Mutex<Vec<bool>>,
 }
 
 /// How a physics step is dispatched (same functions, same results bit for bit).
@@ -517,6 +519,7 @@ impl GpuSim {
             step_solve,
             split_step: std::sync::atomic::AtomicBool::new(false),
             cfg: std::sync::Mutex::new(StepConfig::default()),
+            ext_on_device: std::sync::Mutex::new(vec![false; nb]),
         })
     }
 
@@ -584,16 +587,55 @@ impl GpuSim {
 
     /// Writes `data`'s host-side inputs: joint torques and the external-wrench buffers.
     pub fn upload_inputs(&self, data: &Data) -> Result<(), GpuError> {
+        self.check_data(data)?;
+        self.write_rows(0, &data.tau);
+        self.write_ext(data);
+        Ok(())
+    }
+
+    fn check_data(&self, data: &Data) -> Result<(), GpuError> {
         self.check_stride("data", data.stride)?;
-        let [force, point, torque] = data.ext_buffers();
-        let mut off = 0u64;
-        for buf in [&data.tau[..], force, point, torque] {
-            self.ctx
-                .queue
-                .write_buffer(&self.inputs, off, bytemuck::cast_slice(buf));
-            off += 4 * buf.len() as u64;
+        if data.ext_used.len() != self.n_bodies || data.q_target.len() != self.nj * self.stride {
+            return Err(GpuError::Layout(format!(
+                "data has {} bodies / {} joint rows, the model {} / {}",
+                data.ext_used.len(),
+                data.q_target.len() / self.stride.max(1),
+                self.n_bodies,
+                self.nj
+            )));
         }
         Ok(())
+    }
+
+    fn write_rows(&self, first_row: usize, buf: &[f32]) {
+        let off = (first_row * self.stride * 4) as u64;
+        self.ctx
+            .queue
+            .write_buffer(&self.inputs, off, bytemuck::cast_slice(buf));
+    }
+
+    /// Writes the external-wrench rows of the bodies `data` uses (`Data::ext_used`); rows of
+    /// other bodies are zero on the device (zeroed once when a body stops being used), so a
+    /// policy step uploads 9 rows per pushed body instead of 9 per body.
+    fn write_ext(&self, data: &Data) {
+        let (nb, nj, s) = (self.n_bodies, self.nj, self.stride);
+        let mut on_device = self.ext_on_device.lock().expect("ext lock");
+        let zeros = vec![0.0f32; 3 * s];
+        for (b, on) in on_device.iter_mut().enumerate() {
+            let used = data.ext_used.get(b).copied().unwrap_or(false);
+            if !used && !*on {
+                continue;
+            }
+            for (k, buf) in data.ext_buffers().into_iter().enumerate() {
+                let src = if used {
+                    &buf[3 * b * s..(3 * b + 3) * s]
+                } else {
+                    &zeros[..]
+                };
+                self.write_rows(nj + 3 * k * nb + 3 * b, src);
+            }
+            *on = used;
+        }
     }
 
     /// Queues `repeats` dispatches of `stage` over all environments (no upload, no readback).
@@ -746,7 +788,7 @@ impl GpuSim {
     /// torques, external wrenches, PD targets and gains, armature scale, friction, payload; and
     /// the step settings. Called once per policy step by [`GpuSim::step`].
     pub fn upload_step_inputs(&self, data: &Data) -> Result<(), GpuError> {
-        self.check_stride("data", data.stride)?;
+        self.check_data(data)?;
         if let Some(b) = data.payload_body
             && b >= self.n_bodies
         {
@@ -755,13 +797,10 @@ impl GpuSim {
                 self.n_bodies
             )));
         }
-        let [force, point, torque] = data.ext_buffers();
-        let mut off = 0u64;
+        self.write_rows(0, &data.tau);
+        self.write_ext(data);
+        let mut off = ((self.nj + 9 * self.n_bodies) * self.stride * 4) as u64;
         for buf in [
-            &data.tau[..],
-            force,
-            point,
-            torque,
             &data.q_target,
             &data.kp,
             &data.kd,
