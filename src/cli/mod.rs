@@ -1,6 +1,7 @@
 //! One module per top-level command.
 
 pub mod backbone;
+pub mod backend;
 pub mod cartpole;
 pub mod eval;
 pub mod sim;

@@ -10,6 +10,8 @@ use ceer_sim::scenario::{Scenario, setup_stand, swing_targets};
 use ceer_sim::step::StepConfig;
 use ceer_sim::urdf::{LoadOptions, load_urdf_file, parse_armature_toml};
 use ceer_sim::{BaseKind, Model, bench, g1};
+
+use super::backend::{BackendArg, install_env_backend};
 use clap::{Args, Subcommand, ValueEnum};
 
 /// Arguments of `ceer sim`.
@@ -156,7 +158,8 @@ enum SimCommand {
         model: ModelArgs,
         #[command(flatten)]
         physics: StepArgs,
-        /// Backend: the CPU batch path or the wgpu kernels (`--stage forward-dynamics|step`).
+        /// Backend: the CPU batch path or the wgpu kernels (every stage; `env` runs the whole
+        /// environment layer with its physics substeps on the chosen backend).
         #[arg(long, value_enum, default_value = "cpu")]
         backend: BackendArg,
     },
@@ -252,11 +255,6 @@ pub fn run(args: SimArgs) -> Result<()> {
                         seconds,
                     )?
                 }
-                _ if matches!(backend, BackendArg::Wgpu) => {
-                    anyhow::bail!(
-                        "--backend wgpu supports --stage forward-dynamics and --stage step (the environment layer runs on the CPU)"
-                    )
-                }
                 Stage::ForwardDynamics => {
                     let r = bench::forward_dynamics(&model, envs, threads, seconds);
                     let line = format!(
@@ -266,9 +264,11 @@ pub fn run(args: SimArgs) -> Result<()> {
                     (line, serde_json::to_value(&r)?)
                 }
                 Stage::Env => {
-                    let r = ceer_env::bench::env_step(envs, threads, seconds)?;
+                    let r = ceer_env::bench::env_step_on(envs, threads, seconds, |env| {
+                        install_env_backend(env, backend)
+                    })?;
                     let line = format!(
-                        "env: {} envs, {} threads: {:.0} env policy steps/s, bare simulator {:.0} ({:.1} %)",
+                        "env ({backend:?}): {} envs, {} threads: {:.0} env policy steps/s, bare simulator {:.0} ({:.1} %)",
                         r.envs,
                         r.threads,
                         r.env_steps_per_s,
@@ -531,15 +531,6 @@ fn rollout(
     write_atomically(output, csv.as_bytes())?;
     eprintln!("wrote {} rows to {}", steps / 4, output.display());
     Ok(())
-}
-
-/// Simulator backend.
-#[derive(Clone, Copy, Debug, ValueEnum)]
-enum BackendArg {
-    /// The CPU batch path (rayon + SIMD lanes).
-    Cpu,
-    /// The wgpu compute kernels (`crates/ceer-gpu`).
-    Wgpu,
 }
 
 fn gpu_bench_step(

@@ -10,6 +10,7 @@
 //! Each phase writes its checkpoint under `--out` (`teacher.ckpt`, `student.bpk`,
 //! `finetune.ckpt`), a metrics CSV and a curve, and `--resume` continues a phase from its file.
 
+use super::backend::{BackendArg, install};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -84,6 +85,9 @@ pub struct Stage1Args {
     /// CPU threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// Physics backend of the environments (overrides the config's `backend`).
+    #[arg(long, value_enum)]
+    backend: Option<BackendArg>,
 }
 
 /// Iterations of each phase.
@@ -135,6 +139,8 @@ pub struct Stage1Config {
     pub critic_warmup_iterations: usize,
     /// Action noise σ at the start of fine-tuning.
     pub finetune_noise_std: f64,
+    /// Physics backend of the environments (`cpu` or `wgpu`).
+    pub backend: BackendArg,
 }
 
 impl Default for Stage1Config {
@@ -173,6 +179,7 @@ impl Default for Stage1Config {
             curriculum_iterations: 100,
             critic_warmup_iterations: 30,
             finetune_noise_std: 0.1,
+            backend: BackendArg::Cpu,
         }
     }
 }
@@ -267,6 +274,9 @@ fn load_config(args: &Stage1Args) -> Result<Stage1Config> {
     if let Some(n) = args.num_envs {
         cfg.env.num_envs = n;
     }
+    if let Some(b) = args.backend {
+        cfg.backend = b;
+    }
     if let Some(i) = args.interface {
         cfg.env.commands.interface = match i {
             InterfaceArg::Kp3 => Interface::Kp3,
@@ -314,10 +324,9 @@ fn make_env(cfg: &Stage1Config, view: ActorView, seed_offset: u64) -> Result<G1V
     if view == ActorView::Proprioceptive {
         env_cfg.obs.history = cfg.student_history;
     }
-    Ok(G1VecEnv {
-        env: G1Env::new(env_cfg).context("building the G1 environments")?,
-        view,
-    })
+    let mut env = G1Env::new(env_cfg).context("building the G1 environments")?;
+    install(&mut env, cfg.backend).context("choosing the physics backend")?;
+    Ok(G1VecEnv { env, view })
 }
 
 /// Runs `ceer train stage1`.

@@ -357,6 +357,19 @@ impl G1Env {
         self.backend.name()
     }
 
+    /// Only the physics of one policy step (`decimation` substeps on the backend, inputs as
+    /// they are): the bare-simulator reference of the throughput benchmark.
+    pub fn step_physics(&mut self) -> Result<(), EnvError> {
+        self.backend.step(
+            &self.model,
+            &self.cfg.physics,
+            &mut self.state,
+            &mut self.data,
+            self.cfg.decimation,
+        )?;
+        Ok(())
+    }
+
     /// Number of environments.
     pub fn num_envs(&self) -> usize {
         self.cfg.num_envs

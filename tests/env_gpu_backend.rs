@@ -1,0 +1,50 @@
+//! The environment layer on the wgpu backend equals it on the CPU (within the f32 tolerance of the
+//! simulator parity) for a short horizon. Without a GPU adapter the test says it was skipped.
+
+use ceer_env::env::{EnvConfig, G1Env};
+use ceer_gpu::{GpuBackend, GpuContext, GpuError};
+
+/// Short horizons of contact dynamics agree to ~1e-4 (see `crates/ceer-gpu/tests/parity.rs`);
+/// observations mix positions, velocities and commands of similar scale.
+const TOL: f32 = 1e-3;
+
+#[test]
+fn g1_env_steps_the_same_on_gpu_and_cpu() {
+    let ctx = match GpuContext::new() {
+        Ok(ctx) => ctx,
+        Err(GpuError::NoAdapter { tried, reason }) => {
+            println!("skipped: no GPU adapter (tried: {tried}): {reason}");
+            return;
+        }
+        Err(e) => panic!("GPU context failed: {e}"),
+    };
+    let cfg = EnvConfig {
+        num_envs: 37,
+        ..EnvConfig::default()
+    };
+    let mut cpu = G1Env::new(cfg.clone()).unwrap();
+    let mut gpu = G1Env::new(cfg).unwrap();
+    gpu.set_backend(Box::new(
+        GpuBackend::new(&ctx, &gpu.model, gpu.num_envs()).unwrap(),
+    ));
+    println!("{} vs {}", cpu.backend_name(), gpu.backend_name());
+    let a = cpu.reset().obs.clone();
+    let b = gpu.reset().obs.clone();
+    assert_eq!(a, b, "resets are host-side and identical");
+    // Small, varied actions so that joints move and feet load differently per env.
+    let actions: Vec<f32> = (0..cpu.num_envs() * cpu.action_dim())
+        .map(|i| 0.2 * ((i * 37 % 101) as f32 / 101.0 - 0.5))
+        .collect();
+    let mut worst = 0.0f32;
+    for _ in 0..5 {
+        let c = cpu.try_step(&actions).unwrap().clone();
+        let g = gpu.try_step(&actions).unwrap().clone();
+        assert_eq!(c.terminated, g.terminated);
+        let scale = c.obs.iter().fold(1.0f32, |m, x| m.max(x.abs()));
+        for (x, y) in c.obs.iter().zip(&g.obs) {
+            worst = worst.max((x - y).abs() / scale);
+        }
+    }
+    println!("worst observation difference over 5 policy steps: {worst:.2e} (relative)");
+    assert!(worst < TOL, "observations differ by {worst}");
+}
