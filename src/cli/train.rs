@@ -213,6 +213,7 @@ fn finish_pendulum(
             "steps_per_s": steps_run as f64 / wall.max(1e-9),
             "out_dir": out,
             "device": runner.cfg.runner.device,
+            "engine": runner.cfg.ppo.engine,
         });
         println!("{obj}");
     }
