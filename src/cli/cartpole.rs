@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::Context;
 use ceer_env::cartpole::{CartPoleConfig, CartPoleEnv, OBS_DIM};
 use ceer_learn::device::{init_threads, tune_allocator};
-use ceer_learn::logging::{Curve, Progress, plot_curves, write_csv};
+use ceer_learn::logging::{Curve, Progress, plot_curves, write_metrics};
 use ceer_learn::{LrSchedule, Observations, Runner, StepResult, TrainConfig, VecEnv};
 use clap::Args;
 
@@ -113,7 +113,7 @@ pub fn run(a: CartPoleArgs) -> anyhow::Result<()> {
     bar.finish();
     let wall = start.elapsed().as_secs_f64();
     runner.save_checkpoint(&out.join("checkpoint.ckpt"))?;
-    write_csv(&out.join("metrics.csv"), &runner.history)?;
+    write_metrics(&out.join("metrics.csv"), &out, &runner.history)?;
     plot_curves(
         &out.join("curve.png"),
         &[Curve::from_history("cartpole", &runner.history)],

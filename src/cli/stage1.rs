@@ -26,7 +26,7 @@ use ceer_learn::config::PolicyConfig;
 use ceer_learn::device::train_device;
 use ceer_learn::device::{init_threads, tune_allocator};
 use ceer_learn::distill::{DistillConfig, Distiller};
-use ceer_learn::logging::{Curve, Progress, plot_curves, write_csv};
+use ceer_learn::logging::{Curve, Progress, plot_curves, write_metrics};
 use ceer_learn::policy::ActorCritic;
 use ceer_learn::random::rng_from_seed;
 use ceer_learn::{EpisodeInfo, Observations, Runner, StepResult, TrainConfig, VecEnv};
@@ -406,7 +406,11 @@ fn ppo_phase(
         }
         if runner.iteration.is_multiple_of(save_every) {
             runner.save_checkpoint(&ckpt)?;
-            write_csv(&out.join(format!("{name}_metrics.csv")), &runner.history)?;
+            write_metrics(
+                &out.join(format!("{name}_metrics.csv")),
+                &out.join("tensorboard").join(name),
+                &runner.history,
+            )?;
         }
     }
     progress.finish();
@@ -415,7 +419,11 @@ fn ppo_phase(
         // The deployable student alone (raw inputs, no normaliser), as `eval backbone` loads it.
         save_policy(&runner.ppo.model, &out.join("finetune.policy"))?;
     }
-    write_csv(&out.join(format!("{name}_metrics.csv")), &runner.history)?;
+    write_metrics(
+        &out.join(format!("{name}_metrics.csv")),
+        &out.join("tensorboard").join(name),
+        &runner.history,
+    )?;
     let curve = Curve::from_history(name, &runner.history);
     plot_curves(&out.join(format!("{name}_curve.png")), &[curve], None, 1e6)?;
     eprintln!(

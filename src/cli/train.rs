@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::Context;
 use ceer_learn::bench::{BenchSpec, bench_update};
 use ceer_learn::device::{init_threads, tune_allocator};
-use ceer_learn::logging::{Curve, Progress, plot_curves, write_csv};
+use ceer_learn::logging::{Curve, Progress, plot_curves, write_metrics};
 use ceer_learn::tasks::pendulum::{PendulumObs, PendulumVecEnv, anchor_config};
 use ceer_learn::{Runner, TrainConfig, UpdateEngine, VecEnv};
 use clap::{Args, Subcommand};
@@ -164,7 +164,7 @@ fn pendulum(a: PendulumArgs) -> anyhow::Result<()> {
         bar.update(m);
         if save_every > 0 && m.iteration.is_multiple_of(save_every) {
             r.save_checkpoint(&ckpt)?;
-            write_csv(&out.join("metrics.csv"), &r.history)?;
+            write_metrics(&out.join("metrics.csv"), &out, &r.history)?;
         }
         Ok(())
     })?;
@@ -182,7 +182,7 @@ fn finish_pendulum(
     json: bool,
 ) -> anyhow::Result<()> {
     runner.save_checkpoint(ckpt)?;
-    write_csv(&out.join("metrics.csv"), &runner.history)?;
+    write_metrics(&out.join("metrics.csv"), out, &runner.history)?;
     let curve = Curve::from_history("pendulum", &runner.history);
     plot_curves(&out.join("curve.png"), &[curve], Some(-200.0), 100_000.0)?;
     let seed = runner.cfg.runner.seed;

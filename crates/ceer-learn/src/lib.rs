@@ -21,6 +21,7 @@ pub mod random;
 pub mod runner;
 pub mod storage;
 pub mod tasks;
+pub mod tensorboard;
 pub mod vec_env;
 
 pub use config::{

@@ -45,6 +45,17 @@ pub fn write_csv(path: &Path, history: &[IterationMetrics]) -> Result<()> {
     crate::checkpoint::write_atomic(path, text.as_bytes())
 }
 
+/// Writes the metrics history both as CSV (`csv`) and as a TensorBoard event file in
+/// `tensorboard_dir` (see [`crate::tensorboard`]); both are rewritten whole, atomically.
+pub fn write_metrics(
+    csv: &Path,
+    tensorboard_dir: &Path,
+    history: &[IterationMetrics],
+) -> Result<()> {
+    write_csv(csv, history)?;
+    crate::tensorboard::write_history(tensorboard_dir, history)
+}
+
 /// The stderr progress bar of a training run.
 pub struct Progress {
     bar: ProgressBar,
