@@ -6,6 +6,8 @@
 //!
 //! [`Runner::from_model`]: crate::runner::Runner::from_model
 
+use std::collections::VecDeque;
+
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
@@ -49,6 +51,11 @@ pub struct DistillConfig {
     pub seed: u64,
     /// Backend name.
     pub device: String,
+    /// Train on the last this many rollouts together (DAgger's dataset aggregation, as a
+    /// sliding window); 1 = the latest rollout only. Aggregation keeps the student from
+    /// forgetting states its current policy stops visiting, which otherwise makes its return
+    /// oscillate from iteration to iteration.
+    pub aggregate_rollouts: usize,
 }
 
 impl Default for DistillConfig {
@@ -65,6 +72,7 @@ impl Default for DistillConfig {
             label_clip: None,
             seed: 0,
             device: "ndarray".into(),
+            aggregate_rollouts: 1,
         }
     }
 }
@@ -110,13 +118,27 @@ pub struct Distiller<E: VecEnv> {
     obs: Observations,
     device: Device,
     iteration: usize,
+    window: VecDeque<Rollout>,
 }
 
+#[derive(Default)]
 struct Rollout {
     obs: Vec<f32>,
     labels: Vec<f32>,
     targets: Vec<f32>,
     rows: usize,
+}
+
+/// The rollouts of the window as one dataset.
+fn concat(window: &VecDeque<Rollout>) -> Rollout {
+    let mut all = Rollout::default();
+    for r in window {
+        all.obs.extend_from_slice(&r.obs);
+        all.labels.extend_from_slice(&r.labels);
+        all.targets.extend_from_slice(&r.targets);
+        all.rows += r.rows;
+    }
+    all
 }
 
 impl<E: VecEnv> Distiller<E> {
@@ -159,12 +181,18 @@ impl<E: VecEnv> Distiller<E> {
             rng,
             device,
             iteration: 0,
+            window: VecDeque::new(),
         })
     }
 
     /// One iteration: a student rollout labelled by the teacher, then supervised epochs.
     pub fn iterate(&mut self) -> DistillMetrics {
-        let (roll, mean_return) = self.collect();
+        let (latest, mean_return) = self.collect();
+        self.window.push_back(latest);
+        while self.window.len() > self.cfg.aggregate_rollouts.max(1) {
+            self.window.pop_front();
+        }
+        let roll = concat(&self.window);
         let (mut al, mut xl, mut k) = (0.0, 0.0, 0.0);
         let mb = roll.rows / self.cfg.num_mini_batches;
         for _ in 0..self.cfg.num_learning_epochs {

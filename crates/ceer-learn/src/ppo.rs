@@ -7,8 +7,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{LrSchedule, PpoConfig, UpdateEngine};
-use crate::fused::{FusedPpo, HostActorCritic, host_from_burn, write_to_burn};
-use crate::policy::{ActorCritic, to_tensor, to_tensor1};
+use crate::fused::{FusedPpo, HostActorCritic, InferenceBuffers, host_from_burn, write_to_burn};
+use crate::policy::{ActorCritic, to_tensor, to_tensor1, to_vec};
 use crate::random::permutation;
 use crate::storage::RolloutStorage;
 
@@ -133,6 +133,7 @@ pub struct Ppo {
     pub actor_frozen: bool,
     /// State of the fused CPU engine (its Adam moments), once it has run.
     pub fused: Option<FusedPpo>,
+    inference: InferenceBuffers,
 }
 
 impl Ppo {
@@ -146,6 +147,7 @@ impl Ppo {
             device,
             actor_frozen: false,
             fused: None,
+            inference: InferenceBuffers::default(),
         }
     }
 
@@ -158,15 +160,57 @@ impl Ppo {
         }
     }
 
+    /// The fused learner with its host weights refreshed from the burn model (which may have
+    /// been replaced since: a resume, a model handed in for fine-tuning).
+    fn sync_fused(&mut self) {
+        let host = host_from_burn(&self.model);
+        match self.fused.as_mut() {
+            Some(f) if same_layout(&f.net, &host) => f.net = host,
+            _ => self.fused = Some(FusedPpo::new(host, self.cfg.adam_epsilon)),
+        }
+    }
+
+    /// Actor means `[n, A]` and values `[n]` of `n` (normalised) observations for a rollout:
+    /// on the fused engine's host network when that engine trains (faster on CPU), else burn.
+    /// Call [`Ppo::begin_rollout`] first.
+    pub fn act(&mut self, obs: &[f32], critic_obs: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
+        match (&mut self.fused, self.cfg.engine) {
+            (Some(f), UpdateEngine::Fused) => f.infer(obs, critic_obs, n, &mut self.inference),
+            _ => {
+                let model = self.model.valid();
+                let dev = self.device.clone().inner();
+                let mean = to_vec(model.actor.mean(to_tensor(obs, n, obs.len() / n, &dev)));
+                let values =
+                    to_vec(model.value(to_tensor(critic_obs, n, critic_obs.len() / n, &dev)));
+                (mean, values)
+            }
+        }
+    }
+
+    /// Values `[n]` of critic observations (the bootstrap after a rollout), as [`Ppo::act`].
+    pub fn values(&mut self, critic_obs: &[f32], n: usize) -> Vec<f32> {
+        match (&mut self.fused, self.cfg.engine) {
+            (Some(f), UpdateEngine::Fused) => f.values(critic_obs, n, &mut self.inference),
+            _ => {
+                let dev = self.device.clone().inner();
+                let t = to_tensor(critic_obs, n, critic_obs.len() / n, &dev);
+                to_vec(self.model.valid().value(t))
+            }
+        }
+    }
+
+    /// Prepares [`Ppo::act`] for a rollout with the current model.
+    pub fn begin_rollout(&mut self) {
+        if self.cfg.engine == UpdateEngine::Fused {
+            self.sync_fused();
+        }
+    }
+
     /// The update on the fused CPU engine: weights in from the burn model, out again after.
     fn update_fused(&mut self, storage: &RolloutStorage, rng: &mut ChaCha8Rng) -> UpdateStats {
-        let host = host_from_burn(&self.model);
-        let fused = match &mut self.fused {
-            Some(f) if same_layout(&f.net, &host) => {
-                f.net = host;
-                f
-            }
-            slot => slot.insert(FusedPpo::new(host, self.cfg.adam_epsilon)),
+        self.sync_fused();
+        let Some(fused) = self.fused.as_mut() else {
+            return self.update_burn(storage, rng); // not reached: sync_fused leaves a learner
         };
         let stats = fused.update(
             storage,

@@ -216,17 +216,15 @@ impl<E: VecEnv> Runner<E> {
     }
 
     fn collect_rollout(&mut self) -> (usize, f64) {
-        let model = self.ppo.model.valid();
-        let dev = self.inference_device();
+        self.ppo.begin_rollout();
         let (n, a) = (self.env.num_envs(), self.env.action_dim());
-        let log_std = model.actor.log_std_vec();
+        let log_std = self.ppo.model.actor.log_std_vec();
         self.storage.clear();
         self.storage.log_std.copy_from_slice(&log_std);
         let (mut ended, mut ret_sum) = (0usize, 0.0f64);
         for _ in 0..self.cfg.ppo.num_steps_per_env {
             let (obs, cobs) = self.normalized(true);
-            let mean = to_vec(model.actor.mean(to_tensor(&obs, n, obs.len() / n, &dev)));
-            let values = to_vec(model.value(to_tensor(&cobs, n, cobs.len() / n, &dev)));
+            let (mean, values) = self.ppo.act(&obs, &cobs, n);
             let (actions, log_prob) = sample_actions(&mean, &log_std, a, &mut self.rng);
             let step = self.env.step(&actions);
             self.storage.add(
@@ -249,7 +247,7 @@ impl<E: VecEnv> Runner<E> {
             self.obs = step.obs;
         }
         let (_, cobs) = self.normalized(false);
-        let last = to_vec(model.value(to_tensor(&cobs, n, cobs.len() / n, &dev)));
+        let last = self.ppo.values(&cobs, n);
         let p = &self.cfg.ppo;
         self.storage
             .compute_returns(&last, p.gamma, p.lam, p.normalize_advantage);

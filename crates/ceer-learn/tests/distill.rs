@@ -19,6 +19,17 @@ fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
 
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
+}
+
 #[test]
 fn student_with_history_approaches_teacher_and_aux_error_drops() {
     let cfg = anchor_config(21);
@@ -40,6 +51,7 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
         max_grad_norm: 10.0,
         learning_rate: 3e-3,
         seed: 3,
+        aggregate_rollouts: 8,
         ..DistillConfig::default()
     };
     let env = PendulumVecEnv::new(64, 22, HISTORY);
@@ -51,15 +63,24 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
     let dev = teacher.inference_device();
     let student_model = d.student.policy.valid();
     let mut eval = PendulumVecEnv::new(20, 5, HISTORY);
-    let student_ret = mean(&evaluate_policy(&student_model, None, &mut eval, 400, &dev));
+    let student_returns = evaluate_policy(&student_model, None, &mut eval, 400, &dev);
+    let student_ret = mean(&student_returns);
+    let student_median = median(&student_returns);
+    let mut sorted = student_returns.clone();
+    sorted.sort_by(f64::total_cmp);
+    eprintln!("student returns {sorted:.0?}");
     eprintln!(
-        "teacher {teacher_ret:.1}, student {student_ret:.1}; action loss {:.4} → {:.4}; aux mse {aux_before:.3} → {aux_after:.3}",
+        "teacher {teacher_ret:.1}, student {student_ret:.1} (median {student_median:.1}); action loss {:.4} → {:.4}; aux mse {aux_before:.3} → {aux_after:.3}",
         first, last
     );
     assert!(teacher_ret > -400.0, "teacher {teacher_ret}");
+    // With dataset aggregation (8 rollouts) the student reaches the teacher within 100
+    // iterations (measured −154 vs −142). Without it, the student trains on its latest rollout
+    // only, forgets states it stops visiting, and its return oscillated between −150 and −480
+    // from iteration to iteration and with the teacher's exact weights.
     assert!(
         student_ret > teacher_ret - 100.0,
-        "student {student_ret} vs teacher {teacher_ret}"
+        "student {student_ret} (median {student_median}) vs teacher {teacher_ret}"
     );
     assert!(
         aux_after < 0.1 * aux_before,

@@ -192,3 +192,25 @@ fn the_frozen_actor_stays_put_on_the_fused_engine() {
         "critic must train"
     );
 }
+
+#[test]
+fn rollout_inference_on_the_fused_engine_equals_burn() {
+    let model = model(StdKind::PerAction, 10);
+    let s = storage(&model, 11);
+    let n = s.len();
+    let mut fused = Ppo::new(model.clone(), PpoConfig::default(), device());
+    fused.begin_rollout();
+    let (mean, values) = fused.act(&s.obs, &s.critic_obs, n);
+    let burn_cfg = PpoConfig {
+        engine: UpdateEngine::Burn,
+        ..PpoConfig::default()
+    };
+    let mut burn = Ppo::new(model, burn_cfg, device());
+    burn.begin_rollout();
+    let (want_mean, want_values) = burn.act(&s.obs, &s.critic_obs, n);
+    let dm = rel_diff(&mean, &want_mean, 1e-6);
+    let dv = rel_diff(&values, &want_values, 1e-6);
+    eprintln!("inference: means {dm:.2e}, values {dv:.2e}");
+    assert!(dm < 1e-5 && dv < 1e-5, "means {dm}, values {dv}");
+    assert_eq!(fused.values(&s.critic_obs, n), values);
+}

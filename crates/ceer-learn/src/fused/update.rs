@@ -134,6 +134,13 @@ struct Workspace {
     scratch: BackwardScratch,
 }
 
+/// Activations of rollout inference, kept between calls so that nothing is reallocated.
+#[derive(Debug, Default, Clone)]
+pub struct InferenceBuffers {
+    actor: Activations,
+    critic: Activations,
+}
+
 /// The fused CPU learner: host copy of the networks, Adam state and buffers.
 #[derive(Debug, Clone)]
 pub struct FusedPpo {
@@ -200,6 +207,31 @@ impl FusedPpo {
             kl: (sum.kl / count) as f32,
             learning_rate: *learning_rate,
         }
+    }
+
+    /// Actor means `[batch, A]` and critic values `[batch]` of the current parameters (rollout
+    /// inference; the update's own buffers are left alone).
+    pub fn infer(
+        &mut self,
+        obs: &[f32],
+        critic_obs: &[f32],
+        batch: usize,
+        out: &mut InferenceBuffers,
+    ) -> (Vec<f32>, Vec<f32>) {
+        self.net.actor.forward(obs, batch, &mut out.actor);
+        self.net.critic.forward(critic_obs, batch, &mut out.critic);
+        (out.actor.output().to_vec(), out.critic.output().to_vec())
+    }
+
+    /// Critic values `[batch]` alone (the bootstrap value after a rollout).
+    pub fn values(
+        &mut self,
+        critic_obs: &[f32],
+        batch: usize,
+        out: &mut InferenceBuffers,
+    ) -> Vec<f32> {
+        self.net.critic.forward(critic_obs, batch, &mut out.critic);
+        out.critic.output().to_vec()
     }
 
     /// Gradients (before clipping) and loss terms of minibatch `idx` of `storage`, left in
