@@ -7,6 +7,9 @@
 
 use std::collections::HashMap;
 
+mod common;
+use common::{cross, dot, mat_vec, quat_to_mat};
+
 use ceer_sim::dynamics::{
     BaseState, ExtWrench, Workspace, external_wrenches, forward_dynamics, kinematics, rnea,
     velocities,
@@ -49,45 +52,6 @@ fn random_v3(rng: &mut ChaCha8Rng, scale: f64) -> V3<f64> {
         rng.random_range(-scale..scale),
         rng.random_range(-scale..scale),
     )
-}
-
-/// Rotation matrix of a unit quaternion (w, x, y, z), row-major (test-local, independent of
-/// `spatial.rs`).
-fn quat_to_mat(q: [f64; 4]) -> [[f64; 3]; 3] {
-    let [w, x, y, z] = q;
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
-}
-
-fn mat_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
-    std::array::from_fn(|i| (0..3).map(|k| m[i][k] * v[k]).sum())
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// Random joint positions within limits (±π for unlimited joints).

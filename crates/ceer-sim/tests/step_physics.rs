@@ -7,6 +7,9 @@
 
 #![allow(clippy::needless_range_loop)]
 
+mod common;
+use common::{dot, norm, quat_to_mat, sub};
+
 use ceer_sim::batch::{self, Data, State};
 use ceer_sim::dynamics::{BaseState, ExtWrench, Workspace, external_wrenches, kinematics, rnea};
 use ceer_sim::rng::SplitMix64;
@@ -96,40 +99,6 @@ fn base_vel_world(state: &State, env: usize) -> [f64; 3] {
     let v: [f64; 3] = std::array::from_fn(|c| state.base_lin_vel_body[state.at(c, env)] as f64);
     let r = quat_to_mat(q);
     std::array::from_fn(|i| (0..3).map(|k| r[i][k] * v[k]).sum())
-}
-
-/// Rotation matrix of a unit quaternion (w, x, y, z), row-major.
-fn quat_to_mat(q: [f64; 4]) -> [[f64; 3]; 3] {
-    let [w, x, y, z] = q;
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
-}
-
-fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn norm3(a: [f64; 3]) -> f64 {
-    dot3(a, a).sqrt()
 }
 
 /// Summed normal contact force of environment `env` from the last step (N).
@@ -277,10 +246,10 @@ fn slope_run(theta: f64, mu: f32, seconds: f64) -> (Vec<f64>, Vec<f64>, f64) {
     for k in 0..steps {
         batch::step(&model, &cfg, &mut state, &mut data);
         assert!(!data.nonfinite[0]);
-        let d = sub3(base_pos(&state, 0), p0);
+        let d = sub(base_pos(&state, 0), p0);
         ts.push((k + 1) as f64 * cfg.dt);
-        ss.push(dot3(d, down));
-        max_off_plane = max_off_plane.max(dot3(d, n).abs());
+        ss.push(dot(d, down));
+        max_off_plane = max_off_plane.max(dot(d, n).abs());
     }
     (ts, ss, max_off_plane)
 }
@@ -347,7 +316,7 @@ fn dropped_sphere_settles_at_stated_penetration() {
     }
     assert!(!data.nonfinite[0]);
     let p = base_pos(&state, 0);
-    let v = norm3(base_vel_world(&state, 0));
+    let v = norm(base_vel_world(&state, 0));
     let depth = 0.1 - p[2];
     let expected = model.total_mass() * g() / cfg.contact_stiffness;
     let rel = (depth - expected) / expected;
@@ -607,18 +576,18 @@ fn fixed_base_hand_compliance_matches_j_kpinv_jt() {
         f[axis] = magnitude;
         let q_f = hand_run(&model, f.map(|x| x as f32));
         let x_f = point_world(&model, &mut ws, &base, &q_f, body, point);
-        let dx = sub3(x_f, x_free);
+        let dx = sub(x_f, x_free);
         let mut pred = [0.0; 3];
         for j in 0..nj {
-            let dq = dot3(jac[j], f) / kp[j];
+            let dq = dot(jac[j], f) / kp[j];
             for c in 0..3 {
                 pred[c] += jac[j][c] * dq;
             }
         }
-        let rel = norm3(sub3(dx, pred)) / norm3(pred);
+        let rel = norm(sub(dx, pred)) / norm(pred);
         let jac_f = point_jacobian_fd(&model, &mut ws, &base, &q_f, body, point);
         let balance = (0..nj).fold(0.0f64, |m, j| {
-            m.max((kp[j] * (q_free[j] - q_f[j]) + dot3(jac_f[j], f)).abs())
+            m.max((kp[j] * (q_free[j] - q_f[j]) + dot(jac_f[j], f)).abs())
         });
         eprintln!(
             "hand force {magnitude} N along axis {axis}: Δx {:?} mm, predicted {:?} mm, rel err {rel:.3e}; static balance residual {balance:.2e} N·m",
@@ -792,12 +761,12 @@ fn external_force_persists_across_steps_and_reads_back() {
         "force injection: env 0 v {v0:?} (expected [{:.3}, 0, 0]); env 1 ω_z {w1:.6} (expected {:.6}), |v| {:.1e}",
         3.0 * t,
         0.02 / inertia * t,
-        norm3(v1)
+        norm(v1)
     );
     assert!((v0[0] - 3.0 * t).abs() < 1e-5 && v0[1].abs() < 1e-9 && v0[2].abs() < 1e-9);
     assert!((w1 - 0.02 / inertia * t).abs() < 1e-4);
-    assert!(norm3(v1) < 1e-9);
-    assert_eq!(norm3(base_vel_world(&state, 2)), 0.0);
+    assert!(norm(v1) < 1e-9);
+    assert_eq!(norm(base_vel_world(&state, 2)), 0.0);
     assert_eq!(base_pos(&state, 2), [0.0, 0.0, 10.0]);
     // Clearing the force stops the acceleration.
     data.set_external_force(0, 0, [0.0; 3], [0.0; 3]);
