@@ -2,7 +2,7 @@
 //! simulator parity) for a short horizon. Without a GPU adapter the test says it was skipped.
 
 use ceer_env::env::{EnvConfig, G1Env};
-use ceer_gpu::{GpuBackend, GpuContext, GpuError};
+use ceer_gpu::{GpuBackend, GpuContext};
 
 /// Short horizons of contact dynamics agree to ~1e-4 (see `crates/ceer-gpu/tests/parity.rs`);
 /// observations mix positions, velocities and commands of similar scale.
@@ -10,13 +10,8 @@ const TOL: f32 = 1e-3;
 
 #[test]
 fn g1_env_steps_the_same_on_gpu_and_cpu() {
-    let ctx = match GpuContext::new() {
-        Ok(ctx) => ctx,
-        Err(GpuError::NoAdapter { tried, reason }) => {
-            println!("skipped: no GPU adapter (tried: {tried}): {reason}");
-            return;
-        }
-        Err(e) => panic!("GPU context failed: {e}"),
+    let Some(ctx) = GpuContext::new_or_skip().expect("GPU context") else {
+        return;
     };
     let cfg = EnvConfig {
         num_envs: 37,

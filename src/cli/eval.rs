@@ -229,24 +229,7 @@ impl StepObserver for McapObserver {
 fn hand_markers(view: &StepView<'_>, command: &EeRootCommand, env: usize) -> Vec<CommandMarker> {
     let s = view.state;
     let at = |buf: &[f32], c: usize| f64::from(buf[s.at(c, env)]);
-    let [w, x, y, z] = std::array::from_fn(|c| at(&s.base_quat, c));
-    let rot = [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ];
+    let rot = ceer_env::commands::quat_to_mat(std::array::from_fn(|c| at(&s.base_quat, c)));
     Hand::ALL
         .iter()
         .map(|&hand| {

@@ -1012,24 +1012,7 @@ fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 fn base_rot(state: &State, env: usize) -> [[f64; 3]; 3] {
     let q: [f64; 4] = std::array::from_fn(|c| f64::from(state.base_quat[state.at(c, env)]));
     let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-    let [w, x, y, z] = q.map(|v| v / n);
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
+    crate::commands::quat_to_mat(q.map(|v| v / n))
 }
 
 /// EE position of `env` in its root frame from the batched kinematics in `data`.

@@ -98,6 +98,20 @@ impl GpuContext {
         })
     }
 
+    /// [`GpuContext::new`] for checks that are skipped without a GPU (the parity tests): `None`
+    /// after printing `skipped: no GPU adapter …` when there is no adapter; other failures
+    /// (an adapter that will not open a device) stay errors.
+    pub fn new_or_skip() -> Result<Option<GpuContext>, GpuError> {
+        match GpuContext::new() {
+            Ok(ctx) => Ok(Some(ctx)),
+            Err(GpuError::NoAdapter { tried, reason }) => {
+                println!("skipped: no GPU adapter (tried: {tried}): {reason}");
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
     /// Adapter name, e.g. `llvmpipe (LLVM 15.0.6, 256 bits)` or `NVIDIA H100 80GB HBM3`.
     pub fn adapter_name(&self) -> &str {
         &self.info.name

@@ -455,6 +455,21 @@ fn env_state_f64(model: &Model, state: &State, e: usize) -> (BaseState<f64>, Vec
     (base, q, qd)
 }
 
+/// The external wrenches of environment `e` in f64.
+fn ext_wrenches_f64(model: &Model, data: &Data, e: usize) -> Vec<ExtWrench<f64>> {
+    (0..model.n_bodies())
+        .map(|b| {
+            let w = data.external_wrench(e, b);
+            let r = |k: usize| V3::new(w[k][0] as f64, w[k][1] as f64, w[k][2] as f64);
+            ExtWrench {
+                force_world: r(0),
+                point_body: r(1),
+                torque_world: r(2),
+            }
+        })
+        .collect()
+}
+
 /// The state's component groups: (name, buffer, rows).
 fn groups(state: &State) -> [(&'static str, &[f32], usize); 6] {
     let nj = state.n_joints;
@@ -705,17 +720,7 @@ impl<'a> F64Run<'a> {
                 let (base, q, qd) = env_state_f64(model, state, e);
                 let col =
                     |buf: &[f32]| -> Vec<f64> { (0..nj).map(|j| buf[j * s + e] as f64).collect() };
-                let ext = (0..model.n_bodies())
-                    .map(|b| {
-                        let w = data.external_wrench(e, b);
-                        let r = |k: usize| V3::new(w[k][0] as f64, w[k][1] as f64, w[k][2] as f64);
-                        ExtWrench {
-                            force_world: r(0),
-                            point_body: r(1),
-                            torque_world: r(2),
-                        }
-                    })
-                    .collect();
+                let ext = ext_wrenches_f64(model, data, e);
                 let payload = data.payload_body.map(|b| {
                     let p = V3::new(
                         data.payload_pos_body[e] as f64,
@@ -823,30 +828,9 @@ pub fn forward_dynamics_f64(model: &Model, state: &State, data: &Data) -> Vec<f3
     let mut ws = Workspace::<f64>::new(model);
     let nj = model.n_joints();
     for e in 0..state.n_envs {
-        let v = |buf: &[f32], c: usize| buf[c * s + e] as f64;
-        let v3 = |buf: &[f32], c: usize| V3::new(v(buf, c), v(buf, c + 1), v(buf, c + 2));
-        let base = BaseState {
-            pos: v3(&state.base_pos, 0),
-            quat: std::array::from_fn(|c| v(&state.base_quat, c)),
-            twist: Sv {
-                ang: v3(&state.base_ang_vel_body, 0),
-                lin: v3(&state.base_lin_vel_body, 0),
-            },
-        };
-        let q: Vec<f64> = (0..nj).map(|j| v(&state.q, j)).collect();
-        let qd: Vec<f64> = (0..nj).map(|j| v(&state.qd, j)).collect();
-        let tau: Vec<f64> = (0..nj).map(|j| v(&data.tau, j)).collect();
-        let ext: Vec<ExtWrench<f64>> = (0..model.n_bodies())
-            .map(|b| {
-                let w = data.external_wrench(e, b);
-                let r = |k: usize| V3::new(w[k][0] as f64, w[k][1] as f64, w[k][2] as f64);
-                ExtWrench {
-                    force_world: r(0),
-                    point_body: r(1),
-                    torque_world: r(2),
-                }
-            })
-            .collect();
+        let (base, q, qd) = env_state_f64(model, state, e);
+        let tau: Vec<f64> = (0..nj).map(|j| data.tau[j * s + e] as f64).collect();
+        let ext = ext_wrenches_f64(model, data, e);
         dynamics::forward_dynamics(model, &mut ws, &base, &q, &qd, &tau, &ext);
         for k in 0..model.nv() {
             out[k * s + e] = ws.rhs[k] as f32;

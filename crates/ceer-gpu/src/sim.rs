@@ -2,7 +2,7 @@
 //! backend's struct-of-arrays layout, and the stage kernels (one thread per environment).
 
 use ceer_sim::model::{BaseKind, JointKind, Model};
-use ceer_sim::step::{StepConfig, contact_candidates};
+use ceer_sim::step::{StepConfig, contact_candidates, tangents};
 use ceer_sim::{Data, State};
 use wgpu::util::DeviceExt;
 
@@ -150,26 +150,6 @@ pub fn model_buffers(model: &Model) -> (Vec<f32>, Vec<u32>) {
     u.extend(candidates.iter().map(|c| c.body as u32));
     u.extend(model.joints.iter().map(|j| u32::from(j.lower.is_finite())));
     (f, u)
-}
-
-/// Two unit tangents orthogonal to the unit normal `n` (as `ceer_sim::step`'s, in f64).
-fn tangents(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
-    let helper = if n[0].abs() < 0.9 {
-        [1.0, 0.0, 0.0]
-    } else {
-        [0.0, 1.0, 0.0]
-    };
-    let cross = |a: [f64; 3], b: [f64; 3]| {
-        [
-            a[1] * b[2] - a[2] * b[1],
-            a[2] * b[0] - a[0] * b[2],
-            a[0] * b[1] - a[1] * b[0],
-        ]
-    };
-    let t1 = cross(n, helper);
-    let norm = (t1[0] * t1[0] + t1[1] * t1[1] + t1[2] * t1[2]).sqrt();
-    let t1 = t1.map(|x| x / norm);
-    (t1, cross(n, t1))
 }
 
 /// The step settings as the kernels read them (`CFG_*` in contact.wgsl), rounded to f32 the way

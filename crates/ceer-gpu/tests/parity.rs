@@ -26,13 +26,8 @@ const TOL_HORIZON: f64 = 1e-3;
 
 #[test]
 fn gpu_stages_match_cpu_f32() {
-    let ctx = match GpuContext::new() {
-        Ok(ctx) => ctx,
-        Err(GpuError::NoAdapter { tried, reason }) => {
-            println!("skipped: no GPU adapter (tried: {tried}): {reason}");
-            return;
-        }
-        Err(e) => panic!("GPU context failed: {e}"),
+    let Some(ctx) = GpuContext::new_or_skip().expect("GPU context") else {
+        return;
     };
     println!("adapter: {}", ctx.describe());
     for base in [BaseKind::Floating, BaseKind::Fixed] {
@@ -92,13 +87,8 @@ fn gpu_stages_match_cpu_f32() {
 /// split step kernel gives the fused one's result; bad inputs are errors, not panics.
 #[test]
 fn gpu_substeps_in_one_submit_equal_single_steps() {
-    let ctx = match GpuContext::new() {
-        Ok(ctx) => ctx,
-        Err(GpuError::NoAdapter { tried, reason }) => {
-            println!("skipped: no GPU adapter (tried: {tried}): {reason}");
-            return;
-        }
-        Err(e) => panic!("GPU context failed: {e}"),
+    let Some(ctx) = GpuContext::new_or_skip().expect("GPU context") else {
+        return;
     };
     let model = ceer_sim::g1::load(BaseKind::Floating).unwrap();
     let n = 37;

@@ -223,8 +223,9 @@ impl<S: HasParams> StepScratch<S> {
     }
 }
 
-/// Two unit tangents orthogonal to the unit normal `n`.
-fn tangents(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+/// Two unit tangents orthogonal to the unit normal `n` (the friction directions; the GPU
+/// backend uploads the same pair).
+pub fn tangents(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
     let helper = if n[0].abs() < 0.9 {
         [1.0, 0.0, 0.0]
     } else {

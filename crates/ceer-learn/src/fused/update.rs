@@ -162,6 +162,19 @@ struct MinibatchStats {
     kl: f64,
 }
 
+impl MinibatchStats {
+    /// These terms divided by `count` (a mean of summed minibatches), as the update reports them.
+    fn mean(self, count: f64, learning_rate: f64) -> UpdateStats {
+        UpdateStats {
+            surrogate_loss: (self.surrogate / count) as f32,
+            value_loss: (self.value / count) as f32,
+            entropy: (self.entropy / count) as f32,
+            kl: (self.kl / count) as f32,
+            learning_rate,
+        }
+    }
+}
+
 impl FusedPpo {
     /// A learner for `net` with fresh Adam moments.
     pub fn new(net: HostActorCritic, adam_epsilon: f32) -> Self {
@@ -200,13 +213,7 @@ impl FusedPpo {
                 count += 1.0;
             }
         }
-        UpdateStats {
-            surrogate_loss: (sum.surrogate / count) as f32,
-            value_loss: (sum.value / count) as f32,
-            entropy: (sum.entropy / count) as f32,
-            kl: (sum.kl / count) as f32,
-            learning_rate: *learning_rate,
-        }
+        sum.mean(count, *learning_rate)
     }
 
     /// Actor means `[batch, A]` and critic values `[batch]` of the current parameters (rollout
@@ -244,14 +251,8 @@ impl FusedPpo {
         actor_frozen: bool,
     ) -> UpdateStats {
         self.gather(storage, idx);
-        let s = self.gradients(&storage.log_std, cfg, actor_frozen);
-        UpdateStats {
-            surrogate_loss: s.surrogate as f32,
-            value_loss: s.value as f32,
-            entropy: s.entropy as f32,
-            kl: s.kl as f32,
-            learning_rate: 0.0,
-        }
+        self.gradients(&storage.log_std, cfg, actor_frozen)
+            .mean(1.0, 0.0)
     }
 
     fn gather(&mut self, s: &RolloutStorage, idx: &[usize]) {
