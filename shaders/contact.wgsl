@@ -33,8 +33,8 @@ fn cand_body(c: u32) -> u32 { return model_u[u_tail() + c]; }
 fn joint_has_limit(j: u32) -> bool { return model_u[u_tail() + n_cand() + j] != 0u; }
 fn cand_pos(c: u32) -> vec3<f32> { return mf3(model_f_tail() + 4u * c); }
 fn cand_radius(c: u32) -> f32 { return model_f[model_f_tail() + 4u * c + 3u]; }
-fn joint_f(j: u32, i: u32) -> f32 { return model_f[model_f_tail() + 4u * n_cand() + 4u * j + i]; }
-fn cfg_at(i: u32) -> f32 { return model_f[model_f_tail() + 4u * n_cand() + 4u * n_joints() + i]; }
+fn joint_f(j: u32, i: u32) -> f32 { return model_f[model_f_tail() + 4u * n_cand() + 5u * j + i]; }
+fn cfg_at(i: u32) -> f32 { return model_f[model_f_tail() + 4u * n_cand() + 5u * n_joints() + i]; }
 fn cfg3(i: u32) -> vec3<f32> { return vec3<f32>(cfg_at(i), cfg_at(i + 1u), cfg_at(i + 2u)); }
 
 // Velocity indices of `body`'s ancestor chain (leaf to root, then base 5..0).

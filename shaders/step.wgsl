@@ -45,10 +45,14 @@ fn pd_terms(env: u32) {
         let kd = inp(in_kd() + j, env);
         let damping = joint_f(j, 2u);
         let effort = joint_f(j, 3u);
+        let vmax = joint_f(j, 4u);
         let pd = kp * (inp(in_q_target() + j, env) - q - h * qd) - kd * qd;
-        let clipped = min(max(pd, -effort), effort);
-        // Inside the effort limit the torque is implicit in q and q̇; saturated it is constant.
-        let saturated = max(abs(pd) - effort, 0.0);
+        // Past the velocity limit no torque speeds the joint further (ceer_sim::step::torque_bounds).
+        let hi = select(effort, 0.0, qd - vmax > 0.0);
+        let lo = select(-effort, 0.0, -vmax - qd > 0.0);
+        let clipped = min(max(pd, lo), hi);
+        // Inside the bounds the torque is implicit in q and q̇; saturated it is constant.
+        let saturated = max(pd - hi, 0.0) + max(lo - pd, 0.0);
         let imp = h * kd + h * h * kp;
         let arm_extra = (inp(in_armature_scale() + j, env) - 1.0) * armature(nb0 + j);
         sset(OFF_IMPL + j, select(imp, 0.0, saturated > 0.0) + h * damping + arm_extra);

@@ -139,6 +139,9 @@ impl Controller for PolicyController {
                 payload: [0.0; 4],
                 foot_speed_sq: [0.0; 2],
                 foot_candidates: [&[], &[]],
+                gait: Default::default(),
+                gait_cfg: &Default::default(),
+                foot_z_stand: 0.0,
             };
             let mut k = 0;
             for term in &self.cfg.env.obs.actor {

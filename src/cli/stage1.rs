@@ -82,6 +82,10 @@ pub struct Stage1Args {
     /// Iterations per phase (overrides the config).
     #[arg(long)]
     iterations: Option<usize>,
+    /// Seed of the environments, the networks' initialisation and the minibatch order of every
+    /// phase (overrides the config's `env.seed`, `*.runner.seed` and `distill.seed`).
+    #[arg(long)]
+    seed: Option<u64>,
     /// CPU threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -276,6 +280,12 @@ fn load_config(args: &Stage1Args) -> Result<Stage1Config> {
     }
     if let Some(b) = args.backend {
         cfg.backend = b;
+    }
+    if let Some(seed) = args.seed {
+        cfg.env.seed = seed;
+        cfg.teacher.runner.seed = seed;
+        cfg.finetune.runner.seed = seed;
+        cfg.distill.seed = seed;
     }
     if let Some(i) = args.interface {
         cfg.env.commands.interface = match i {

@@ -5,9 +5,13 @@
 //!   oldest first), `critic_obs_dim()` (privileged terms of the current step) and `action_dim()`
 //!   (= number of joints) are fixed at construction.
 //! - `reset()` resets every environment and returns the first observations.
-//! - `step(actions)` takes `[num_envs, action_dim]` actions (joint targets relative to the default
-//!   pose, in units of `action_scale` rad), applies the optional delay and low-pass filter, runs
-//!   `decimation` physics substeps (4 × 5 ms = one 50 Hz policy step), advances commands and
+//! - `step(actions)` takes `[num_envs, action_dim]` actions and maps them to joint targets
+//!   (the *action map*): an exponential filter `ā_k = α a_k + (1 − α) ā_{k−1}` (α per episode),
+//!   then `q* = clamp(q_default + offset + s_j · ā_k)` with the per-joint scales `s_j` of the
+//!   actuation (`assets/g1/g1_29dof.pd.toml` for the deployed G1); the new targets reach the
+//!   actuators `action_delay` physics substeps into the step (the earlier substeps still use the
+//!   previous targets). It runs `decimation` physics substeps (4 × 5 ms = one 50 Hz policy step),
+//!   advances commands, the gait clock and
 //!   perturbations, and returns observations, rewards, `terminated` (falls, non-finite state: no
 //!   bootstrapping) kept apart from `truncated` (time-outs), and the episodes that ended. Ended
 //!   environments are reset in the same call (only they change) and their returned observations
@@ -25,12 +29,25 @@ use ceer_sim::{BackendError, CpuBackend, StepBackend};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::commands::{CommandConfig, CommandGenerator, Interface, Nominal};
+use crate::commands::{CommandConfig, CommandGenerator, Nominal};
 use crate::perturbation::{PerturbationScheduler, TrainingPerturbationConfig};
 use crate::randomize::{EnvParams, RandomizeConfig, randomize_env};
 use crate::terms::{
-    EnvView, ObsTerm, RewardConfig, TermInputs, TerminationConfig, reward_terms, terminated,
+    EnvView, GaitClock, GaitConfig, ObsTerm, RewardConfig, TermInputs, TerminationConfig,
+    reward_terms, terminated,
 };
+
+/// Which PD gains and action scales drive the joints.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActuationKind {
+    /// The deployed G1's gains (kp = armature·ω², kd = 2ζ·armature·ω, ω = 2π·10 rad/s, ζ = 2)
+    /// and per-joint action scales, from `assets/g1/g1_29dof.pd.toml`.
+    #[default]
+    Deployed,
+    /// The project's first stand gains (`g1::stand_gains`), uniform action scale 1.
+    Stand,
+}
 
 /// Observation configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -95,12 +112,17 @@ pub struct EnvConfig {
     pub physics: StepConfig,
     /// Physics substeps per policy step.
     pub decimation: usize,
-    /// Action → joint target scale (rad per unit action).
+    /// PD gains and per-joint action scales.
+    pub actuation: ActuationKind,
+    /// Multiplier on the actuation's per-joint action scales (rad per unit action).
     pub action_scale: f64,
-    /// Low-pass filter factor on actions (1 = none): `a ← α a + (1 − α) a_prev`.
+    /// Nominal action filter factor α (1 = none): `ā ← α a + (1 − α) ā_prev`; training draws it
+    /// per episode from `randomize.action_filter`.
     pub action_filter: f64,
-    /// PD gains scale relative to the standing gains (`g1::stand_gains`).
+    /// Multiplier on the actuation's PD gains.
     pub gain_scale: f64,
+    /// The gait clock and its rewards.
+    pub gait: GaitConfig,
     /// Command generators.
     pub commands: CommandConfig,
     /// Observations.
@@ -124,9 +146,11 @@ impl Default for EnvConfig {
             seed: 0,
             physics: StepConfig::default(),
             decimation: 4,
-            action_scale: 0.25,
-            action_filter: 1.0,
+            actuation: ActuationKind::Deployed,
+            action_scale: 1.0,
+            action_filter: 0.9,
             gain_scale: 1.0,
+            gait: GaitConfig::default(),
             commands: CommandConfig::default(),
             obs: ObsConfig::default(),
             rewards: RewardConfig::default(),
@@ -193,6 +217,7 @@ struct EnvSlot {
     ret: f64,
     rng: SplitMix64,
     foot_prev: [[f64; 3]; 2],
+    gait: GaitClock,
 }
 
 /// N batched G1 environments.
@@ -211,17 +236,22 @@ pub struct G1Env {
     pub perturbations: PerturbationScheduler,
     default_q: Vec<f64>,
     gains: Vec<(f64, f64)>,
+    action_scale: Vec<f64>,
+    foot_z_stand: f64,
     hand_frames: [usize; 2],
     foot_frames: [usize; 2],
     foot_candidates: [Vec<usize>; 2],
     perturbed_bodies: Vec<usize>,
     slots: Vec<EnvSlot>,
-    /// Current action per env (after filter), `[num_envs, nj]`.
-    action: Vec<f32>,
-    prev_action: Vec<f32>,
-    prev_prev_action: Vec<f32>,
-    /// Delay line of past actions, `[max_delay + 1][num_envs * nj]`.
-    delay_line: Vec<Vec<f32>>,
+    /// The filter's state ā_k per env, `[num_envs, nj]`.
+    filtered_action: Vec<f32>,
+    /// The raw action last sent, a_k, `[num_envs, nj]` (the `PrevActions` term).
+    last_action: Vec<f32>,
+    /// The raw action before it, a_{k−1} (the action-rate penalty).
+    last_last_action: Vec<f32>,
+    /// The new action's joint targets, in the simulator's layout `[nj * stride]`, until they
+    /// reach the actuators after the env's delay.
+    target_pending: Vec<f32>,
     history: Vec<f32>,
     frame_dim: usize,
     critic_dim: usize,
@@ -271,12 +301,31 @@ impl G1Env {
             PerturbationScheduler::new(&model, &cfg.perturbation, cfg.num_envs, cfg.seed)
                 .map_err(|e| EnvError::Invalid(format!("perturbation: {e}")))?;
         let perturbed_bodies = scheduler.links().iter().map(|l| l.body).collect::<Vec<_>>();
+        if cfg.randomize.action_delay[1] > cfg.decimation {
+            return Err(EnvError::Invalid(format!(
+                "randomize.action_delay = {:?}: the delay is in physics substeps and must be at \
+                 most decimation = {}",
+                cfg.randomize.action_delay, cfg.decimation
+            )));
+        }
         let default_q = g1::stand_pose(&model);
-        let gains = g1::stand_gains(&model)
+        let actuation = match cfg.actuation {
+            ActuationKind::Deployed => g1::deployed_actuation(&model)?,
+            ActuationKind::Stand => g1::stand_actuation(&model),
+        };
+        let gains = actuation
+            .kp
             .iter()
+            .zip(&actuation.kd)
             .map(|(p, d)| (p * cfg.gain_scale, d * cfg.gain_scale))
             .collect();
+        let action_scale = actuation
+            .action_scale
+            .iter()
+            .map(|s| s * cfg.action_scale)
+            .collect();
         let nominal = nominal_targets(&model, &default_q, hand_frames, foot_frames);
+        let foot_z_stand = nominal.height + 0.5 * (nominal.foot_pos[0][2] + nominal.foot_pos[1][2]);
         let commands = CommandGenerator::new(cfg.commands.clone(), nominal, cfg.num_envs, cfg.seed);
         let n_pert = perturbed_bodies.len();
         let iface = cfg.commands.interface;
@@ -294,7 +343,7 @@ impl G1Env {
             .sum();
         let n = cfg.num_envs;
         let nj = model.n_joints();
-        let max_delay = cfg.randomize.action_delay[1];
+        let stride = data.stride;
         let slots = (0..n)
             .map(|e| EnvSlot {
                 params: EnvParams {
@@ -304,6 +353,7 @@ impl G1Env {
                     kd_scale: vec![1.0; nj],
                     joint_offset: vec![0.0; nj],
                     action_delay: 0,
+                    action_filter: None,
                 },
                 steps: 0,
                 ret: 0.0,
@@ -312,6 +362,7 @@ impl G1Env {
                         ^ (e as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
                 ),
                 foot_prev: [[0.0; 3]; 2],
+                gait: GaitClock::default(),
             })
             .collect();
         Ok(Self {
@@ -331,15 +382,17 @@ impl G1Env {
             perturbations: scheduler,
             default_q,
             gains,
+            action_scale,
+            foot_z_stand,
             hand_frames,
             foot_frames,
             foot_candidates,
             perturbed_bodies,
             slots,
-            action: vec![0.0; n * nj],
-            prev_action: vec![0.0; n * nj],
-            prev_prev_action: vec![0.0; n * nj],
-            delay_line: vec![vec![0.0; n * nj]; max_delay + 1],
+            filtered_action: vec![0.0; n * nj],
+            last_action: vec![0.0; n * nj],
+            last_last_action: vec![0.0; n * nj],
+            target_pending: vec![0.0; nj * stride],
             frame_dim,
             critic_dim,
             model,
@@ -443,19 +496,20 @@ impl G1Env {
         }
         self.data.nonfinite[e] = false;
         for buf in [
-            &mut self.action,
-            &mut self.prev_action,
-            &mut self.prev_prev_action,
+            &mut self.filtered_action,
+            &mut self.last_action,
+            &mut self.last_last_action,
         ] {
             buf[e * nj..(e + 1) * nj].fill(0.0);
-        }
-        for line in &mut self.delay_line {
-            line[e * nj..(e + 1) * nj].fill(0.0);
         }
         for b in 0..model.n_bodies() {
             self.data.set_external_force(e, b, [0.0; 3], [0.0; 3]);
         }
         self.commands.reset(e);
+        let slot = &mut self.slots[e];
+        slot.gait = GaitClock::default();
+        slot.gait
+            .advance(&self.cfg.gait, self.commands.command(e), 0.0);
     }
 
     /// After resets: foot positions for slip, and a history filled with the first frame.
@@ -489,8 +543,11 @@ impl G1Env {
             command: self.commands.command(e),
             interface: self.cfg.commands.interface,
             default_q: &self.default_q,
-            prev_action: &self.prev_action[e * nj..(e + 1) * nj],
-            prev_prev_action: &self.prev_prev_action[e * nj..(e + 1) * nj],
+            prev_action: &self.last_action[e * nj..(e + 1) * nj],
+            prev_prev_action: &self.last_last_action[e * nj..(e + 1) * nj],
+            gait: self.slots[e].gait,
+            gait_cfg: &self.cfg.gait,
+            foot_z_stand: self.foot_z_stand,
             hand_frames: self.hand_frames,
             foot_frames: self.foot_frames,
             perturbed_bodies: &self.perturbed_bodies,
@@ -597,15 +654,14 @@ impl G1Env {
         if self.cfg.perturb {
             self.perturbations.advance(&mut self.data);
         }
-        self.backend.step(
-            &self.model,
-            &self.cfg.physics,
-            &mut self.state,
-            &mut self.data,
-            self.cfg.decimation,
-        )?;
+        self.step_substeps_with_delay()?;
         batch::kinematics(&self.model, &self.state, &mut self.data);
-        self.commands.update(self.policy_dt());
+        let dt = self.policy_dt();
+        self.commands.update(dt);
+        for (e, slot) in self.slots.iter_mut().enumerate() {
+            slot.gait
+                .advance(&self.cfg.gait, self.commands.command(e), dt);
+        }
         self.compute_rewards_and_dones();
         let done: Vec<bool> = (0..n)
             .map(|e| self.out.terminated[e] || self.out.truncated[e])
@@ -623,28 +679,76 @@ impl G1Env {
         Ok(&self.out)
     }
 
+    /// The action map: records the raw action, filters it, and writes the joint targets it asks
+    /// for into `target_pending` (they reach the actuators in [`Self::step_substeps_with_delay`]).
     fn apply_actions(&mut self, actions: &[f32]) {
         let nj = self.model.n_joints();
-        let alpha = self.cfg.action_filter as f32;
-        self.prev_prev_action.copy_from_slice(&self.prev_action);
-        self.prev_action.copy_from_slice(&self.action);
-        for (i, a) in actions.iter().enumerate() {
-            let a = if a.is_finite() { *a } else { 0.0 };
-            self.action[i] = alpha * a + (1.0 - alpha) * self.prev_action[i];
-        }
-        // Delay line: slot 0 is the newest.
-        self.delay_line.rotate_right(1);
-        self.delay_line[0].copy_from_slice(&self.action);
-        let scale = self.cfg.action_scale;
-        for e in 0..self.num_envs() {
-            let p = &self.slots[e].params;
-            let delayed = &self.delay_line[p.action_delay.min(self.delay_line.len() - 1)];
+        let stride = self.data.stride;
+        self.last_last_action.copy_from_slice(&self.last_action);
+        for (e, slot) in self.slots.iter_mut().enumerate() {
+            let nominal = slot.params.action_filter.unwrap_or(self.cfg.action_filter);
+            let jitter = self.cfg.randomize.action_filter_jitter;
+            let alpha = if jitter > 0.0 {
+                (nominal + slot.rng.range(-jitter, jitter)).clamp(0.0, 1.0)
+            } else {
+                nominal
+            } as f32;
+            let p = &slot.params;
             for j in 0..nj {
+                let i = e * nj + j;
+                let a = actions[i];
+                let a = if a.is_finite() { a } else { 0.0 };
+                self.last_action[i] = a;
+                let filtered = alpha * a + (1.0 - alpha) * self.filtered_action[i];
+                self.filtered_action[i] = filtered;
                 let target =
-                    self.default_q[j] + p.joint_offset[j] + scale * delayed[e * nj + j] as f64;
+                    self.default_q[j] + p.joint_offset[j] + self.action_scale[j] * filtered as f64;
                 let joint = &self.model.joints[j];
-                self.data.q_target[j * self.data.stride + e] =
-                    target.clamp(joint.lower, joint.upper) as f32;
+                self.target_pending[j * stride + e] = target.clamp(joint.lower, joint.upper) as f32;
+            }
+        }
+    }
+
+    /// Runs the policy step's `decimation` substeps, switching each env's actuators to its new
+    /// targets `action_delay` substeps in (a delay equal to `decimation` switches them at the
+    /// end, so they act from the next policy step on). Envs with equal delays share one backend
+    /// call per segment, so without delays this is a single call.
+    fn step_substeps_with_delay(&mut self) -> Result<(), EnvError> {
+        let dec = self.cfg.decimation;
+        let delays: Vec<usize> = self
+            .slots
+            .iter()
+            .map(|s| s.params.action_delay.min(dec))
+            .collect();
+        let mut start = 0;
+        while start < dec {
+            self.switch_targets(&delays, start);
+            let end = delays
+                .iter()
+                .copied()
+                .filter(|&d| d > start)
+                .min()
+                .unwrap_or(dec)
+                .min(dec);
+            self.backend.step(
+                &self.model,
+                &self.cfg.physics,
+                &mut self.state,
+                &mut self.data,
+                end - start,
+            )?;
+            start = end;
+        }
+        self.switch_targets(&delays, dec);
+        Ok(())
+    }
+
+    /// Hands the pending targets of the envs whose delay is `substep` to the actuators.
+    fn switch_targets(&mut self, delays: &[usize], substep: usize) {
+        let stride = self.data.stride;
+        for (e, _) in delays.iter().enumerate().filter(|(_, d)| **d == substep) {
+            for j in 0..self.model.n_joints() {
+                self.data.q_target[j * stride + e] = self.target_pending[j * stride + e];
             }
         }
     }
@@ -735,9 +839,4 @@ fn nominal_targets(model: &Model, q: &[f64], hands: [usize; 2], feet: [usize; 2]
         foot_pos: feet.map(|f| v.frame_pos_heading(f)),
         height: z0,
     }
-}
-
-/// Whether the 3-kp interface is in use (for callers that size networks).
-pub fn is_3kp(cfg: &EnvConfig) -> bool {
-    cfg.commands.interface == Interface::Kp3
 }

@@ -22,21 +22,28 @@ pub struct RandomizeConfig {
     pub armature_scale: [f64; 2],
     /// Offset added to each joint's default position (rad).
     pub joint_offset: [f64; 2],
-    /// Action delay in policy steps (integer range, inclusive).
+    /// Actuation delay in physics substeps (integer range, inclusive; at most `decimation`): the
+    /// targets of a new action reach the actuators that many substeps into the policy step.
     pub action_delay: [usize; 2],
+    /// Action filter factor α, drawn per episode (`[a, a]`: the env's nominal `action_filter`).
+    pub action_filter: [f64; 2],
+    /// Half-width of the per-step jitter added to the episode's α (clamped to [0, 1]).
+    pub action_filter_jitter: f64,
 }
 
 impl Default for RandomizeConfig {
     fn default() -> Self {
         Self {
-            friction: [0.4, 1.2],
+            friction: [0.3, 1.6],
             payload_mass: [-1.0, 3.0],
             payload_offset: [-0.05, 0.05],
             kp_scale: [0.9, 1.1],
             kd_scale: [0.9, 1.1],
-            armature_scale: [0.9, 1.1],
+            armature_scale: [0.75, 1.25],
             joint_offset: [-0.01, 0.01],
-            action_delay: [0, 1],
+            action_delay: [0, 4],
+            action_filter: [0.8, 1.0],
+            action_filter_jitter: 0.025,
         }
     }
 }
@@ -53,6 +60,8 @@ impl RandomizeConfig {
             armature_scale: [1.0, 1.0],
             joint_offset: [0.0, 0.0],
             action_delay: [0, 0],
+            action_filter: [1.0, 1.0],
+            action_filter_jitter: 0.0,
         }
     }
 }
@@ -70,8 +79,10 @@ pub struct EnvParams {
     pub kd_scale: Vec<f64>,
     /// Default-position offset per joint.
     pub joint_offset: Vec<f64>,
-    /// Action delay in policy steps.
+    /// Actuation delay in physics substeps.
     pub action_delay: usize,
+    /// Action filter factor α of this episode (`None`: the env's nominal one).
+    pub action_filter: Option<f64>,
 }
 
 fn draw(rng: &mut SplitMix64, r: [f64; 2]) -> f64 {
@@ -108,6 +119,7 @@ pub fn randomize_env(
         kd_scale: Vec::with_capacity(n_joints),
         joint_offset: Vec::with_capacity(n_joints),
         action_delay: 0,
+        action_filter: None,
     };
     for j in 0..n_joints {
         params.kp_scale.push(draw(rng, cfg.kp_scale));
@@ -117,5 +129,8 @@ pub fn randomize_env(
     }
     let span = cfg.action_delay[1].saturating_sub(cfg.action_delay[0]) + 1;
     params.action_delay = cfg.action_delay[0] + (rng.next_u64() % span as u64) as usize;
+    if cfg.action_filter[0] != cfg.action_filter[1] {
+        params.action_filter = Some(rng.range(cfg.action_filter[0], cfg.action_filter[1]));
+    }
     params
 }

@@ -192,6 +192,11 @@ pub enum ObsTerm {
     FootContacts,
     /// Privileged: hand positions in the heading frame (6).
     HandPos,
+    /// The gait clock (3): `[sin 2πφ, cos 2πφ, 1]` while a velocity command is active,
+    /// `[0, 0, 0]` while standing; φ ∈ [0, 1) advances by `policy_dt / gait.period_s` per step
+    /// and restarts at 0 whenever the robot is commanded to stand. Derived from the command and
+    /// time alone, so a deployed controller computes it the same way.
+    GaitPhase,
 }
 
 /// Per-env extra inputs the terms need that are not in the simulator's buffers.
@@ -202,10 +207,17 @@ pub struct TermInputs<'a> {
     pub interface: Interface,
     /// Default joint positions.
     pub default_q: &'a [f64],
-    /// Previous action of this env.
+    /// The raw action last sent to this env (a_k after step k; what the policy choosing a_{k+1}
+    /// sees as its previous action).
     pub prev_action: &'a [f32],
-    /// Action before that (for the action-rate penalty).
+    /// The raw action sent before that (a_{k−1}; for the action-rate penalty).
     pub prev_prev_action: &'a [f32],
+    /// The gait clock of this env.
+    pub gait: GaitClock,
+    /// The gait settings.
+    pub gait_cfg: &'a GaitConfig,
+    /// World height of the foot frames when standing on flat ground (m).
+    pub foot_z_stand: f64,
     /// Frame indices of the hands (EE points).
     pub hand_frames: [usize; 2],
     /// Frame indices of the feet.
@@ -222,6 +234,60 @@ pub struct TermInputs<'a> {
     pub foot_candidates: [&'a [usize]; 2],
 }
 
+/// The gait clock of one environment.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GaitClock {
+    /// Whether a velocity command is active (|v| or |ω_z| above [`GaitConfig::command_threshold`]).
+    pub walking: bool,
+    /// Phase φ ∈ [0, 1).
+    pub phase: f64,
+}
+
+/// The periodic gait that walking commands are rewarded to follow (left foot at phase offset 0,
+/// right at 0.5; a foot is in stance while its phase is below `stance_fraction`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GaitConfig {
+    /// Gait cycle period (s).
+    pub period_s: f64,
+    /// Fraction of the cycle each foot is in stance.
+    pub stance_fraction: f64,
+    /// Swing-foot clearance target above the standing foot height (m).
+    pub swing_height_m: f64,
+    /// A command is "walking" when |v_xy| (m/s) or |ω_z| (rad/s) exceeds this.
+    pub command_threshold: f64,
+}
+
+impl Default for GaitConfig {
+    fn default() -> Self {
+        Self {
+            period_s: 0.8,
+            stance_fraction: 0.55,
+            swing_height_m: 0.08,
+            command_threshold: 0.05,
+        }
+    }
+}
+
+impl GaitClock {
+    /// Advances the clock by `dt` under `command`: restarts at 0 while standing.
+    pub fn advance(&mut self, cfg: &GaitConfig, command: &Command, dt: f64) {
+        let speed = command.lin_vel[0].hypot(command.lin_vel[1]);
+        self.walking =
+            speed > cfg.command_threshold || command.yaw_rate.abs() > cfg.command_threshold;
+        self.phase = if self.walking {
+            (self.phase + dt / cfg.period_s).fract()
+        } else {
+            0.0
+        };
+    }
+
+    /// Whether foot `f` (0 left, 1 right) should be in stance now.
+    pub fn stance(&self, cfg: &GaitConfig, f: usize) -> bool {
+        !self.walking || (self.phase + 0.5 * f as f64).fract() < cfg.stance_fraction
+    }
+}
+
 impl ObsTerm {
     /// Width of the term.
     pub fn dim(self, model: &Model, interface: Interface, n_perturbed: usize) -> usize {
@@ -232,6 +298,7 @@ impl ObsTerm {
             ObsTerm::Command => Command::obs_len(interface),
             ObsTerm::ExternalForces => 3 * n_perturbed,
             ObsTerm::Friction => 1,
+            ObsTerm::GaitPhase => 3,
             ObsTerm::Payload => 4,
             ObsTerm::FootContacts => 2,
             ObsTerm::HandPos => 6,
@@ -258,6 +325,11 @@ impl ObsTerm {
                 }
             }
             ObsTerm::PrevActions => out[..t.prev_action.len()].copy_from_slice(t.prev_action),
+            ObsTerm::GaitPhase => {
+                let (sin, cos) = (std::f64::consts::TAU * t.gait.phase).sin_cos();
+                let on = if t.gait.walking { 1.0 } else { 0.0 };
+                out[..3].copy_from_slice(&[(on * sin) as f32, (on * cos) as f32, on as f32]);
+            }
             ObsTerm::Command => t.command.write_obs(t.interface, out),
             ObsTerm::ExternalForces => {
                 for (i, &b) in t.perturbed_bodies.iter().enumerate() {
@@ -304,6 +376,11 @@ pub struct RewardConfig {
     pub hand_pos: f64,
     /// σ of the hand position kernel (m).
     pub hand_pos_sigma: f64,
+    /// A second, narrow hand position kernel exp(−‖Δp_hand‖² / σ_fine²): the wide one gives a
+    /// gradient from far away, this one rewards the last centimetres.
+    pub hand_pos_fine: f64,
+    /// σ_fine (m).
+    pub hand_pos_fine_sigma: f64,
     /// exp(−angle² / σ²), averaged over hands.
     pub hand_ori: f64,
     /// σ of the hand orientation kernel (rad).
@@ -334,6 +411,18 @@ pub struct RewardConfig {
     pub foot_slip: f64,
     /// Constant reward for being alive.
     pub alive: f64,
+    /// Per foot, 1/2 when its contact state matches the gait clock (both feet down when standing).
+    pub gait_contact: f64,
+    /// −Σ over swing feet (walking, not in contact) of (z − z_stand − clearance)² (m²).
+    pub swing_height: f64,
+    /// −v_z² of the base (m/s)².
+    pub lin_vel_z: f64,
+    /// −‖ω_xy‖² of the base (rad/s)².
+    pub ang_vel_xy: f64,
+    /// −‖g_xy‖² of the projected gravity (tilt).
+    pub orientation: f64,
+    /// −‖q̇‖² (rad/s)².
+    pub joint_vel: f64,
     /// Penalty on termination (not on time-out).
     pub termination: f64,
 }
@@ -343,6 +432,8 @@ impl Default for RewardConfig {
         Self {
             hand_pos: 1.0,
             hand_pos_sigma: 0.1,
+            hand_pos_fine: 0.0,
+            hand_pos_fine_sigma: 0.07,
             hand_ori: 0.5,
             hand_ori_sigma: 0.5,
             root_lin_vel: 1.0,
@@ -358,14 +449,21 @@ impl Default for RewardConfig {
             joint_limits: -1.0,
             foot_slip: -0.1,
             alive: 0.5,
+            gait_contact: 0.0,
+            swing_height: 0.0,
+            lin_vel_z: 0.0,
+            ang_vel_xy: 0.0,
+            orientation: 0.0,
+            joint_vel: 0.0,
             termination: -10.0,
         }
     }
 }
 
 /// Reward terms of one environment, in the same order as [`REWARD_NAMES`].
-pub const REWARD_NAMES: [&str; 11] = [
+pub const REWARD_NAMES: [&str; N_REWARD_TERMS] = [
     "hand_pos",
+    "hand_pos_fine",
     "hand_ori",
     "root_lin_vel",
     "yaw_rate",
@@ -376,7 +474,16 @@ pub const REWARD_NAMES: [&str; 11] = [
     "joint_limits",
     "foot_slip",
     "alive",
+    "gait_contact",
+    "swing_height",
+    "lin_vel_z",
+    "ang_vel_xy",
+    "orientation",
+    "joint_vel",
 ];
+
+/// Number of reward terms.
+pub const N_REWARD_TERMS: usize = 18;
 
 fn kernel(err_sq: f64, sigma: f64) -> f64 {
     (-err_sq / (sigma * sigma)).exp()
@@ -392,16 +499,15 @@ pub fn reward_terms(
     v: &EnvView<'_>,
     t: &TermInputs<'_>,
     torques: &[f32],
-) -> [f64; 11] {
+) -> [f64; N_REWARD_TERMS] {
     let c = t.command;
     let mut hand_pos = 0.0;
+    let mut hand_pos_fine = 0.0;
     let mut hand_ori = 0.0;
     for h in 0..2 {
-        hand_pos += 0.5
-            * kernel(
-                dist_sq(v.frame_pos_heading(t.hand_frames[h]), c.hand_pos[h]),
-                cfg.hand_pos_sigma,
-            );
+        let err_sq = dist_sq(v.frame_pos_heading(t.hand_frames[h]), c.hand_pos[h]);
+        hand_pos += 0.5 * kernel(err_sq, cfg.hand_pos_sigma);
+        hand_pos_fine += 0.5 * kernel(err_sq, cfg.hand_pos_fine_sigma);
         let angle = quat_angle(v.frame_quat_heading(t.hand_frames[h]), c.hand_quat[h]);
         hand_ori += 0.5 * kernel(angle * angle, cfg.hand_ori_sigma);
     }
@@ -441,13 +547,27 @@ pub fn reward_terms(
         })
         .sum();
     let mut slip = 0.0;
+    let mut gait = 0.0;
+    let mut swing = 0.0;
     for f in 0..2 {
-        if foot_in_contact(v, t.foot_candidates[f]) {
+        let contact = foot_in_contact(v, t.foot_candidates[f]);
+        if contact {
             slip += t.foot_speed_sq[f];
         }
+        if contact == t.gait.stance(t.gait_cfg, f) {
+            gait += 0.5;
+        }
+        if t.gait.walking && !contact {
+            let z = v.frame_pos_world(t.foot_frames[f])[2];
+            swing += (z - t.foot_z_stand - t.gait_cfg.swing_height_m).powi(2);
+        }
     }
+    let ang_body = v.base_ang_vel_body();
+    let g = v.projected_gravity();
+    let joint_vel_sq: f64 = (0..v.model.n_joints()).map(|j| v.qd(j).powi(2)).sum();
     [
         cfg.hand_pos * hand_pos,
+        cfg.hand_pos_fine * hand_pos_fine,
         cfg.hand_ori * hand_ori,
         cfg.root_lin_vel * kernel(vel_err, cfg.root_lin_vel_sigma),
         cfg.yaw_rate * kernel((yaw_rate - c.yaw_rate).powi(2), cfg.yaw_rate_sigma),
@@ -458,6 +578,12 @@ pub fn reward_terms(
         cfg.joint_limits * limits,
         cfg.foot_slip * slip,
         cfg.alive,
+        cfg.gait_contact * gait,
+        cfg.swing_height * swing,
+        cfg.lin_vel_z * lin_world[2].powi(2),
+        cfg.ang_vel_xy * (ang_body[0].powi(2) + ang_body[1].powi(2)),
+        cfg.orientation * (g[0].powi(2) + g[1].powi(2)),
+        cfg.joint_vel * joint_vel_sq,
     ]
 }
 

@@ -5,23 +5,41 @@
 
 use ceer_env::commands::Interface;
 use ceer_env::commands::quat_from_axis_angle;
-use ceer_env::env::{EnvConfig, G1Env};
+use ceer_env::env::{ActuationKind, EnvConfig, G1Env};
 use ceer_env::randomize::RandomizeConfig;
-use ceer_env::terms::{EnvView, RewardConfig, TermInputs, mat_vec, reward_terms};
+use ceer_env::terms::{EnvView, REWARD_NAMES, RewardConfig, TermInputs, mat_vec, reward_terms};
 use ceer_sim::batch::{self, Data, State};
 use ceer_sim::{BaseKind, g1};
 
 /// Without force perturbations and randomisation: a PD-only G1 is knocked over by the 30 N training
 /// pushes, and can be by an unlucky draw of payload, friction and gains.
 fn small_env(n: usize) -> G1Env {
+    env_on(n, ActuationKind::Stand)
+}
+
+fn env_on(n: usize, actuation: ActuationKind) -> G1Env {
     let cfg = EnvConfig {
         num_envs: n,
         seed: 5,
+        actuation,
         perturb: false,
         randomize: RandomizeConfig::none(),
         ..EnvConfig::default()
     };
     G1Env::new(cfg).expect("env builds")
+}
+
+/// Zero actions for `steps` policy steps; returns the number of falls.
+fn falls_under_zero_actions(env: &mut G1Env, steps: usize) -> usize {
+    let zeros = vec![0.0; env.num_envs() * env.action_dim()];
+    let mut falls = 0;
+    for _ in 0..steps {
+        let out = env.step(&zeros);
+        assert!(out.obs.iter().all(|x| x.is_finite()));
+        assert!(out.rewards.iter().all(|x| x.is_finite()));
+        falls += out.terminated.iter().filter(|t| **t).count();
+    }
+    falls
 }
 
 #[test]
@@ -56,16 +74,20 @@ fn zero_actions_keep_the_robot_standing_and_shapes_hold() {
     assert_eq!(obs.critic_obs.len(), 8 * env.critic_obs_dim());
     // 3 + 3 + 29·3 + 22 = 115 actor values per frame with the default terms.
     assert_eq!(env.obs_dim(), 115);
-    let zeros = vec![0.0; 8 * env.action_dim()];
-    let mut falls = 0;
-    for _ in 0..150 {
-        let out = env.step(&zeros);
-        assert!(out.obs.iter().all(|x| x.is_finite()));
-        assert!(out.rewards.iter().all(|x| x.is_finite()));
-        falls += out.terminated.iter().filter(|t| **t).count();
-    }
-    // Commands move the hands, the PD-only controller ignores them, but the robot stays up.
-    assert_eq!(falls, 0, "PD at the default pose must stand for 3 s");
+    // Commands move the hands, the PD-only controller ignores them, but on the stiff stand gains
+    // the robot stays up.
+    let falls = falls_under_zero_actions(&mut env, 150);
+    assert_eq!(falls, 0, "PD on the stand gains must stand for 3 s");
+}
+
+/// The deployed gains (kp 28–99 N·m/rad on the legs) are ~5–18× softer than the stand gains:
+/// PD alone at the default pose cannot hold the G1 up, so standing must be learned.
+#[test]
+fn pd_alone_on_the_deployed_gains_falls() {
+    let mut env = env_on(8, ActuationKind::Deployed);
+    env.reset();
+    let falls = falls_under_zero_actions(&mut env, 150);
+    assert!(falls >= 8, "only {falls} of 8 envs fell in 3 s");
 }
 
 #[test]
@@ -203,19 +225,27 @@ fn tracking_rewards_follow_their_kernels() {
         payload: [0.0; 4],
         foot_speed_sq: [0.0; 2],
         foot_candidates: [&[], &[]],
+        gait: Default::default(),
+        gait_cfg: &Default::default(),
+        foot_z_stand: 0.0,
     };
     let r = RewardConfig::default();
     let terms = reward_terms(&r, &v, &t, &zeros);
+    let term = |name: &str| terms[REWARD_NAMES.iter().position(|n| *n == name).unwrap()];
     let expected = r.hand_pos * 0.5 * (1.0 + (-1.0f64).exp());
     assert!(
-        (terms[0] - expected).abs() < 1e-4,
+        (term("hand_pos") - expected).abs() < 1e-4,
         "hand_pos {} vs {expected}",
-        terms[0]
+        term("hand_pos")
     );
     // Zero velocity command and zero velocity: the velocity kernel is 1; height at nominal: 1.
-    assert!((terms[2] - r.root_lin_vel).abs() < 1e-6);
-    assert!((terms[4] - r.height).abs() < 1e-3, "height {}", terms[4]);
+    assert!((term("root_lin_vel") - r.root_lin_vel).abs() < 1e-6);
+    assert!(
+        (term("height") - r.height).abs() < 1e-3,
+        "height {}",
+        term("height")
+    );
     // No action change, no torque → zero penalties.
-    assert_eq!(terms[6], 0.0);
-    assert_eq!(terms[7], 0.0);
+    assert_eq!(term("action_rate"), 0.0);
+    assert_eq!(term("torques"), 0.0);
 }

@@ -120,7 +120,8 @@ pub fn model_buffers(model: &Model) -> (Vec<f32>, Vec<u32>) {
         } else {
             (0.0, 0.0)
         };
-        f.extend_from_slice(&[lo, hi, j.damping as f32, j.effort.min(1e30) as f32]);
+        let vmax = ceer_sim::step::velocity_limit(j) as f32;
+        f.extend_from_slice(&[lo, hi, j.damping as f32, j.effort.min(1e30) as f32, vmax]);
     }
     f.extend_from_slice(&step_config_floats(&StepConfig::default(), None));
     let nb0 = match model.base {

@@ -1,6 +1,8 @@
 //! The project's built-in Unitree G1 (29 DoF) description from `assets/g1/`, compiled into the
 //! binary so that no file needs to be found at run time.
 
+use std::collections::HashMap;
+
 use crate::model::{BaseKind, Model};
 use crate::urdf::{LoadOptions, ModelError, load_urdf_str, parse_armature_toml};
 
@@ -8,6 +10,8 @@ use crate::urdf::{LoadOptions, ModelError, load_urdf_str, parse_armature_toml};
 pub const G1_URDF: &str = include_str!("../../../assets/g1/g1_29dof.urdf");
 /// The G1 rotor-armature side file.
 pub const G1_ACTUATORS: &str = include_str!("../../../assets/g1/g1_29dof.actuators.toml");
+/// The deployed G1 actuation (per-joint kp, kd and action scale).
+pub const G1_PD: &str = include_str!("../../../assets/g1/g1_29dof.pd.toml");
 
 /// Left and right hand end-effector frames.
 pub const HAND_FRAMES: [&str; 2] = ["left_hand_ee", "right_hand_ee"];
@@ -66,4 +70,74 @@ pub fn stand_pose(model: &Model) -> Vec<f64> {
         }
     }
     q
+}
+
+/// Per-joint actuation in model order: PD gains and the action → target scale.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Actuation {
+    /// Proportional gain (N·m/rad).
+    pub kp: Vec<f64>,
+    /// Derivative gain (N·m·s/rad).
+    pub kd: Vec<f64>,
+    /// Joint-target offset per unit action (rad): `q_target = q_default + scale · a`.
+    pub action_scale: Vec<f64>,
+}
+
+/// Parses an actuation file (`[kp]`, `[kd]`, `[action_scale]` tables keyed by joint name) for
+/// `model`; every actuated joint must be in every table, and no unknown joint may appear.
+pub fn parse_actuation_toml(text: &str, model: &Model) -> Result<Actuation, ModelError> {
+    #[derive(serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct File {
+        #[allow(dead_code)]
+        natural_frequency_hz: f64,
+        #[allow(dead_code)]
+        damping_ratio: f64,
+        kp: HashMap<String, f64>,
+        kd: HashMap<String, f64>,
+        action_scale: HashMap<String, f64>,
+    }
+    let f: File = toml::from_str(text).map_err(|e| ModelError::Actuators(e.to_string()))?;
+    let column = |table: &HashMap<String, f64>, what: &str| -> Result<Vec<f64>, ModelError> {
+        if let Some(name) = table.keys().find(|n| model.joint_index(n).is_none()) {
+            return Err(ModelError::Actuators(format!(
+                "[{what}] names joint '{name}', which the model does not have"
+            )));
+        }
+        model
+            .joints
+            .iter()
+            .map(|j| match table.get(&j.name) {
+                Some(v) if v.is_finite() && *v >= 0.0 => Ok(*v),
+                Some(v) => Err(ModelError::Actuators(format!(
+                    "[{what}] {} = {v} must be finite and ≥ 0",
+                    j.name
+                ))),
+                None => Err(ModelError::Actuators(format!(
+                    "[{what}] has no value for joint '{}'",
+                    j.name
+                ))),
+            })
+            .collect()
+    };
+    Ok(Actuation {
+        kp: column(&f.kp, "kp")?,
+        kd: column(&f.kd, "kd")?,
+        action_scale: column(&f.action_scale, "action_scale")?,
+    })
+}
+
+/// The deployed actuation of the built-in G1 (`assets/g1/g1_29dof.pd.toml`).
+pub fn deployed_actuation(model: &Model) -> Result<Actuation, ModelError> {
+    parse_actuation_toml(G1_PD, model)
+}
+
+/// The stand gains with a uniform action scale of 1 (the project's first, non-deployed setup).
+pub fn stand_actuation(model: &Model) -> Actuation {
+    let gains = stand_gains(model);
+    Actuation {
+        kp: gains.iter().map(|g| g.0).collect(),
+        kd: gains.iter().map(|g| g.1).collect(),
+        action_scale: vec![1.0; model.n_joints()],
+    }
 }

@@ -9,7 +9,10 @@
 //!    the mass matrix (`d` = joint damping): `M̃ = M + diag(h kd + h² kp + h d)` and
 //!    `M̃ (v* − v) = h [τ − C(q, v) + Jᵀ f_ext]` with `τ = kp (q* − q − h q̇) − (kd + d) q̇`.
 //!    A joint whose predicted torque exceeds its effort limit gets the clipped torque as a constant
-//!    and no implicit term for that step.
+//!    and no implicit term for that step. **Velocity limits** (the URDF's `velocity`) act on the
+//!    same bounds: once `|q̇|` exceeds the limit, the bound on the side that would speed the joint
+//!    further drops to 0 ([`torque_bounds`]), so the motor can brake but not accelerate it; the
+//!    joint can overshoot the limit by at most what one step's gravity and contact impulses add.
 //! 2. **Soft contact.** Every collision primitive contributes contact candidates (sphere centre,
 //!    capsule end spheres, box corners). A candidate with penetration `δ > 0` below the plane
 //!    `n·x = h₀` gets a normal impulse `λₙ ≥ 0` from a spring-damper of stiffness `k` (N/m) and
@@ -276,9 +279,10 @@ pub fn step<S: HasParams>(
         let damping = S::from_f64(joint.damping);
         let pd = inp.kp[j] * (inp.q_target[j] - q[j] - h * qd[j]) - inp.kd[j] * qd[j];
         let effort = S::from_f64(joint.effort.min(1e30));
-        let clipped = pd.max(-effort).min(effort);
-        // Inside the effort limit the torque is implicit in q and q̇; saturated it is constant.
-        let saturated = (pd.abs() - effort).max(S::zero());
+        let (lo, hi) = torque_bounds(qd[j], effort, S::from_f64(velocity_limit(joint)));
+        let clipped = pd.max(lo).min(hi);
+        // Inside the bounds the torque is implicit in q and q̇; saturated it is constant.
+        let saturated = (pd - hi).max(S::zero()) + (lo - pd).max(S::zero());
         let imp = h * inp.kd[j] + h * h * inp.kp[j];
         implicit[j] =
             S::select_pos(saturated, S::zero(), imp) + h * damping + inp.armature_extra[j];
@@ -317,6 +321,24 @@ pub fn step<S: HasParams>(
         integrate_base(base, &sc.v[..6], &sc.ws.x_world[0], h);
     }
     let _ = nv;
+}
+
+/// A joint's velocity limit (rad/s); a missing or non-positive URDF value means none.
+pub fn velocity_limit(joint: &crate::model::Joint) -> f64 {
+    if joint.velocity.is_finite() && joint.velocity > 0.0 {
+        joint.velocity
+    } else {
+        1e30
+    }
+}
+
+/// The actuator's torque bounds at joint rate `qd`: `±effort`, except that past the velocity
+/// limit the bound on the side that would speed the joint further is 0 (the motor's
+/// torque–speed limit, simplified to a cut-off), so no torque drives a joint beyond it.
+pub fn torque_bounds<S: Real>(qd: S, effort: S, vmax: S) -> (S, S) {
+    let hi = S::select_pos(qd - vmax, S::zero(), effort);
+    let lo = S::select_pos(-vmax - qd, S::zero(), -effort);
+    (lo, hi)
 }
 
 fn integrate_base<S: Real>(base: &mut BaseState<S>, v: &[S], root: &Xform<S>, h: S) {
