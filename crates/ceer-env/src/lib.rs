@@ -14,7 +14,9 @@
 pub mod bench;
 pub mod cartpole;
 pub mod commands;
+pub mod compliance;
 pub mod env;
+pub mod mixture;
 pub mod perturbation;
 pub mod protocol;
 pub mod randomize;
