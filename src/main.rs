@@ -4,9 +4,17 @@ mod cli;
 
 use clap::{Parser, Subcommand};
 
+/// The version and the commit `ceer` was built from (`0.1.0 (abc1234)`; see `build.rs`).
+const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (",
+    env!("CEER_GIT_COMMIT"),
+    ")"
+);
+
 /// CEER2 in Rust: simulator, training and evaluation of compliant whole-body controllers for the G1.
 #[derive(Parser, Debug)]
-#[command(name = "ceer", version, about)]
+#[command(name = "ceer", version = VERSION, about)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -20,6 +28,8 @@ enum Command {
     Train(cli::train::TrainArgs),
     /// Evaluation protocols: apparent stiffness under the paper's hand perturbations.
     Eval(cli::eval::EvalArgs),
+    /// Configs: `config show stage1` prints the effective TOML a run would use.
+    Config(cli::config::ConfigArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -28,6 +38,7 @@ fn main() -> std::process::ExitCode {
         Command::Sim(args) => cli::sim::run(args),
         Command::Train(args) => cli::train::run(args),
         Command::Eval(args) => cli::eval::run(args),
+        Command::Config(args) => cli::config::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

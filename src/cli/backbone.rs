@@ -30,12 +30,17 @@ use super::stage1::{Stage1Config, load_stage1_config, student_env};
 #[derive(Args, Debug)]
 pub struct BackboneArgs {
     /// Student: a fine-tuning checkpoint (`*.ckpt`) or distilled parameters (`*.policy`);
-    /// default: the committed 3-kp student `experiments/stage1/run/student.policy`.
+    /// default: the committed 3-kp student `experiments/stage1/run/student.policy` (found in the
+    /// repository `ceer` was built from, from any working directory).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    /// The Stage-1 config the checkpoint was trained with (default: `config.toml` beside it).
+    /// The Stage-1 config the checkpoint was trained with (default: `config.toml` beside it),
+    /// merged over the built-in default.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Overrides of that Stage-1 config (e.g. `--set env.action_scale=0.2`).
+    #[command(flatten)]
+    overrides: super::config::Overrides,
     /// Output folder for the reports.
     #[arg(long, default_value = "runs/eval-backbone")]
     out: PathBuf,
@@ -282,10 +287,12 @@ fn summary(r: &StiffnessReport) -> serde_json::Value {
 
 /// Runs `ceer eval backbone`.
 pub fn run(args: BackboneArgs) -> Result<()> {
-    let checkpoint = args
-        .checkpoint
-        .clone()
-        .unwrap_or_else(|| "experiments/stage1/run/student.policy".into());
+    let checkpoint = match &args.checkpoint {
+        Some(path) => path.clone(),
+        None => {
+            super::config::committed_file("experiments/stage1/run/student.policy", "--checkpoint")?
+        }
+    };
     anyhow::ensure!(
         checkpoint.exists(),
         "no checkpoint at {} (train with `ceer train stage1` first)",
@@ -297,7 +304,7 @@ pub fn run(args: BackboneArgs) -> Result<()> {
             .unwrap_or(Path::new("."))
             .join("config.toml")
     });
-    let cfg = load_stage1_config(&config_path)?;
+    let cfg = load_stage1_config(&config_path, &args.overrides.set)?;
     let mut student = load_controller(&checkpoint, cfg)?;
     let protocol = ProtocolConfig::default();
     let learned = run_g1_stiffness_protocol(&mut student, BaseKind::Floating, &protocol)?;

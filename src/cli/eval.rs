@@ -52,9 +52,12 @@ struct StiffnessArgs {
     /// `--fixed-base`).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Protocol settings as TOML (`ceer_env::protocol::ProtocolConfig` fields).
+    /// Protocol settings as TOML (any subset of `ceer config show protocol`), merged over the
+    /// built-in protocol.
     #[arg(long)]
     config: Option<PathBuf>,
+    #[command(flatten)]
+    overrides: super::config::Overrides,
     /// Write an MCAP recording of one environment (Foxglove).
     #[arg(long)]
     record: Option<PathBuf>,
@@ -72,16 +75,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
 }
 
-fn load_config(path: Option<&PathBuf>) -> Result<ProtocolConfig> {
-    let Some(p) = path else {
-        return Ok(ProtocolConfig::default());
-    };
-    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-    toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))
-}
-
 fn stiffness(args: StiffnessArgs) -> Result<()> {
-    let cfg = load_config(args.config.as_ref())?;
+    let cfg: ProtocolConfig = super::config::load(args.config.as_deref(), &args.overrides.set)?;
     let base = if args.fixed_base {
         BaseKind::Fixed
     } else {

@@ -9,8 +9,13 @@
 //!
 //! Each phase writes its checkpoint under `--out` (`teacher.ckpt`, `student.bpk`,
 //! `finetune.ckpt`), a metrics CSV and a curve, and `--resume` continues a phase from its file.
+//!
+//! The config has one source of defaults: `experiments/stage1/default.toml`, embedded at build
+//! time; `--config`, the shorthand flags (`--num-envs`, …) and `--set` merge over it (see
+//! [`super::config`]), and the run records the result as `config.toml`.
 
 use super::backend::{BackendArg, install};
+use super::config::{Layered, Overrides, load, to_toml};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -18,7 +23,6 @@ use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Tensor, TensorData};
-use ceer_env::commands::Interface;
 use ceer_env::env::{EnvConfig, EnvStep, G1Env};
 use ceer_env::terms::ObsTerm;
 use ceer_learn::checkpoint::write_atomic;
@@ -63,36 +67,39 @@ pub struct Stage1Args {
     /// Phase to run (default: all three in order).
     #[arg(long, value_enum, default_value = "all")]
     phase: Phase,
-    /// Stage-1 config (TOML: `[env]`, `[teacher]`, `[student]`, `[distill]`, `[finetune]`,
-    /// `[iterations]`); default: `experiments/stage1/default.toml` if present, else built-in.
+    /// TOML merged over the built-in default (`experiments/stage1/default.toml`, compiled in):
+    /// any subset of its keys; `ceer config show stage1` prints the result.
     #[arg(long)]
     config: Option<PathBuf>,
+    #[command(flatten)]
+    overrides: Overrides,
     /// Output folder.
     #[arg(long, default_value = "runs/stage1")]
     out: PathBuf,
-    /// Continue the phase(s) from the checkpoints in `--out`.
+    /// Continue the phase(s) from the checkpoints in `--out` (an error if there are none).
     #[arg(long)]
     resume: bool,
-    /// Number of environments (overrides the config).
+    /// Number of environments (shorthand for `--set env.num_envs=N`).
     #[arg(long)]
     num_envs: Option<usize>,
-    /// Command interface.
+    /// Command interface (shorthand for `--set env.commands.interface=…`).
     #[arg(long, value_enum)]
     interface: Option<InterfaceArg>,
-    /// Iterations per phase (overrides the config).
+    /// Iterations of every phase (shorthand for `--set iterations.teacher=N` and the same for
+    /// `student` and `finetune`).
     #[arg(long)]
     iterations: Option<usize>,
     /// CPU threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
-    /// Physics backend of the environments (overrides the config's `backend`).
+    /// Physics backend of the environments (shorthand for `--set backend=…`).
     #[arg(long, value_enum)]
     backend: Option<BackendArg>,
 }
 
 /// Iterations of each phase.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(deny_unknown_fields)]
 pub struct Iterations {
     /// Teacher PPO iterations.
     pub teacher: usize,
@@ -102,19 +109,9 @@ pub struct Iterations {
     pub finetune: usize,
 }
 
-impl Default for Iterations {
-    fn default() -> Self {
-        Self {
-            teacher: 200,
-            student: 50,
-            finetune: 50,
-        }
-    }
-}
-
-/// The whole Stage-1 configuration.
+/// The whole Stage-1 configuration; its defaults are `experiments/stage1/default.toml`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(deny_unknown_fields)]
 pub struct Stage1Config {
     /// The environment (commands, rewards, perturbations, randomisation).
     pub env: EnvConfig,
@@ -143,44 +140,74 @@ pub struct Stage1Config {
     pub backend: BackendArg,
 }
 
-impl Default for Stage1Config {
-    fn default() -> Self {
-        let env = EnvConfig {
-            num_envs: 256,
-            ..EnvConfig::default()
-        };
-        let mut teacher = TrainConfig::default();
-        teacher.runner.num_envs = env.num_envs;
-        teacher.policy.actor_hidden = vec![256, 128, 128];
-        teacher.policy.critic_hidden = vec![256, 128, 128];
-        teacher.ppo.entropy_coef = 0.005;
-        // Raw G1 observations span rad/s, N and m: normalise them (running mean/var, saved).
-        teacher.policy.obs_normalization = true;
-        // Start near the PD stand: with std 1 (±0.25 rad of joint noise) every episode ends in a
-        // fall within a second and the tracking terms never get a chance.
-        teacher.policy.init_noise_std = 0.3;
-        let mut finetune = teacher.clone();
-        // Fixed small lr: the adaptive-KL rule collapses it with 29 actions at σ ≈ 0.3.
-        finetune.ppo.learning_rate = 5e-5;
-        finetune.ppo.schedule = ceer_learn::LrSchedule::Fixed;
-        finetune.policy.init_noise_std = 0.3;
-        Self {
-            env,
-            student_history: 5,
-            student: teacher.policy.clone(),
-            teacher,
-            distill: DistillConfig {
-                label_clip: Some(4.0),
-                ..DistillConfig::default()
-            },
-            finetune,
-            iterations: Iterations::default(),
-            curriculum_start: 0.2,
-            curriculum_iterations: 100,
-            critic_warmup_iterations: 30,
-            finetune_noise_std: 0.1,
-            backend: BackendArg::Cpu,
-        }
+/// The committed default config, compiled in.
+pub const DEFAULT_TOML: &str = include_str!("../../experiments/stage1/default.toml");
+
+impl Layered for Stage1Config {
+    const NAME: &'static str = "stage1";
+    const DERIVED: &'static [(&'static str, &'static str)] = &[
+        ("teacher.runner.num_envs", "env.num_envs"),
+        ("finetune.runner.num_envs", "env.num_envs"),
+        ("finetune.policy", "student"),
+    ];
+
+    fn default_toml() -> Result<String> {
+        Ok(DEFAULT_TOML.to_string())
+    }
+
+    /// The trainers run on `env.num_envs` environments, and fine-tuning trains the student's
+    /// network. The distilled student learned on raw observations (the distiller normalises
+    /// only the teacher's inputs); a fresh normaliser in fine-tuning would shift every input it
+    /// knows, so fine-tuning never normalises.
+    fn derive(&mut self) {
+        self.teacher.runner.num_envs = self.env.num_envs;
+        self.finetune.runner.num_envs = self.env.num_envs;
+        self.finetune.policy = self.student.clone();
+        self.finetune.policy.obs_normalization = false;
+    }
+
+    fn validate(&self) -> Result<()> {
+        self.check()
+            .map_err(|e| anyhow::anyhow!("invalid config: {e}"))
+    }
+}
+
+impl Stage1Config {
+    /// Checks every value against its range, naming the dotted key.
+    fn check(&self) -> std::result::Result<(), ceer_learn::config::FieldError> {
+        use ceer_learn::config::{FieldError, require};
+        self.env
+            .validate()
+            .map_err(|e| FieldError::new(format!("env.{}", e.key), e.message))?;
+        require(
+            self.student_history >= 1,
+            "student_history",
+            format!("must be ≥ 1, got {}", self.student_history),
+        )?;
+        self.teacher.check().map_err(|e| e.under("teacher"))?;
+        self.student.check().map_err(|e| e.under("student"))?;
+        self.distill.check().map_err(|e| e.under("distill"))?;
+        let batch = self.env.num_envs * self.distill.num_steps_per_env;
+        require(
+            batch >= self.distill.num_mini_batches,
+            "distill.num_mini_batches",
+            format!(
+                "{} minibatches exceed the batch of {batch} samples (env.num_envs × \
+                 distill.num_steps_per_env)",
+                self.distill.num_mini_batches
+            ),
+        )?;
+        self.finetune.check().map_err(|e| e.under("finetune"))?;
+        require(
+            (0.0..=1.0).contains(&self.curriculum_start),
+            "curriculum_start",
+            format!("must be in [0, 1], got {}", self.curriculum_start),
+        )?;
+        require(
+            self.finetune_noise_std > 0.0 && self.finetune_noise_std.is_finite(),
+            "finetune_noise_std",
+            format!("must be > 0, got {}", self.finetune_noise_std),
+        )
     }
 }
 
@@ -261,56 +288,37 @@ impl VecEnv for G1VecEnv {
     }
 }
 
-fn load_config(args: &Stage1Args) -> Result<Stage1Config> {
-    let default_path = Path::new("experiments/stage1/default.toml");
-    let path = args
-        .config
-        .clone()
-        .or_else(|| default_path.exists().then(|| default_path.to_path_buf()));
-    let mut cfg = match &path {
-        Some(p) => read_stage1_config(p)?,
-        None => Stage1Config::default(),
-    };
+/// The shorthand flags as `--set` overrides, before the explicit ones (which win).
+fn flag_overrides(args: &Stage1Args) -> Vec<String> {
+    let mut sets = Vec::new();
     if let Some(n) = args.num_envs {
-        cfg.env.num_envs = n;
+        sets.push(format!("env.num_envs={n}"));
     }
     if let Some(b) = args.backend {
-        cfg.backend = b;
+        let name = b.to_possible_value().map(|v| v.get_name().to_string());
+        sets.push(format!("backend={}", name.unwrap_or_default()));
     }
     if let Some(i) = args.interface {
-        cfg.env.commands.interface = match i {
-            InterfaceArg::Kp3 => Interface::Kp3,
-            InterfaceArg::Kp5 => Interface::Kp5,
-        };
+        let name = if i == InterfaceArg::Kp3 { "3kp" } else { "5kp" };
+        sets.push(format!("env.commands.interface={name}"));
     }
     if let Some(it) = args.iterations {
-        cfg.iterations = Iterations {
-            teacher: it,
-            student: it,
-            finetune: it,
-        };
+        for phase in ["teacher", "student", "finetune"] {
+            sets.push(format!("iterations.{phase}={it}"));
+        }
     }
-    cfg.teacher.runner.num_envs = cfg.env.num_envs;
-    cfg.finetune.runner.num_envs = cfg.env.num_envs;
-    cfg.finetune.policy = cfg.student.clone();
-    // The distilled student learned on raw observations (the distiller normalises only the
-    // teacher's inputs); a fresh normaliser in fine-tuning would shift every input it knows.
-    cfg.finetune.policy.obs_normalization = false;
-    Ok(cfg)
+    sets.extend(args.overrides.set.iter().cloned());
+    sets
 }
 
-/// Reads a Stage-1 config file.
-pub(crate) fn load_stage1_config(path: &Path) -> Result<Stage1Config> {
-    let mut cfg = read_stage1_config(path)?;
-    cfg.finetune.policy = cfg.student.clone();
-    cfg.finetune.policy.obs_normalization = false;
-    Ok(cfg)
+/// The effective config of `ceer train stage1`.
+fn load_config(args: &Stage1Args) -> Result<Stage1Config> {
+    load(args.config.as_deref(), &flag_overrides(args))
 }
 
-fn read_stage1_config(path: &Path) -> Result<Stage1Config> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    toml::from_str::<Stage1Config>(&text).with_context(|| format!("parsing {}", path.display()))
+/// The config of a finished run (`path`, its `config.toml`) with `sets` merged over it.
+pub(crate) fn load_stage1_config(path: &Path, sets: &[String]) -> Result<Stage1Config> {
+    load(Some(path), sets)
 }
 
 /// The student's environments (proprioceptive actor observation) for `cfg`.
@@ -334,15 +342,19 @@ pub fn run(args: Stage1Args) -> Result<()> {
     init_threads(args.threads);
     tune_allocator();
     let cfg = load_config(&args)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    std::fs::write(args.out.join("config.toml"), toml::to_string(&cfg)?)?;
     let phases: &[Phase] = match args.phase {
         Phase::All => &[Phase::Teacher, Phase::Student, Phase::Finetune],
         Phase::Teacher => &[Phase::Teacher],
         Phase::Student => &[Phase::Student],
         Phase::Finetune => &[Phase::Finetune],
     };
+    if args.resume {
+        check_resume(&cfg, &args.out, phases)?;
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::write(args.out.join("config.toml"), to_toml(&cfg)?)
+        .with_context(|| format!("writing {}", args.out.join("config.toml").display()))?;
     for phase in phases {
         match phase {
             Phase::Teacher => teacher(&cfg, &args)?,
@@ -350,6 +362,58 @@ pub fn run(args: Stage1Args) -> Result<()> {
             Phase::Finetune => finetune(&cfg, &args)?,
             Phase::All => unreachable!(),
         }
+    }
+    Ok(())
+}
+
+/// The file a phase resumes from.
+fn resume_file(phase: Phase) -> &'static str {
+    match phase {
+        Phase::Teacher => "teacher.ckpt",
+        Phase::Student => "student.policy",
+        Phase::Finetune | Phase::All => "finetune.ckpt",
+    }
+}
+
+/// Before anything is written: `--resume` needs the checkpoints of the phases it continues (for
+/// `--phase all`, those of the phases run so far: a non-empty prefix of teacher, student,
+/// finetune), and a PPO checkpoint must hold as many environments as this run has.
+fn check_resume(cfg: &Stage1Config, out: &Path, phases: &[Phase]) -> Result<()> {
+    let present: Vec<bool> = phases
+        .iter()
+        .map(|p| out.join(resume_file(*p)).exists())
+        .collect();
+    let prefix = present.iter().take_while(|p| **p).count();
+    let files: Vec<&str> = phases.iter().map(|p| resume_file(*p)).collect();
+    if prefix == 0 || present[prefix..].iter().any(|p| *p) {
+        anyhow::bail!(
+            "--resume: {} in {} (phases resume in order; drop --resume to start afresh)",
+            if prefix == 0 {
+                format!("no checkpoint ({}) to resume", files.join(", "))
+            } else {
+                format!("{} is missing", files[prefix])
+            },
+            out.display()
+        );
+    }
+    for phase in &phases[..prefix] {
+        if *phase == Phase::Student {
+            continue;
+        }
+        let path = out.join(resume_file(*phase));
+        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        let sections = ceer_learn::checkpoint::Sections::decode(&bytes, &path)?;
+        let saved = ceer_learn::checkpoint::read_header(&sections, &path)?
+            .config
+            .runner
+            .num_envs;
+        anyhow::ensure!(
+            saved == cfg.env.num_envs,
+            "--resume: {} was trained with {saved} environments, this run has {} \
+             (env.num_envs; resume with --num-envs {saved})",
+            path.display(),
+            cfg.env.num_envs
+        );
     }
     Ok(())
 }

@@ -239,11 +239,8 @@ fn frame(model: &Model, name: &str) -> Result<usize, EnvError> {
 impl G1Env {
     /// Builds the batch with the built-in G1.
     pub fn new(cfg: EnvConfig) -> Result<Self, EnvError> {
-        if cfg.num_envs == 0 || cfg.decimation == 0 || cfg.obs.history == 0 {
-            return Err(EnvError::Invalid(
-                "num_envs, decimation and obs.history must be ≥ 1".into(),
-            ));
-        }
+        cfg.validate()
+            .map_err(|e| EnvError::Invalid(e.to_string()))?;
         let mut model = g1::load(BaseKind::Floating)?;
         model.rebuild_params();
         let model = Arc::new(model);

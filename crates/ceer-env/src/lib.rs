@@ -20,3 +20,4 @@ pub mod protocol;
 pub mod randomize;
 pub mod record;
 pub mod terms;
+pub mod validate;

@@ -201,30 +201,182 @@ impl TrainConfig {
         toml::to_string(self).expect("TrainConfig is always serialisable")
     }
 
-    /// Checks values that serde cannot.
+    /// Checks every value against its range; the error names the offending key (`ppo.…`).
     pub fn validate(&self) -> Result<()> {
-        let p = &self.ppo;
-        let batch = p.num_steps_per_env * self.runner.num_envs;
-        let check = |ok: bool, msg: &str| {
-            if ok {
-                Ok(())
-            } else {
-                Err(LearnError::InvalidConfig(msg.to_string()))
-            }
-        };
-        check(p.num_steps_per_env > 0, "ppo.num_steps_per_env must be > 0")?;
-        check(self.runner.num_envs > 0, "runner.num_envs must be > 0")?;
-        check(p.num_mini_batches > 0, "ppo.num_mini_batches must be > 0")?;
-        check(
-            batch.is_multiple_of(p.num_mini_batches),
-            "num_envs × num_steps_per_env must be divisible by ppo.num_mini_batches",
+        self.check()
+            .map_err(|e| LearnError::InvalidConfig(e.to_string()))
+    }
+
+    /// Like [`TrainConfig::validate`], with the offending key kept apart (for callers that nest
+    /// this config under their own key).
+    pub fn check(&self) -> std::result::Result<(), FieldError> {
+        self.ppo.check().map_err(|e| e.under("ppo"))?;
+        self.policy.check().map_err(|e| e.under("policy"))?;
+        self.runner.check().map_err(|e| e.under("runner"))?;
+        let batch = self.ppo.num_steps_per_env * self.runner.num_envs;
+        require(
+            batch >= self.ppo.num_mini_batches,
+            "ppo.num_mini_batches",
+            format!(
+                "{} minibatches exceed the batch of {batch} samples (runner.num_envs × \
+                 ppo.num_steps_per_env)",
+                self.ppo.num_mini_batches
+            ),
         )?;
-        check(p.learning_rate > 0.0, "ppo.learning_rate must be > 0")?;
-        check(p.lr_min <= p.lr_max, "ppo.lr_min must be <= ppo.lr_max")?;
-        check(
-            self.policy.init_noise_std > 0.0,
-            "policy.init_noise_std must be > 0",
-        )?;
+        require(
+            batch.is_multiple_of(self.ppo.num_mini_batches),
+            "ppo.num_mini_batches",
+            format!(
+                "{} does not divide the batch of {batch} samples (runner.num_envs × \
+                 ppo.num_steps_per_env)",
+                self.ppo.num_mini_batches
+            ),
+        )
+    }
+}
+
+/// A config value outside its allowed range, named by its dotted key (`ppo.learning_rate`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{key}: {message}")]
+pub struct FieldError {
+    /// Dotted key of the value, relative to the config that was checked.
+    pub key: String,
+    /// What is wrong with it (the rule and the value).
+    pub message: String,
+}
+
+impl FieldError {
+    /// A violation of `key`.
+    pub fn new(key: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+
+    /// The same error seen from a config that holds this one under `prefix`.
+    pub fn under(mut self, prefix: &str) -> Self {
+        self.key = format!("{prefix}.{}", self.key);
+        self
+    }
+}
+
+/// `Ok` if `ok`, else a [`FieldError`] for `key`.
+pub fn require(
+    ok: bool,
+    key: &str,
+    message: impl Into<String>,
+) -> std::result::Result<(), FieldError> {
+    if ok {
         Ok(())
+    } else {
+        Err(FieldError::new(key, message))
+    }
+}
+
+/// `value > 0` and finite.
+fn positive(key: &str, value: f64) -> std::result::Result<(), FieldError> {
+    require(
+        value > 0.0 && value.is_finite(),
+        key,
+        format!("must be > 0 and finite, got {value}"),
+    )
+}
+
+/// `value ≥ 0` and finite.
+fn non_negative(key: &str, value: f64) -> std::result::Result<(), FieldError> {
+    require(
+        value >= 0.0 && value.is_finite(),
+        key,
+        format!("must be ≥ 0 and finite, got {value}"),
+    )
+}
+
+/// `value ≥ 1`.
+fn at_least_one(key: &str, value: usize) -> std::result::Result<(), FieldError> {
+    require(value >= 1, key, format!("must be ≥ 1, got {value}"))
+}
+
+/// `value` in `[0, 1]`.
+fn unit_interval(key: &str, value: f64) -> std::result::Result<(), FieldError> {
+    require(
+        (0.0..=1.0).contains(&value),
+        key,
+        format!("must be in [0, 1], got {value}"),
+    )
+}
+
+/// Every hidden width ≥ 1.
+fn widths(key: &str, hidden: &[usize]) -> std::result::Result<(), FieldError> {
+    require(
+        hidden.iter().all(|&w| w >= 1),
+        key,
+        format!("every layer width must be ≥ 1, got {hidden:?}"),
+    )
+}
+
+impl PpoConfig {
+    /// Checks every field's range; keys are relative to `[ppo]`.
+    pub fn check(&self) -> std::result::Result<(), FieldError> {
+        at_least_one("num_steps_per_env", self.num_steps_per_env)?;
+        positive("learning_rate", self.learning_rate)?;
+        positive("desired_kl", self.desired_kl)?;
+        require(
+            self.lr_factor >= 1.0 && self.lr_factor.is_finite(),
+            "lr_factor",
+            format!("must be ≥ 1 and finite, got {}", self.lr_factor),
+        )?;
+        positive("lr_min", self.lr_min)?;
+        positive("lr_max", self.lr_max)?;
+        require(
+            self.lr_min <= self.lr_max,
+            "lr_min",
+            format!("{} exceeds lr_max = {}", self.lr_min, self.lr_max),
+        )?;
+        positive("clip_param", f64::from(self.clip_param))?;
+        at_least_one("num_learning_epochs", self.num_learning_epochs)?;
+        at_least_one("num_mini_batches", self.num_mini_batches)?;
+        unit_interval("gamma", f64::from(self.gamma))?;
+        unit_interval("lam", f64::from(self.lam))?;
+        positive("max_grad_norm", f64::from(self.max_grad_norm))?;
+        non_negative("value_loss_coef", f64::from(self.value_loss_coef))?;
+        non_negative("entropy_coef", f64::from(self.entropy_coef))?;
+        positive("adam_epsilon", f64::from(self.adam_epsilon))
+    }
+}
+
+impl PolicyConfig {
+    /// Checks every field's range; keys are relative to `[policy]`.
+    pub fn check(&self) -> std::result::Result<(), FieldError> {
+        widths("actor_hidden", &self.actor_hidden)?;
+        widths("critic_hidden", &self.critic_hidden)?;
+        positive("init_noise_std", f64::from(self.init_noise_std))
+    }
+}
+
+impl RunnerConfig {
+    /// Checks every field's range; keys are relative to `[runner]`.
+    pub fn check(&self) -> std::result::Result<(), FieldError> {
+        at_least_one("num_envs", self.num_envs)?;
+        require(!self.device.is_empty(), "device", "must name a backend")
+    }
+}
+
+impl crate::distill::DistillConfig {
+    /// Checks every field's range; keys are relative to `[distill]`. The batch (environments ×
+    /// steps) is the caller's to check against `num_mini_batches`.
+    pub fn check(&self) -> std::result::Result<(), FieldError> {
+        at_least_one("num_steps_per_env", self.num_steps_per_env)?;
+        at_least_one("num_learning_epochs", self.num_learning_epochs)?;
+        at_least_one("num_mini_batches", self.num_mini_batches)?;
+        positive("learning_rate", self.learning_rate)?;
+        positive("max_grad_norm", f64::from(self.max_grad_norm))?;
+        widths("aux_hidden", &self.aux_hidden)?;
+        non_negative("aux_loss_coef", f64::from(self.aux_loss_coef))?;
+        if let Some(c) = self.label_clip {
+            positive("label_clip", f64::from(c))?;
+        }
+        at_least_one("aggregate_rollouts", self.aggregate_rollouts)?;
+        require(!self.device.is_empty(), "device", "must name a backend")
     }
 }
