@@ -269,11 +269,8 @@ fn frame(model: &Model, name: &str) -> Result<usize, EnvError> {
 impl G1Env {
     /// Builds the batch with the built-in G1.
     pub fn new(cfg: EnvConfig) -> Result<Self, EnvError> {
-        if cfg.num_envs == 0 || cfg.decimation == 0 || cfg.obs.history == 0 {
-            return Err(EnvError::Invalid(
-                "num_envs, decimation and obs.history must be ≥ 1".into(),
-            ));
-        }
+        cfg.validate()
+            .map_err(|e| EnvError::Invalid(e.to_string()))?;
         let mut model = g1::load(BaseKind::Floating)?;
         model.rebuild_params();
         let model = Arc::new(model);
@@ -301,13 +298,6 @@ impl G1Env {
             PerturbationScheduler::new(&model, &cfg.perturbation, cfg.num_envs, cfg.seed)
                 .map_err(|e| EnvError::Invalid(format!("perturbation: {e}")))?;
         let perturbed_bodies = scheduler.links().iter().map(|l| l.body).collect::<Vec<_>>();
-        if cfg.randomize.action_delay[1] > cfg.decimation {
-            return Err(EnvError::Invalid(format!(
-                "randomize.action_delay = {:?}: the delay is in physics substeps and must be at \
-                 most decimation = {}",
-                cfg.randomize.action_delay, cfg.decimation
-            )));
-        }
         let default_q = g1::stand_pose(&model);
         let actuation = match cfg.actuation {
             ActuationKind::Deployed => g1::deployed_actuation(&model)?,

@@ -22,3 +22,4 @@ pub mod protocol;
 pub mod randomize;
 pub mod record;
 pub mod terms;
+pub mod validate;
