@@ -148,3 +148,37 @@ fn a_joint_driven_hard_stays_near_its_velocity_limit() {
         "without the limit: {unlimited}"
     );
 }
+
+/// The model's joint order (the action order) is Unitree's G1 29-DoF motor order 0–28
+/// (`unitree_sdk2` `G1JointIndex`), so a deployed action vector maps to motors by index.
+#[test]
+fn joint_order_is_the_unitree_motor_order() {
+    let model = g1::load(BaseKind::Floating).unwrap();
+    let leg = [
+        "hip_pitch",
+        "hip_roll",
+        "hip_yaw",
+        "knee",
+        "ankle_pitch",
+        "ankle_roll",
+    ];
+    let arm = [
+        "shoulder_pitch",
+        "shoulder_roll",
+        "shoulder_yaw",
+        "elbow",
+        "wrist_roll",
+        "wrist_pitch",
+        "wrist_yaw",
+    ];
+    let mut want: Vec<String> = Vec::new();
+    for side in ["left", "right"] {
+        want.extend(leg.iter().map(|j| format!("{side}_{j}_joint")));
+    }
+    want.extend(["waist_yaw_joint", "waist_roll_joint", "waist_pitch_joint"].map(String::from));
+    for side in ["left", "right"] {
+        want.extend(arm.iter().map(|j| format!("{side}_{j}_joint")));
+    }
+    let got: Vec<&str> = model.joints.iter().map(|j| j.name.as_str()).collect();
+    assert_eq!(got, want);
+}
