@@ -29,9 +29,10 @@ use ceer_sim::{BackendError, CpuBackend, StepBackend};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::commands::{CommandConfig, CommandGenerator, Nominal};
+use crate::commands::{Command, CommandConfig, CommandGenerator, Nominal};
 use crate::perturbation::{PerturbationScheduler, TrainingPerturbationConfig};
 use crate::randomize::{EnvParams, RandomizeConfig, randomize_env};
+use crate::residual::CommandResidual;
 use crate::terms::{
     EnvView, GaitClock, GaitConfig, ObsTerm, RewardConfig, TermInputs, TerminationConfig,
     reward_terms, terminated,
@@ -249,6 +250,10 @@ pub struct G1Env {
     last_action: Vec<f32>,
     /// The raw action before it, a_{k−1} (the action-rate penalty).
     last_last_action: Vec<f32>,
+    /// The high-level residual on each env's command (zero unless a Stage-2 policy sets it).
+    residuals: Vec<CommandResidual>,
+    /// The command each env's observation and rewards use: the generator's plus the residual.
+    sent_commands: Vec<Command>,
     /// The new action's joint targets, in the simulator's layout `[nj * stride]`, until they
     /// reach the actuators after the env's delay.
     target_pending: Vec<f32>,
@@ -317,6 +322,7 @@ impl G1Env {
         let nominal = nominal_targets(&model, &default_q, hand_frames, foot_frames);
         let foot_z_stand = nominal.height + 0.5 * (nominal.foot_pos[0][2] + nominal.foot_pos[1][2]);
         let commands = CommandGenerator::new(cfg.commands.clone(), nominal, cfg.num_envs, cfg.seed);
+        let sent_commands = (0..cfg.num_envs).map(|e| *commands.command(e)).collect();
         let n_pert = perturbed_bodies.len();
         let iface = cfg.commands.interface;
         let frame_dim: usize = cfg
@@ -383,6 +389,8 @@ impl G1Env {
             last_action: vec![0.0; n * nj],
             last_last_action: vec![0.0; n * nj],
             target_pending: vec![0.0; nj * stride],
+            residuals: vec![CommandResidual::default(); n],
+            sent_commands,
             frame_dim,
             critic_dim,
             model,
@@ -442,6 +450,81 @@ impl G1Env {
         &self.perturbed_bodies
     }
 
+    /// The generator's (nominal) command of env `e`.
+    pub fn nominal_command(&self, e: usize) -> &Command {
+        self.commands.command(e)
+    }
+
+    /// The command env `e`'s observation and rewards use: nominal plus the residual.
+    pub fn sent_command(&self, e: usize) -> &Command {
+        &self.sent_commands[e]
+    }
+
+    /// Sets each env's command residual for the coming step (a Stage-2 high-level action) and
+    /// rebuilds the current observations with it: the newest frame of the actor history and
+    /// the critic observation now show `nominal + residual`, so the policy acting next sees
+    /// the command it will be tracking. A residual holds until it is set again or its env resets.
+    pub fn set_command_residuals(
+        &mut self,
+        residuals: &[CommandResidual],
+    ) -> Result<&EnvStep, EnvError> {
+        if residuals.len() != self.num_envs() {
+            return Err(EnvError::Invalid(format!(
+                "{} command residuals for {} environments",
+                residuals.len(),
+                self.num_envs()
+            )));
+        }
+        if let Some(e) = residuals.iter().position(|r| !r.is_finite()) {
+            return Err(EnvError::Invalid(format!(
+                "the command residual of environment {e} is not finite"
+            )));
+        }
+        self.residuals.copy_from_slice(residuals);
+        self.refresh_sent_commands();
+        self.rebuild_newest_frame();
+        Ok(&self.out)
+    }
+
+    fn refresh_sent_commands(&mut self) {
+        for e in 0..self.num_envs() {
+            self.sent_commands[e] = self.residuals[e].apply(self.commands.command(e));
+        }
+    }
+
+    /// Recomputes the newest history frame and the critic observation from the current state.
+    fn rebuild_newest_frame(&mut self) {
+        let (fd, h, cd) = (self.frame_dim, self.cfg.obs.history, self.critic_dim);
+        let mut frame_buf = vec![0.0; fd];
+        let mut critic = std::mem::take(&mut self.out.critic_obs);
+        for e in 0..self.num_envs() {
+            self.actor_frame(e, &mut frame_buf);
+            let newest = (e * h + h - 1) * fd;
+            self.history[newest..newest + fd].copy_from_slice(&frame_buf);
+            self.critic_frame(e, &mut critic[e * cd..(e + 1) * cd]);
+        }
+        self.out.critic_obs = critic;
+        self.out.obs.copy_from_slice(&self.history);
+    }
+
+    /// The critic observation of env `e` (noise-free).
+    fn critic_frame(&self, e: usize, out: &mut [f32]) {
+        let v = EnvView {
+            model: &self.model,
+            state: &self.state,
+            data: &self.data,
+            env: e,
+        };
+        let t = self.term_inputs(e, [0.0; 2]);
+        let n_pert = self.perturbed_bodies.len();
+        let mut k = 0;
+        for term in &self.cfg.obs.critic {
+            let d = term.dim(&self.model, self.cfg.commands.interface, n_pert);
+            term.write(&v, &t, &mut out[k..k + d]);
+            k += d;
+        }
+    }
+
     /// Resets every environment.
     pub fn reset(&mut self) -> &EnvStep {
         for e in 0..self.num_envs() {
@@ -496,10 +579,12 @@ impl G1Env {
             self.data.set_external_force(e, b, [0.0; 3], [0.0; 3]);
         }
         self.commands.reset(e);
+        self.residuals[e] = CommandResidual::default();
+        self.sent_commands[e] = *self.commands.command(e);
         let slot = &mut self.slots[e];
         slot.gait = GaitClock::default();
         slot.gait
-            .advance(&self.cfg.gait, self.commands.command(e), 0.0);
+            .advance(&self.cfg.gait, &self.sent_commands[e], 0.0);
     }
 
     /// After resets: foot positions for slip, and a history filled with the first frame.
@@ -530,7 +615,7 @@ impl G1Env {
         let nj = self.model.n_joints();
         let p = &self.slots[e].params;
         TermInputs {
-            command: self.commands.command(e),
+            command: &self.sent_commands[e],
             interface: self.cfg.commands.interface,
             default_q: &self.default_q,
             prev_action: &self.last_action[e * nj..(e + 1) * nj],
@@ -591,23 +676,7 @@ impl G1Env {
                 .enumerate()
                 .for_each(|(e, (f, c))| {
                     this.actor_frame(e, f);
-                    let v = EnvView {
-                        model: &this.model,
-                        state: &this.state,
-                        data: &this.data,
-                        env: e,
-                    };
-                    let t = this.term_inputs(e, [0.0; 2]);
-                    let mut k = 0;
-                    for term in &this.cfg.obs.critic {
-                        let d = term.dim(
-                            &this.model,
-                            this.cfg.commands.interface,
-                            this.perturbed_bodies.len(),
-                        );
-                        term.write(&v, &t, &mut c[k..k + d]);
-                        k += d;
-                    }
+                    this.critic_frame(e, c);
                 });
         }
         self.out.critic_obs = critic;
@@ -648,9 +717,10 @@ impl G1Env {
         batch::kinematics(&self.model, &self.state, &mut self.data);
         let dt = self.policy_dt();
         self.commands.update(dt);
+        self.refresh_sent_commands();
         for (e, slot) in self.slots.iter_mut().enumerate() {
             slot.gait
-                .advance(&self.cfg.gait, self.commands.command(e), dt);
+                .advance(&self.cfg.gait, &self.sent_commands[e], dt);
         }
         self.compute_rewards_and_dones();
         let done: Vec<bool> = (0..n)

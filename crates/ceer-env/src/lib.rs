@@ -21,5 +21,6 @@ pub mod perturbation;
 pub mod protocol;
 pub mod randomize;
 pub mod record;
+pub mod residual;
 pub mod terms;
 pub mod validate;
