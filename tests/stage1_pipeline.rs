@@ -59,6 +59,8 @@ fn stage1_phases_resume_and_evaluate() {
         policy.to_str().unwrap(),
         "--out",
         out,
+        "--episodes",
+        "4",
         "--json",
     ]);
     let v: serde_json::Value = serde_json::from_slice(&eval.stdout).expect("one JSON object");
@@ -66,10 +68,62 @@ fn stage1_phases_resume_and_evaluate() {
         "nominal_ee_err_mean_m",
         "apparent_stiffness_median_n_per_m",
         "apparent_stiffness_p95_n_per_m",
+        "apparent_stiffness_median_right_signed_n_per_m",
+        "reversed_trials",
+        "trials_below_5mm",
         "falls",
+        "survival_upright_fraction",
+        "tracking_hand_err_m",
+        "tracking_velocity_err_mps",
+        "tracking_yaw_rate_err_radps",
+        "tracking_height_err_m",
+        "seed",
+        "interface",
+        "kp",
+        "kd",
     ] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }
-    assert!(v["falls"].as_u64().unwrap() <= 61);
+    let report: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("student_report.json")).expect("student_report.json"),
+    )
+    .unwrap();
+    check_counts(&v, &report);
     let _ = std::fs::remove_dir_all(dir);
+}
+
+/// The summary's counts and headline median equal what the report's own trials give.
+fn check_counts(v: &serde_json::Value, report: &serde_json::Value) {
+    let trials = report["trials"].as_array().expect("trials");
+    assert_eq!(trials.len(), 60);
+    let flag = |t: &serde_json::Value, k: &str| t[k].as_bool().unwrap();
+    let along = |t: &serde_json::Value| t["displacement_along_force_m"].as_f64().unwrap();
+    let standing: Vec<&serde_json::Value> = trials.iter().filter(|t| !flag(t, "fell")).collect();
+    let fell = trials.len() - standing.len() + usize::from(flag(report, "baseline_fell"));
+    assert_eq!(v["falls"].as_u64().unwrap() as usize, fell);
+    let reversed = standing.iter().filter(|t| along(t) < 0.0).count();
+    assert_eq!(v["reversed_trials"].as_u64().unwrap() as usize, reversed);
+    for t in &standing {
+        assert_eq!(flag(t, "reversed"), along(t) < 0.0);
+    }
+    let below = standing.iter().filter(|t| along(t).abs() < 0.005).count();
+    assert_eq!(v["trials_below_5mm"].as_u64().unwrap() as usize, below);
+    let mut k: Vec<f64> = standing
+        .iter()
+        .map(|t| t["magnitude_n"].as_f64().unwrap() / along(t).abs())
+        .collect();
+    k.sort_by(f64::total_cmp);
+    if let Some(median) = median(&k) {
+        let got = v["apparent_stiffness_median_n_per_m"].as_f64().unwrap();
+        assert!((got - median).abs() <= 1e-9 * median.abs(), "{got} vs {median}");
+    }
+}
+
+fn median(sorted: &[f64]) -> Option<f64> {
+    let n = sorted.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(sorted[n / 2]),
+        _ => Some(0.5 * (sorted[n / 2 - 1] + sorted[n / 2])),
+    }
 }

@@ -122,7 +122,7 @@ pub fn run(a: CartPoleArgs) -> anyhow::Result<()> {
     )?;
     let episodes = 10;
     let mut eval_env = make_env(episodes, 10_000 + a.seed)?;
-    let returns = runner.evaluate(&mut eval_env, 600);
+    let returns = runner.evaluate(&mut eval_env, 600)?;
     let full = returns.iter().filter(|r| **r >= 500.0).count();
     let mean = returns.iter().sum::<f64>() / returns.len().max(1) as f64;
     eprintln!(

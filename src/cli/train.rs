@@ -191,7 +191,7 @@ fn finish_pendulum(
     let returns = runner.evaluate(
         &mut eval_env,
         10 * ceer_learn::tasks::pendulum::MAX_EPISODE_STEPS,
-    );
+    )?;
     let eval_mean = returns.iter().sum::<f64>() / returns.len().max(1) as f64;
     let last10 = runner.train_return_after(0.9);
     eprintln!(

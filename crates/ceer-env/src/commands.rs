@@ -244,6 +244,10 @@ pub struct CommandGenerator {
     pub nominal: Nominal,
     /// One state per environment.
     pub envs: Vec<CommandState>,
+    /// Fixed commands, one per environment, that replace the generators while set
+    /// ([`CommandGenerator::freeze`]; evaluation).
+    #[serde(default)]
+    pub frozen: Option<Vec<Command>>,
 }
 
 fn draw_in(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {
@@ -261,14 +265,48 @@ impl CommandGenerator {
                 rng_state: seed ^ (0x5851_F42D_4C95_7F2D_u64.wrapping_mul(e as u64 + 1)),
             })
             .collect();
-        Self { cfg, nominal, envs }
+        Self {
+            cfg,
+            nominal,
+            envs,
+            frozen: None,
+        }
+    }
+
+    /// Holds environment `e`'s command at `commands[e]` from now on (`Some`: resets and updates
+    /// keep it, no random draws) or returns to the random generators (`None`; each environment
+    /// then draws a new goal at its next update). An error when the count is not one per
+    /// environment.
+    pub fn freeze(&mut self, commands: Option<Vec<Command>>) -> Result<(), String> {
+        if let Some(c) = &commands {
+            if c.len() != self.envs.len() {
+                return Err(format!(
+                    "{} commands for {} environments",
+                    c.len(),
+                    self.envs.len()
+                ));
+            }
+            for (s, c) in self.envs.iter_mut().zip(c) {
+                s.current = *c;
+                s.goal = *c;
+            }
+        } else {
+            self.envs.iter_mut().for_each(|s| s.until_resample = 0.0);
+        }
+        self.frozen = commands;
+        Ok(())
     }
 
     /// Restarts environment `e` at the nominal command (on reset); the next update draws a goal.
+    /// A frozen environment restarts at its frozen command.
     pub fn reset(&mut self, e: usize) {
+        let start = match &self.frozen {
+            Some(c) => c[e],
+            None => self.nominal.command(),
+        };
         let s = &mut self.envs[e];
-        s.current = self.nominal.command();
-        s.goal = s.current;
+        s.current = start;
+        s.goal = start;
         s.until_resample = 0.0;
     }
 
@@ -316,6 +354,9 @@ impl CommandGenerator {
 
     /// Advances every environment's command by `dt` seconds.
     pub fn update(&mut self, dt: f64) {
+        if self.frozen.is_some() {
+            return;
+        }
         let (cfg, nominal) = (&self.cfg, &self.nominal);
         for s in &mut self.envs {
             s.until_resample -= dt;

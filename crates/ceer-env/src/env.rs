@@ -11,7 +11,8 @@
 //!   perturbations, and returns observations, rewards, `terminated` (falls, non-finite state: no
 //!   bootstrapping) kept apart from `truncated` (time-outs), and the episodes that ended. Ended
 //!   environments are reset in the same call (only they change) and their returned observations
-//!   are those of their new first state.
+//!   are those of their new first state, unless [`G1Env::set_auto_reset`] turned that off
+//!   (evaluation).
 
 use std::sync::Arc;
 
@@ -25,7 +26,7 @@ use ceer_sim::{BackendError, CpuBackend, StepBackend};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::commands::{CommandConfig, CommandGenerator, Interface, Nominal};
+use crate::commands::{Command, CommandConfig, CommandGenerator, Nominal};
 use crate::perturbation::{PerturbationScheduler, TrainingPerturbationConfig};
 use crate::randomize::{EnvParams, RandomizeConfig, randomize_env};
 use crate::terms::{
@@ -219,7 +220,13 @@ pub struct G1Env {
     /// Current action per env (after filter), `[num_envs, nj]`.
     action: Vec<f32>,
     prev_action: Vec<f32>,
-    prev_prev_action: Vec<f32>,
+    /// The raw action last sent (`a_{k-1}` when the policy chooses `a_k`), `[num_envs, nj]`:
+    /// what `PrevActions` observes and the action-rate penalty compares.
+    last_sent_action: Vec<f32>,
+    /// The raw action sent before that (`a_{k-2}`), for the action-rate penalty.
+    sent_before_last: Vec<f32>,
+    /// Whether ended environments are reset inside `step` (training); off for evaluation.
+    auto_reset: bool,
     /// Delay line of past actions, `[max_delay + 1][num_envs * nj]`.
     delay_line: Vec<Vec<f32>>,
     history: Vec<f32>,
@@ -338,7 +345,9 @@ impl G1Env {
             slots,
             action: vec![0.0; n * nj],
             prev_action: vec![0.0; n * nj],
-            prev_prev_action: vec![0.0; n * nj],
+            last_sent_action: vec![0.0; n * nj],
+            sent_before_last: vec![0.0; n * nj],
+            auto_reset: true,
             delay_line: vec![vec![0.0; n * nj]; max_delay + 1],
             frame_dim,
             critic_dim,
@@ -382,6 +391,10 @@ impl G1Env {
     pub fn critic_obs_dim(&self) -> usize {
         self.critic_dim
     }
+    /// Default joint positions (rad, model order): the initial pose and the zero action.
+    pub fn default_pose(&self) -> &[f64] {
+        &self.default_q
+    }
     /// Action width.
     pub fn action_dim(&self) -> usize {
         self.model.n_joints()
@@ -397,6 +410,42 @@ impl G1Env {
     /// Bodies whose external forces the privileged observation reports.
     pub fn perturbed_bodies(&self) -> &[usize] {
         &self.perturbed_bodies
+    }
+
+    /// Whether `step` resets the environments whose episode ended (default: on, as in
+    /// training). Evaluation turns it off: an ended environment then keeps running from where it
+    /// is, `terminated` / `truncated` still report the fall or time-out every step it holds, and
+    /// the caller latches them.
+    pub fn set_auto_reset(&mut self, on: bool) {
+        self.auto_reset = on;
+    }
+
+    /// See [`G1Env::set_auto_reset`].
+    pub fn auto_reset(&self) -> bool {
+        self.auto_reset
+    }
+
+    /// Holds the command of every environment fixed (`Some`, one per environment: resets and
+    /// updates keep it) or returns them to the random generators (`None`).
+    pub fn freeze_commands(&mut self, commands: Option<Vec<Command>>) -> Result<(), EnvError> {
+        self.commands
+            .freeze(commands)
+            .map_err(|e| EnvError::Invalid(format!("frozen commands: {e}")))
+    }
+
+    /// Holds every environment's command at the nominal standing command (the default pose's
+    /// hands, zero velocity, the default height).
+    pub fn freeze_commands_at_nominal(&mut self) {
+        let nominal = vec![self.commands.nominal.command(); self.num_envs()];
+        self.commands
+            .freeze(Some(nominal))
+            .expect("one nominal command per environment");
+    }
+
+    /// The raw actions last sent to `step`, `[num_envs, action_dim]` (zeros after a reset): the
+    /// `PrevActions` observation term.
+    pub fn last_sent_actions(&self) -> &[f32] {
+        &self.last_sent_action
     }
 
     /// Resets every environment.
@@ -445,7 +494,8 @@ impl G1Env {
         for buf in [
             &mut self.action,
             &mut self.prev_action,
-            &mut self.prev_prev_action,
+            &mut self.last_sent_action,
+            &mut self.sent_before_last,
         ] {
             buf[e * nj..(e + 1) * nj].fill(0.0);
         }
@@ -489,8 +539,10 @@ impl G1Env {
             command: self.commands.command(e),
             interface: self.cfg.commands.interface,
             default_q: &self.default_q,
-            prev_action: &self.prev_action[e * nj..(e + 1) * nj],
-            prev_prev_action: &self.prev_prev_action[e * nj..(e + 1) * nj],
+            // The raw actions sent at the last two steps: a_{k-1} (what `PrevActions` observes
+            // when the policy chooses a_k, as in rsl_rl / Isaac Lab) and a_{k-2}.
+            prev_action: &self.last_sent_action[e * nj..(e + 1) * nj],
+            prev_prev_action: &self.sent_before_last[e * nj..(e + 1) * nj],
             hand_frames: self.hand_frames,
             foot_frames: self.foot_frames,
             perturbed_bodies: &self.perturbed_bodies,
@@ -593,6 +645,7 @@ impl G1Env {
             n * nj,
             "actions must be [num_envs, n_joints]"
         );
+        self.record_sent_actions(actions);
         self.apply_actions(actions);
         if self.cfg.perturb {
             self.perturbations.advance(&mut self.data);
@@ -610,7 +663,7 @@ impl G1Env {
         let done: Vec<bool> = (0..n)
             .map(|e| self.out.terminated[e] || self.out.truncated[e])
             .collect();
-        if done.iter().any(|d| *d) {
+        if self.auto_reset && done.iter().any(|d| *d) {
             let ended: Vec<usize> = (0..n).filter(|&e| done[e]).collect();
             for &e in &ended {
                 self.reset_env(e);
@@ -623,10 +676,18 @@ impl G1Env {
         Ok(&self.out)
     }
 
+    /// Keeps the raw actions of this step (non-finite entries as the zeros that are applied) and
+    /// those of the step before.
+    fn record_sent_actions(&mut self, actions: &[f32]) {
+        std::mem::swap(&mut self.sent_before_last, &mut self.last_sent_action);
+        for (sent, a) in self.last_sent_action.iter_mut().zip(actions) {
+            *sent = if a.is_finite() { *a } else { 0.0 };
+        }
+    }
+
     fn apply_actions(&mut self, actions: &[f32]) {
         let nj = self.model.n_joints();
         let alpha = self.cfg.action_filter as f32;
-        self.prev_prev_action.copy_from_slice(&self.prev_action);
         self.prev_action.copy_from_slice(&self.action);
         for (i, a) in actions.iter().enumerate() {
             let a = if a.is_finite() { *a } else { 0.0 };
@@ -735,9 +796,4 @@ fn nominal_targets(model: &Model, q: &[f64], hands: [usize; 2], feet: [usize; 2]
         foot_pos: feet.map(|f| v.frame_pos_heading(f)),
         height: z0,
     }
-}
-
-/// Whether the 3-kp interface is in use (for callers that size networks).
-pub fn is_3kp(cfg: &EnvConfig) -> bool {
-    cfg.commands.interface == Interface::Kp3
 }

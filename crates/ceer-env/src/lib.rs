@@ -5,8 +5,10 @@
 //! One file per concern: [`commands`] (3-kp / 5-kp command generators), [`terms`] (observation,
 //! reward and termination terms), [`randomize`] (per-reset domain randomisation), [`env`] (the
 //! batched `G1Env`), [`perturbation`] (training force scheduler and the evaluation protocol's force
-//! profile), [`protocol`] (apparent-stiffness evaluation of any controller), [`record`] (mcap with
-//! Foxglove schemas).
+//! profile), [`protocol`] (apparent-stiffness evaluation of any controller, and of a policy
+//! through a `G1Env`), [`policy`] (the policy interface evaluation drives), [`tracking`]
+//! (command-tracking and survival evaluation through a `G1Env`), [`record`] (mcap with Foxglove
+//! schemas).
 
 // Index loops mirror the equations they implement.
 #![allow(clippy::needless_range_loop)]
@@ -16,7 +18,9 @@ pub mod cartpole;
 pub mod commands;
 pub mod env;
 pub mod perturbation;
+pub mod policy;
 pub mod protocol;
 pub mod randomize;
 pub mod record;
 pub mod terms;
+pub mod tracking;

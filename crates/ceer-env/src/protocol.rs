@@ -44,6 +44,12 @@ use crate::perturbation::{
     Axis, EvalPerturbationConfig, EvalTiming, EvalTrial, Hand, PerturbationError, eval_trials,
 };
 
+mod env_run;
+pub use env_run::{
+    prepare_for_protocol, protocol_env_config, run_env_stiffness_protocol,
+    run_env_stiffness_protocol_observed,
+};
+
 /// A controller failed.
 #[derive(Debug, thiserror::Error)]
 #[error("controller `{controller}`: {message}")]
@@ -72,6 +78,12 @@ pub enum ProtocolError {
     /// The controller failed.
     #[error(transparent)]
     Controller(#[from] ControllerError),
+    /// The policy failed.
+    #[error(transparent)]
+    Policy(#[from] crate::policy::PolicyError),
+    /// The environment failed (e.g. its physics backend).
+    #[error(transparent)]
+    Env(#[from] crate::env::EnvError),
     /// A [`StepObserver`] failed.
     #[error("step observer: {0}")]
     Observer(#[source] Box<dyn std::error::Error + Send + Sync>),
@@ -456,12 +468,24 @@ pub struct TrialResult {
     pub force_root_n: [f64; 3],
     /// EE displacement vs the baseline in the root frame (m), window-averaged.
     pub displacement_root_m: [f64; 3],
-    /// `dᵀ Δp` (m): positive when the hand yields along the force.
+    /// `dᵀ Δp` (m), signed: positive when the hand yields along the force.
     pub displacement_along_force_m: f64,
-    /// `|F| / |dᵀ Δp|` (N/m).
+    /// The hand moved against the force (`dᵀ Δp < 0`): the paper's `|dᵀ Δp|` counts it as an
+    /// ordinary (often very stiff) trial; the right-signed statistics leave it out.
+    pub reversed: bool,
+    /// EE displacement vs the baseline in the heading frame (yaw of the pelvis only, the frame
+    /// of the training commands), window-averaged (m).
+    pub displacement_heading_m: [f64; 3],
+    /// `dᵀ Δp` with `Δp` in the heading frame and `d` the trial's axis there (m).
+    pub displacement_along_force_heading_m: f64,
+    /// `|F| / |dᵀ Δp|` (N/m), pelvis (root) frame: the paper's formula and the headline.
     pub apparent_stiffness_n_per_m: f64,
     /// Pushed hand's `|p − p_nominal|` in the window (m).
     pub nominal_error_m: f64,
+    /// Pelvis tilt (angle between the pelvis z axis and the world vertical), window mean (deg).
+    pub pelvis_tilt_deg: f64,
+    /// Horizontal distance of the pelvis from the baseline environment's, window mean (m).
+    pub base_drift_m: f64,
     /// Fell or diverged (left out of the statistics).
     pub fell: bool,
 }
@@ -494,12 +518,20 @@ pub struct StiffnessReport {
     pub baseline_env: usize,
     /// Statistics per hand and axis (both signs and all magnitudes pooled).
     pub per_axis: Hands<Axes<AxisStats>>,
-    /// Statistics over all trials.
+    /// Statistics over all trials (the paper's `|dᵀ Δp|`: the headline).
     pub overall: AxisStats,
+    /// Statistics over the right-signed trials only (not fallen, `dᵀ Δp > 0`).
+    pub overall_right_signed: AxisStats,
+    /// Trials (not fallen) whose hand moved against the force.
+    pub reversed_trials: usize,
+    /// Trials (not fallen) whose hand moved less than 5 mm along the force (`|dᵀ Δp| < 5 mm`).
+    pub trials_below_5mm: usize,
     /// Nominal EE errors.
     pub nominal_error: NominalError,
     /// Environments that fell or diverged (baseline included).
     pub falls: usize,
+    /// Whether the baseline environment fell or diverged.
+    pub baseline_fell: bool,
     /// Default pose: joint name → angle (rad).
     pub pose: BTreeMap<String, f64>,
     /// Proportional gains in the simulator after the controller's reset: joint → N·m/rad.
@@ -520,15 +552,107 @@ pub struct StiffnessReport {
 
 /// Window sums collected during the run.
 struct Samples {
-    /// `[env * 2 + hand]`, measurement window.
+    /// `[env * 2 + hand]`, root frame, measurement window.
     ee_measure: Vec<[f64; 3]>,
-    /// `[env * 2 + hand]`, pre-ramp window.
+    /// `[env * 2 + hand]`, heading frame, measurement window.
+    ee_measure_heading: Vec<[f64; 3]>,
+    /// `[env * 2 + hand]`, root frame, pre-ramp window.
     ee_pre: Vec<[f64; 3]>,
+    /// Per environment: pelvis position in the world, measurement window.
+    base_measure: Vec<[f64; 3]>,
+    /// Per environment: pelvis tilt (deg), measurement window.
+    tilt_measure: Vec<f64>,
     /// Baseline environment's joint positions, measurement window.
     q_baseline: Vec<f64>,
     n_measure: usize,
     n_pre: usize,
     fell: Vec<bool>,
+}
+
+impl Samples {
+    fn new(n_envs: usize, n_joints: usize) -> Self {
+        Self {
+            ee_measure: vec![[0.0; 3]; 2 * n_envs],
+            ee_measure_heading: vec![[0.0; 3]; 2 * n_envs],
+            ee_pre: vec![[0.0; 3]; 2 * n_envs],
+            base_measure: vec![[0.0; 3]; n_envs],
+            tilt_measure: vec![0.0; n_envs],
+            q_baseline: vec![0.0; n_joints],
+            n_measure: 0,
+            n_pre: 0,
+            fell: vec![false; n_envs],
+        }
+    }
+
+    /// Adds the state in `data` (kinematics current) to the measurement or pre-ramp window.
+    fn add(&mut self, measured: bool, state: &State, data: &Data, ee: &Hands<EePoint>, b: usize) {
+        let add3 = |sum: &mut [f64; 3], p: [f64; 3]| *sum = std::array::from_fn(|c| sum[c] + p[c]);
+        let n = self.fell.len();
+        if measured {
+            self.n_measure += 1;
+            for env in 0..n {
+                let pelvis = PelvisPose::of(data, env);
+                for hand in Hand::ALL {
+                    let (root, heading) = pelvis.ee_root_and_heading(data, env, ee.get(hand));
+                    add3(&mut self.ee_measure[env * 2 + hand as usize], root);
+                    add3(&mut self.ee_measure_heading[env * 2 + hand as usize], heading);
+                }
+                add3(&mut self.base_measure[env], pelvis.pos_world);
+                self.tilt_measure[env] += pelvis.tilt_deg();
+            }
+            for (j, q) in self.q_baseline.iter_mut().enumerate() {
+                *q += f64::from(state.q[state.at(j, b)]);
+            }
+        } else {
+            self.n_pre += 1;
+            for env in 0..n {
+                for hand in Hand::ALL {
+                    let p = ee_pos_root(data, env, ee.get(hand));
+                    add3(&mut self.ee_pre[env * 2 + hand as usize], p);
+                }
+            }
+        }
+    }
+}
+
+/// The pelvis (root body) pose of one environment from the batched kinematics.
+struct PelvisPose {
+    /// Position in the world (m).
+    pos_world: [f64; 3],
+    /// Rotation, root → world, row-major.
+    rot_world: [[f64; 3]; 3],
+}
+
+impl PelvisPose {
+    fn of(data: &Data, env: usize) -> Self {
+        let s = data.stride;
+        Self {
+            pos_world: std::array::from_fn(|c| f64::from(data.body_pos_world[c * s + env])),
+            rot_world: std::array::from_fn(|r| {
+                std::array::from_fn(|c| f64::from(data.body_rot_world[(r * 3 + c) * s + env]))
+            }),
+        }
+    }
+
+    /// Angle between the pelvis z axis and the world vertical (deg).
+    fn tilt_deg(&self) -> f64 {
+        self.rot_world[2][2].clamp(-1.0, 1.0).acos().to_degrees()
+    }
+
+    /// An EE point's position relative to the pelvis in the root frame and in the heading frame
+    /// (the pelvis yaw only).
+    fn ee_root_and_heading(&self, data: &Data, env: usize, ee: &EePoint) -> ([f64; 3], [f64; 3]) {
+        let root = ee_pos_root(data, env, ee);
+        let rel_world = crate::terms::mat_vec(&self.rot_world, root);
+        let yaw = self.rot_world[1][0].atan2(self.rot_world[0][0]);
+        let (sin, cos) = yaw.sin_cos();
+        let heading = [
+            cos * rel_world[0] + sin * rel_world[1],
+            -sin * rel_world[0] + cos * rel_world[1],
+            rel_world[2],
+        ];
+        (root, heading)
+    }
 }
 
 /// Runs the protocol on the built-in G1 with a `base`.
@@ -592,7 +716,15 @@ pub fn run_stiffness_protocol_observed(
         commands: &commands,
     };
     let samples = run.simulate(controller, observer, &mut state, &mut data)?;
-    Ok(run.report(controller, &data, &command, &pose, &samples))
+    let kp_static = controller.static_joint_stiffness(model);
+    Ok(run.report(
+        controller.name(),
+        kp_static,
+        &data,
+        &command,
+        &pose,
+        &samples,
+    ))
 }
 
 /// All environments at `pose`, upright, the base at the standing height, targets at `pose`.
@@ -667,14 +799,7 @@ impl Run<'_> {
     ) -> Result<Samples, ProtocolError> {
         let n = self.n_envs();
         let step_cfg = self.step_config();
-        let mut samples = Samples {
-            ee_measure: vec![[0.0; 3]; 2 * n],
-            ee_pre: vec![[0.0; 3]; 2 * n],
-            q_baseline: vec![0.0; self.model.n_joints()],
-            n_measure: 0,
-            n_pre: 0,
-            fell: vec![false; n],
-        };
+        let mut samples = Samples::new(n, self.model.n_joints());
         for k in 0..self.timing.total_steps() {
             if k % self.cfg.policy_decimation == 0 {
                 let input = ControlInput {
@@ -743,37 +868,19 @@ impl Run<'_> {
     /// Accumulates EE positions (and the baseline's joints) in the two windows.
     fn sample(&self, k: usize, state: &State, data: &mut Data, samples: &mut Samples) {
         let measured = self.timing.is_measured(k);
-        let pre = self.timing.is_pre_ramp(k);
-        if !measured && !pre {
+        if !measured && !self.timing.is_pre_ramp(k) {
             return;
         }
         batch::kinematics(self.model, state, data);
-        let sums = if measured {
-            samples.n_measure += 1;
-            &mut samples.ee_measure
-        } else {
-            samples.n_pre += 1;
-            &mut samples.ee_pre
-        };
-        for env in 0..self.n_envs() {
-            for hand in Hand::ALL {
-                let p = ee_pos_root(data, env, self.ee.get(hand));
-                let sum = &mut sums[env * 2 + hand as usize];
-                *sum = std::array::from_fn(|c| sum[c] + p[c]);
-            }
-        }
-        if measured {
-            let b = self.baseline_env();
-            for (j, q) in samples.q_baseline.iter_mut().enumerate() {
-                *q += f64::from(state.q[state.at(j, b)]);
-            }
-        }
+        samples.add(measured, state, data, self.ee, self.baseline_env());
     }
 
-    /// Turns the window sums into the report.
+    /// Turns the window sums into the report; `controller` names the controller, `kp_static` is
+    /// its joint stiffness when it is a plain joint PD, `data` holds the gains it ran with.
     fn report(
         &self,
-        controller: &dyn Controller,
+        controller: String,
+        kp_static: Option<Vec<f64>>,
         data: &Data,
         command: &EeRootCommand,
         pose: &[f64],
@@ -786,23 +893,33 @@ impl Run<'_> {
                 samples.n_measure,
             )
         };
+        let ee_heading = |env: usize, hand: Hand| {
+            avg(
+                samples.ee_measure_heading[env * 2 + hand as usize],
+                samples.n_measure,
+            )
+        };
         let b = self.baseline_env();
         let nominal = Hands::from_fn(|h| command.hands.get(h).pos_root);
         let baseline_ee = Hands::from_fn(|h| ee_measure(b, h));
+        let base_b = avg(samples.base_measure[b], samples.n_measure);
         let results: Vec<TrialResult> = self
             .trials
             .iter()
             .enumerate()
             .map(|(env, t)| {
-                let p = ee_measure(env, t.hand);
-                trial_result(
-                    env,
-                    t,
-                    p,
-                    *baseline_ee.get(t.hand),
-                    *nominal.get(t.hand),
-                    samples.fell[env],
-                )
+                let base = avg(samples.base_measure[env], samples.n_measure);
+                let measured = TrialMeasurement {
+                    ee_pos_root: ee_measure(env, t.hand),
+                    baseline_pos_root: *baseline_ee.get(t.hand),
+                    ee_pos_heading: ee_heading(env, t.hand),
+                    baseline_pos_heading: ee_heading(b, t.hand),
+                    nominal_pos_root: *nominal.get(t.hand),
+                    pelvis_tilt_deg: samples.tilt_measure[env] / samples.n_measure as f64,
+                    base_drift_m: (base[0] - base_b[0]).hypot(base[1] - base_b[1]),
+                    fell: samples.fell[env],
+                };
+                trial_result(env, t, &measured)
             })
             .collect();
         let q_baseline: Vec<f64> = samples
@@ -810,7 +927,6 @@ impl Run<'_> {
             .iter()
             .map(|q| q / samples.n_measure as f64)
             .collect();
-        let kp_static = controller.static_joint_stiffness(self.model);
         let analytic = match (&kp_static, self.model.base) {
             (Some(kp), BaseKind::Fixed) => Some(Hands::from_fn(|h| {
                 pd_analytic_stiffness(self.model, &q_baseline, kp, self.ee.get(h))
@@ -829,6 +945,8 @@ impl Run<'_> {
             })
         });
         let all: Vec<&TrialResult> = results.iter().collect();
+        let right_signed: Vec<&TrialResult> = results.iter().filter(|r| !r.reversed).collect();
+        let standing = || results.iter().filter(|r| !r.fell);
         let names = self.model.joint_names();
         let by_name = |v: &[f64]| names.iter().cloned().zip(v.iter().copied()).collect();
         let gains = |buf: &[f32]| {
@@ -838,7 +956,7 @@ impl Run<'_> {
             by_name(&g)
         };
         StiffnessReport {
-            controller: controller.name(),
+            controller,
             base: match self.model.base {
                 BaseKind::Fixed => "fixed".into(),
                 BaseKind::Floating => "floating".into(),
@@ -848,8 +966,14 @@ impl Run<'_> {
             baseline_env: b,
             per_axis,
             overall: axis_stats(&all),
+            overall_right_signed: axis_stats(&right_signed),
+            reversed_trials: standing().filter(|r| r.reversed).count(),
+            trials_below_5mm: standing()
+                .filter(|r| r.displacement_along_force_m.abs() < 0.005)
+                .count(),
             nominal_error: self.nominal_error(samples, &results, &nominal, &baseline_ee),
             falls: samples.fell.iter().filter(|f| **f).count(),
+            baseline_fell: samples.fell[b],
             pose: by_name(pose),
             kp: gains(&data.kp),
             kd: gains(&data.kd),
@@ -891,27 +1015,39 @@ impl Run<'_> {
     }
 }
 
-fn trial_result(
-    env: usize,
-    trial: &EvalTrial,
+/// What the windows gave for one trial's environment (window means).
+struct TrialMeasurement {
     ee_pos_root: [f64; 3],
     baseline_pos_root: [f64; 3],
+    ee_pos_heading: [f64; 3],
+    baseline_pos_heading: [f64; 3],
     nominal_pos_root: [f64; 3],
+    pelvis_tilt_deg: f64,
+    base_drift_m: f64,
     fell: bool,
-) -> TrialResult {
-    let displacement_root_m: [f64; 3] =
-        std::array::from_fn(|c| ee_pos_root[c] - baseline_pos_root[c]);
+}
+
+fn trial_result(env: usize, trial: &EvalTrial, m: &TrialMeasurement) -> TrialResult {
+    let diff = |a: &[f64; 3], b: &[f64; 3]| -> [f64; 3] { std::array::from_fn(|c| a[c] - b[c]) };
+    let displacement_root_m = diff(&m.ee_pos_root, &m.baseline_pos_root);
+    let displacement_heading_m = diff(&m.ee_pos_heading, &m.baseline_pos_heading);
     let d = trial.dir_root();
-    let along: f64 = (0..3).map(|c| d[c] * displacement_root_m[c]).sum();
+    let along = |v: &[f64; 3]| -> f64 { (0..3).map(|c| d[c] * v[c]).sum() };
+    let along_root = along(&displacement_root_m);
     TrialResult {
         trial: *trial,
         env,
         force_root_n: trial.force_root(),
         displacement_root_m,
-        displacement_along_force_m: along,
-        apparent_stiffness_n_per_m: trial.magnitude_n / along.abs(),
-        nominal_error_m: dist(&ee_pos_root, &nominal_pos_root),
-        fell,
+        displacement_along_force_m: along_root,
+        reversed: along_root < 0.0,
+        displacement_heading_m,
+        displacement_along_force_heading_m: along(&displacement_heading_m),
+        apparent_stiffness_n_per_m: trial.magnitude_n / along_root.abs(),
+        nominal_error_m: dist(&m.ee_pos_root, &m.nominal_pos_root),
+        pelvis_tilt_deg: m.pelvis_tilt_deg,
+        base_drift_m: m.base_drift_m,
+        fell: m.fell,
     }
 }
 
@@ -1057,23 +1193,28 @@ impl StiffnessReport {
     pub fn trials_csv(&self) -> String {
         let mut out = String::from(
             "env,hand,axis,sign,magnitude_n,force_x_root_n,force_y_root_n,force_z_root_n,\
-             disp_x_root_m,disp_y_root_m,disp_z_root_m,disp_along_force_m,\
-             apparent_stiffness_n_per_m,nominal_error_m,fell\n",
+             disp_x_root_m,disp_y_root_m,disp_z_root_m,disp_along_force_m,reversed,\
+             disp_along_force_heading_m,apparent_stiffness_n_per_m,nominal_error_m,\
+             pelvis_tilt_deg,base_drift_m,fell\n",
         );
         for r in &self.trials {
             let [fx, fy, fz] = r.force_root_n;
             let [dx, dy, dz] = r.displacement_root_m;
             let _ = writeln!(
                 out,
-                "{},{},{},{},{},{fx},{fy},{fz},{dx},{dy},{dz},{},{},{},{}",
+                "{},{},{},{},{},{fx},{fy},{fz},{dx},{dy},{dz},{},{},{},{},{},{},{},{}",
                 r.env,
                 r.trial.hand.name(),
                 r.trial.axis.name(),
                 r.trial.sign,
                 r.trial.magnitude_n,
                 r.displacement_along_force_m,
+                r.reversed,
+                r.displacement_along_force_heading_m,
                 r.apparent_stiffness_n_per_m,
                 r.nominal_error_m,
+                r.pelvis_tilt_deg,
+                r.base_drift_m,
                 r.fell
             );
         }

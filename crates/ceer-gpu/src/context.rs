@@ -100,10 +100,13 @@ impl GpuContext {
 
     /// [`GpuContext::new`] for checks that are skipped without a GPU (the parity tests): `None`
     /// after printing `skipped: no GPU adapter …` when there is no adapter; other failures
-    /// (an adapter that will not open a device) stay errors.
+    /// (an adapter that will not open a device) stay errors. With the environment variable
+    /// [`REQUIRE_GPU_VAR`] set to `1` (CI, which installs lavapipe) a missing adapter is an error
+    /// too, so that the checks can't pass without running.
     pub fn new_or_skip() -> Result<Option<GpuContext>, GpuError> {
         match GpuContext::new() {
             Ok(ctx) => Ok(Some(ctx)),
+            Err(e @ GpuError::NoAdapter { .. }) if gpu_required() => Err(e),
             Err(GpuError::NoAdapter { tried, reason }) => {
                 println!("skipped: no GPU adapter (tried: {tried}): {reason}");
                 Ok(None)
@@ -144,4 +147,13 @@ impl GpuContext {
             .map(|_| ())
             .map_err(|e| GpuError::Readback(e.to_string()))
     }
+}
+
+/// Environment variable that makes [`GpuContext::new_or_skip`] fail instead of skipping when no
+/// adapter is found (`CEER_REQUIRE_GPU=1`).
+pub const REQUIRE_GPU_VAR: &str = "CEER_REQUIRE_GPU";
+
+/// Whether [`REQUIRE_GPU_VAR`] is set to `1`.
+pub fn gpu_required() -> bool {
+    std::env::var(REQUIRE_GPU_VAR).is_ok_and(|v| v == "1")
 }

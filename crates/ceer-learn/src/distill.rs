@@ -15,6 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::PolicyConfig;
+use crate::deterministic::DeterministicPolicy;
 use crate::device::train_device;
 use crate::error::{LearnError, Result};
 use crate::normalizer::RunningNorm;
@@ -214,10 +215,13 @@ impl<E: VecEnv> Distiller<E> {
     }
 
     fn collect(&mut self) -> (Rollout, Option<f64>) {
-        let student = self.student.valid();
-        let dev = self.device.clone().inner();
-        let n = self.env.num_envs();
-        let (o, c) = (self.env.obs_dim(), self.env.critic_obs_dim());
+        // Both networks' widths were checked against the env in `new` (the student is built
+        // from them), so `act` cannot fail on shapes.
+        const FITS: &str = "network widths checked against the environment in Distiller::new";
+        let mut student = DeterministicPolicy::new(&self.student.policy.valid(), None).expect(FITS);
+        let mut teacher =
+            DeterministicPolicy::new(&self.teacher, self.teacher_norm.clone()).expect(FITS);
+        let c = self.env.critic_obs_dim();
         let idx = &self.cfg.aux_target_indices;
         let mut r = Rollout {
             obs: Vec::new(),
@@ -227,26 +231,17 @@ impl<E: VecEnv> Distiller<E> {
         };
         let (mut ended, mut sum) = (0usize, 0.0);
         for _ in 0..self.cfg.num_steps_per_env {
-            let mut tobs = self.obs.critic_obs.clone();
-            if let Some(norm) = &self.teacher_norm {
-                norm.normalize(&mut tobs);
-            }
-            let mut labels = to_vec(self.teacher.actor.mean(to_tensor(&tobs, n, c, &dev)));
+            let mut labels = teacher.act(&self.obs.critic_obs).expect(FITS);
             if let Some(clip) = self.cfg.label_clip {
                 labels.iter_mut().for_each(|l| *l = l.clamp(-clip, clip));
             }
-            let act = to_vec(
-                student
-                    .policy
-                    .actor
-                    .mean(to_tensor(&self.obs.obs, n, o, &dev)),
-            );
+            let act = student.act(&self.obs.obs).expect(FITS);
             r.obs.extend_from_slice(&self.obs.obs);
             r.labels.extend_from_slice(&labels);
             for row in self.obs.critic_obs.chunks(c) {
                 r.targets.extend(idx.iter().map(|&i| row[i]));
             }
-            r.rows += n;
+            r.rows += self.env.num_envs();
             let step = self.env.step(&act);
             ended += step.episodes.len();
             sum += step.episodes.iter().map(|e| e.ret).sum::<f64>();

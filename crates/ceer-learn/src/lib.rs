@@ -9,6 +9,7 @@
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
+pub mod deterministic;
 pub mod device;
 pub mod distill;
 pub mod error;
@@ -24,6 +25,7 @@ pub mod tasks;
 pub mod tensorboard;
 pub mod vec_env;
 
+pub use deterministic::DeterministicPolicy;
 pub use config::{
     LrSchedule, PolicyConfig, PpoConfig, RunnerConfig, StdKind, TrainConfig, UpdateEngine,
 };

@@ -8,10 +8,11 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::TrainConfig;
+use crate::deterministic::DeterministicPolicy;
 use crate::device::train_device;
 use crate::error::{LearnError, Result};
 use crate::normalizer::RunningNorm;
-use crate::policy::{ActorCritic, HALF_LN_2PI_F64, to_tensor, to_vec};
+use crate::policy::{ActorCritic, HALF_LN_2PI_F64};
 use crate::ppo::Ppo;
 use crate::random::{rng_from_seed, standard_normal};
 use crate::storage::{RolloutStorage, Transition};
@@ -264,10 +265,9 @@ impl<E: VecEnv> Runner<E> {
     }
 
     /// Deterministic (mean-action) evaluation: the first episode of every environment of `env`.
-    pub fn evaluate(&self, env: &mut dyn VecEnv, max_steps: usize) -> Vec<f64> {
-        let model = self.ppo.model.valid();
-        let dev = self.inference_device();
-        evaluate_policy(&model, self.obs_norm.as_ref(), env, max_steps, &dev)
+    pub fn evaluate(&self, env: &mut dyn VecEnv, max_steps: usize) -> Result<Vec<f64>> {
+        let mut policy = DeterministicPolicy::new(&self.ppo.model.valid(), self.obs_norm.clone())?;
+        evaluate_policy(&mut policy, env, max_steps)
     }
 
     /// A run that starts from a given model (e.g. a distilled student) instead of a fresh one.
@@ -298,24 +298,19 @@ impl<E: VecEnv> Runner<E> {
     }
 }
 
-/// Runs the mean action of `model` (inference device) on `env` until every environment has
-/// finished one episode (or `max_steps`), returning those first-episode returns.
+/// Runs `policy`'s mean action on `env` until every environment has finished one episode (or
+/// `max_steps`), returning those first-episode returns; an error when the policy does not fit
+/// the environment's observations.
 pub fn evaluate_policy(
-    model: &ActorCritic,
-    obs_norm: Option<&RunningNorm>,
+    policy: &mut DeterministicPolicy,
     env: &mut dyn VecEnv,
     max_steps: usize,
-    dev: &Device,
-) -> Vec<f64> {
+) -> Result<Vec<f64>> {
     let n = env.num_envs();
     let mut returns: Vec<Option<f64>> = vec![None; n];
     let mut o = env.reset();
     for _ in 0..max_steps {
-        let mut obs = o.obs.clone();
-        if let Some(norm) = obs_norm {
-            norm.normalize(&mut obs);
-        }
-        let mean = to_vec(model.actor.mean(to_tensor(&obs, n, obs.len() / n, dev)));
+        let mean = policy.act(&o.obs)?;
         let step = env.step(&mean);
         for ep in &step.episodes {
             returns[ep.env].get_or_insert(ep.ret);
@@ -325,7 +320,7 @@ pub fn evaluate_policy(
             break;
         }
     }
-    returns.into_iter().flatten().collect()
+    Ok(returns.into_iter().flatten().collect())
 }
 
 fn mean(it: impl Iterator<Item = f64>) -> Option<f64> {

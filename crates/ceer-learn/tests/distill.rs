@@ -6,6 +6,7 @@
 use burn::module::Module;
 use ceer_learn::distill::{DistillConfig, Distiller};
 use ceer_learn::policy::to_vec;
+use ceer_learn::DeterministicPolicy;
 use ceer_learn::runner::evaluate_policy;
 use ceer_learn::tasks::pendulum::{PendulumObs, PendulumVecEnv, anchor_config};
 use ceer_learn::{PolicyConfig, Runner, StdKind};
@@ -37,7 +38,7 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
     let mut teacher = Runner::new(env, cfg.clone()).unwrap();
     teacher.learn(40, |_, _| Ok(())).unwrap();
     let teacher_ret =
-        mean(&teacher.evaluate(&mut PendulumVecEnv::new(20, 5, PendulumObs::Full), 400));
+        mean(&teacher.evaluate(&mut PendulumVecEnv::new(20, 5, PendulumObs::Full), 400).unwrap());
 
     let student_cfg = PolicyConfig {
         actor_hidden: vec![128, 128],
@@ -60,10 +61,9 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
     let losses: Vec<f64> = (0..100).map(|_| d.iterate().action_loss).collect();
     let (first, last) = (mean(&losses[..5]), mean(&losses[90..]));
     let aux_after = d.aux_error(24).unwrap();
-    let dev = teacher.inference_device();
-    let student_model = d.student.policy.valid();
+    let mut student = DeterministicPolicy::new(&d.student.policy.valid(), None).unwrap();
     let mut eval = PendulumVecEnv::new(20, 5, HISTORY);
-    let student_returns = evaluate_policy(&student_model, None, &mut eval, 400, &dev);
+    let student_returns = evaluate_policy(&mut student, &mut eval, 400).unwrap();
     let student_ret = mean(&student_returns);
     let student_median = median(&student_returns);
     let mut sorted = student_returns.clone();
@@ -100,7 +100,7 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
     assert_eq!(to_vec(ft.ppo.model.actor.mlp.layers[0].weight.val()), w0);
     ft.learn(5, |_, _| Ok(())).unwrap();
     assert_ne!(to_vec(ft.ppo.model.actor.mlp.layers[0].weight.val()), w0);
-    let ft_ret = mean(&ft.evaluate(&mut PendulumVecEnv::new(20, 5, HISTORY), 400));
+    let ft_ret = mean(&ft.evaluate(&mut PendulumVecEnv::new(20, 5, HISTORY), 400).unwrap());
     eprintln!("fine-tuned student {ft_ret:.3} (before: {student_ret:.3})");
     assert!(
         ft_ret > teacher_ret - 150.0,

@@ -29,7 +29,7 @@ fn hundred_thousand_steps_beat_a_random_policy() {
     let mut runner = Runner::new(env, cfg).unwrap();
     runner.learn(25, |_, _| Ok(())).unwrap(); // 25 × 4096 = 102 400 steps
     let mut eval = PendulumVecEnv::new(20, 777, PendulumObs::Full);
-    let returns = runner.evaluate(&mut eval, 400);
+    let returns = runner.evaluate(&mut eval, 400).unwrap();
     assert_eq!(returns.len(), 20);
     let mean = returns.iter().sum::<f64>() / 20.0;
     assert!(mean > random + 500.0, "trained {mean} vs random {random}");

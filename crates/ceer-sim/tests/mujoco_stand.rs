@@ -1,6 +1,6 @@
 //! Cross-check against MuJoCo 4.0.1 on the standing scenario (`scripts/mujoco_stand.py`, committed
 //! fixture `tests/fixtures/g1_stand_mujoco.json`): steady-state base height and per-foot vertical
-//! force within 5 %.
+//! force within 1 % (measured gap ≤ 0.2 %: a 5× regression fails).
 
 #![allow(clippy::needless_range_loop)]
 
@@ -65,6 +65,9 @@ fn our_stand(dt: f64) -> (f64, f64, f64) {
     (h / n, fl / n, fr / n)
 }
 
+/// Relative tolerance: the measured gaps are at most 0.2 % (both time steps).
+const TOL: f64 = 0.01;
+
 #[test]
 fn standing_height_and_foot_forces_match_mujoco() {
     let path = format!(
@@ -89,8 +92,8 @@ fn standing_height_and_foot_forces_match_mujoco() {
             reference.right_foot_fz,
             rel(fr, reference.right_foot_fz)
         );
-        assert!(rel(h, reference.base_height) < 0.05);
-        assert!(rel(fl, reference.left_foot_fz) < 0.05);
-        assert!(rel(fr, reference.right_foot_fz) < 0.05);
+        assert!(rel(h, reference.base_height) < TOL, "height");
+        assert!(rel(fl, reference.left_foot_fz) < TOL, "left foot Fz");
+        assert!(rel(fr, reference.right_foot_fz) < TOL, "right foot Fz");
     }
 }

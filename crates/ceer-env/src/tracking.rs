@@ -1,0 +1,356 @@
+//! Command-tracking evaluation of a policy through a [`G1Env`]: random training commands (with
+//! the training pushes and randomisation, or without them for the survival figure), and a few
+//! fixed velocity commands.
+//!
+//! # Random commands ([`run_tracking`])
+//! One environment per episode, all run for `episode_s` with the env's automatic resets off; a
+//! fall (the env's termination) ends the episode's measurements. Errors are measured from
+//! `settle_after_target_s` after each new command target until the next one (the target's
+//! velocities and height are stepped, its hands move towards it at the generator's speed, and a
+//! policy can't follow a step instantly), against the command the policy sees at that step:
+//! - hand position error: `|p_hand − p_cmd|` in the heading frame, mean of both hands (m);
+//! - base velocity error: `|v_xy − v_cmd|` of the pelvis velocity in the heading frame (m/s);
+//! - yaw-rate error: `|ω_z − ω_cmd|` of the pelvis yaw rate in the world (rad/s);
+//! - height error: `|z_pelvis − h_cmd|` (m).
+//!
+//! # Fixed commands ([`run_fixed_cases`])
+//! Stand, 0.3 m/s forward, 0.2 m/s lateral and 0.5 rad/s yaw, one environment each, commands
+//! held (hands and height nominal); the achieved heading-frame velocity and yaw rate are averaged
+//! over the last `measure_s`.
+
+use ceer_sim::g1;
+use serde::{Deserialize, Serialize};
+
+use crate::commands::Command;
+use crate::env::{EnvConfig, EnvError, G1Env};
+use crate::policy::{EnvPolicy, PolicyError};
+use crate::randomize::RandomizeConfig;
+use crate::terms::{EnvView, mat_vec};
+
+/// Errors of the tracking evaluation.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackingError {
+    /// The environment failed.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// The policy failed.
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+    /// A setting is out of range.
+    #[error("invalid tracking config: {0}")]
+    Invalid(String),
+}
+
+/// Settings of [`run_tracking`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackingConfig {
+    /// Episodes (= environments).
+    pub episodes: usize,
+    /// Episode length (s).
+    pub episode_s: f64,
+    /// Time after each new target before errors count (s).
+    pub settle_after_target_s: f64,
+    /// Seed of the environments (commands, pushes, randomisation).
+    pub seed: u64,
+    /// Keep the training pushes (at full curriculum scale) and randomisation.
+    pub training_disturbances: bool,
+    /// Probability that a drawn command walks (`None`: the training config's).
+    pub walk_probability: Option<f64>,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 100,
+            episode_s: 20.0,
+            settle_after_target_s: 1.0,
+            seed: 12_345,
+            training_disturbances: true,
+            walk_probability: None,
+        }
+    }
+}
+
+/// What [`run_tracking`] measured.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrackingReport {
+    /// Settings of the run.
+    pub config: TrackingConfig,
+    /// Episodes that fell.
+    pub falls: usize,
+    /// Fraction of episodes that stayed up for the whole `episode_s`.
+    pub upright_fraction: f64,
+    /// Mean hand position error, heading frame (m).
+    pub hand_pos_err_m: f64,
+    /// Mean planar base velocity error, heading frame (m/s).
+    pub base_vel_err_heading_mps: f64,
+    /// Mean yaw-rate error (rad/s).
+    pub yaw_rate_err_radps: f64,
+    /// Mean pelvis height error (m).
+    pub height_err_m: f64,
+    /// Policy steps (over all environments) the means are over.
+    pub measured_steps: usize,
+}
+
+/// The environment settings of [`run_tracking`] derived from a training config.
+pub fn tracking_env_config(train: &EnvConfig, cfg: &TrackingConfig) -> EnvConfig {
+    let mut env = train.clone();
+    env.num_envs = cfg.episodes;
+    env.seed = cfg.seed;
+    if !cfg.training_disturbances {
+        env.perturb = false;
+        env.randomize = RandomizeConfig::none();
+    }
+    if let Some(p) = cfg.walk_probability {
+        env.commands.walk_probability = p;
+    }
+    env
+}
+
+/// Tracking errors of one environment at one step.
+#[derive(Clone, Copy, Debug, Default)]
+struct Errors {
+    hand_m: f64,
+    vel_mps: f64,
+    yaw_rate_radps: f64,
+    height_m: f64,
+}
+
+impl Errors {
+    fn add(&mut self, o: Errors) {
+        self.hand_m += o.hand_m;
+        self.vel_mps += o.vel_mps;
+        self.yaw_rate_radps += o.yaw_rate_radps;
+        self.height_m += o.height_m;
+    }
+}
+
+/// Heading-frame planar velocity (m/s) and world yaw rate (rad/s) of the pelvis.
+fn base_velocity(v: &EnvView<'_>) -> ([f64; 2], f64) {
+    let r = v.base_rot();
+    let lin = v.world_to_heading(mat_vec(&r, v.base_lin_vel_body()));
+    ([lin[0], lin[1]], mat_vec(&r, v.base_ang_vel_body())[2])
+}
+
+fn errors(v: &EnvView<'_>, c: &Command, hand_frames: [usize; 2]) -> Errors {
+    let hand_m = hand_frames
+        .iter()
+        .zip(&c.hand_pos)
+        .map(|(&f, target)| {
+            let p = v.frame_pos_heading(f);
+            (0..3)
+                .map(|k| (p[k] - target[k]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .sum::<f64>()
+        / 2.0;
+    let (lin, yaw_rate) = base_velocity(v);
+    Errors {
+        hand_m,
+        vel_mps: (lin[0] - c.lin_vel[0]).hypot(lin[1] - c.lin_vel[1]),
+        yaw_rate_radps: (yaw_rate - c.yaw_rate).abs(),
+        height_m: (v.base_pos_world()[2] - c.height).abs(),
+    }
+}
+
+fn hand_frames(env: &G1Env) -> Result<[usize; 2], TrackingError> {
+    let f = |name: &str| {
+        env.model
+            .frame_index(name)
+            .ok_or_else(|| TrackingError::Invalid(format!("no frame `{name}` in the model")))
+    };
+    Ok([f(g1::HAND_FRAMES[0])?, f(g1::HAND_FRAMES[1])?])
+}
+
+fn policy_steps(env: &G1Env, duration_s: f64, what: &str) -> Result<usize, TrackingError> {
+    let steps = (duration_s / env.policy_dt()).round();
+    if !(steps.is_finite() && steps >= 1.0) {
+        return Err(TrackingError::Invalid(format!(
+            "{what} = {duration_s} s is less than one policy step of {} s",
+            env.policy_dt()
+        )));
+    }
+    Ok(steps as usize)
+}
+
+/// Runs `policy` on `env` (built from [`tracking_env_config`]) with random commands and
+/// measures the tracking errors (module docs). The env's automatic resets are turned off.
+pub fn run_tracking(
+    env: &mut G1Env,
+    policy: &mut dyn EnvPolicy,
+    cfg: &TrackingConfig,
+) -> Result<TrackingReport, TrackingError> {
+    let n = env.num_envs();
+    if n != cfg.episodes {
+        return Err(TrackingError::Invalid(format!(
+            "{} episodes on {n} environments (one each)",
+            cfg.episodes
+        )));
+    }
+    let steps = policy_steps(env, cfg.episode_s, "episode_s")?;
+    let hands = hand_frames(env)?;
+    let dt = env.policy_dt();
+    env.set_auto_reset(false);
+    env.freeze_commands(None)?;
+    env.set_curriculum_scale(1.0);
+    let mut actions = policy.act(env.reset(), n)?;
+    let mut fell = vec![false; n];
+    let mut goals: Vec<Command> = (0..n).map(|e| env.commands.envs[e].goal).collect();
+    let mut since_target_s = vec![0.0; n];
+    let (mut sum, mut count) = (Errors::default(), 0usize);
+    for k in 0..steps {
+        let out = env.try_step(&actions)?;
+        for (f, t) in fell.iter_mut().zip(&out.terminated) {
+            *f |= *t;
+        }
+        if k + 1 < steps {
+            actions = policy.act(out, n)?;
+        }
+        for e in (0..n).filter(|&e| !fell[e]) {
+            let state = &env.commands.envs[e];
+            if state.goal != goals[e] {
+                goals[e] = state.goal;
+                since_target_s[e] = 0.0;
+            }
+            since_target_s[e] += dt;
+            if since_target_s[e] > cfg.settle_after_target_s + 1e-9 {
+                let v = EnvView {
+                    model: &env.model,
+                    state: &env.state,
+                    data: &env.data,
+                    env: e,
+                };
+                sum.add(errors(&v, &state.current, hands));
+                count += 1;
+            }
+        }
+    }
+    let falls = fell.iter().filter(|f| **f).count();
+    let mean = |x: f64| x / count as f64;
+    Ok(TrackingReport {
+        config: cfg.clone(),
+        falls,
+        upright_fraction: 1.0 - falls as f64 / n as f64,
+        hand_pos_err_m: mean(sum.hand_m),
+        base_vel_err_heading_mps: mean(sum.vel_mps),
+        yaw_rate_err_radps: mean(sum.yaw_rate_radps),
+        height_err_m: mean(sum.height_m),
+        measured_steps: count,
+    })
+}
+
+/// One fixed velocity command.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FixedCase {
+    /// Name (`stand`, `forward`, …).
+    pub name: String,
+    /// Commanded planar velocity, heading frame (m/s).
+    pub lin_vel_mps: [f64; 2],
+    /// Commanded yaw rate (rad/s).
+    pub yaw_rate_radps: f64,
+}
+
+/// The four fixed cases: stand, 0.3 m/s forward, 0.2 m/s lateral, 0.5 rad/s yaw.
+pub fn fixed_cases() -> Vec<FixedCase> {
+    let case = |name: &str, lin_vel_mps: [f64; 2], yaw_rate_radps: f64| FixedCase {
+        name: name.into(),
+        lin_vel_mps,
+        yaw_rate_radps,
+    };
+    vec![
+        case("stand", [0.0, 0.0], 0.0),
+        case("forward", [0.3, 0.0], 0.0),
+        case("lateral", [0.0, 0.2], 0.0),
+        case("yaw", [0.0, 0.0], 0.5),
+    ]
+}
+
+/// What one fixed case achieved (window means).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FixedCaseResult {
+    /// The case.
+    #[serde(flatten)]
+    pub case: FixedCase,
+    /// Achieved planar velocity of the pelvis, heading frame (m/s).
+    pub achieved_lin_vel_mps: [f64; 2],
+    /// Achieved yaw rate (rad/s).
+    pub achieved_yaw_rate_radps: f64,
+    /// Whether the environment fell (its means are then over the steps before).
+    pub fell: bool,
+}
+
+/// Runs each of `cases` in one environment of `env` (`cases.len()` environments; build it
+/// without pushes or randomisation) for `duration_s`, commands held at the nominal standing
+/// command with the case's velocities, and averages the achieved velocities over the last
+/// `measure_s`.
+pub fn run_fixed_cases(
+    env: &mut G1Env,
+    policy: &mut dyn EnvPolicy,
+    cases: &[FixedCase],
+    duration_s: f64,
+    measure_s: f64,
+) -> Result<Vec<FixedCaseResult>, TrackingError> {
+    let n = env.num_envs();
+    if n != cases.len() {
+        return Err(TrackingError::Invalid(format!(
+            "{} fixed cases on {n} environments (one each)",
+            cases.len()
+        )));
+    }
+    let steps = policy_steps(env, duration_s, "duration_s")?;
+    let window = policy_steps(env, measure_s, "measure_s")?.min(steps);
+    let commands = cases
+        .iter()
+        .map(|c| Command {
+            lin_vel: c.lin_vel_mps,
+            yaw_rate: c.yaw_rate_radps,
+            ..env.commands.nominal.command()
+        })
+        .collect();
+    env.set_auto_reset(false);
+    env.freeze_commands(Some(commands))?;
+    let mut actions = policy.act(env.reset(), n)?;
+    let mut fell = vec![false; n];
+    let mut sums = vec![([0.0; 2], 0.0, 0usize); n];
+    for k in 0..steps {
+        let out = env.try_step(&actions)?;
+        for (f, t) in fell.iter_mut().zip(&out.terminated) {
+            *f |= *t;
+        }
+        if k + 1 < steps {
+            actions = policy.act(out, n)?;
+        }
+        if k + window < steps {
+            continue;
+        }
+        for e in (0..n).filter(|&e| !fell[e]) {
+            let v = EnvView {
+                model: &env.model,
+                state: &env.state,
+                data: &env.data,
+                env: e,
+            };
+            let (lin, yaw_rate) = base_velocity(&v);
+            let s = &mut sums[e];
+            s.0 = [s.0[0] + lin[0], s.0[1] + lin[1]];
+            s.1 += yaw_rate;
+            s.2 += 1;
+        }
+    }
+    Ok(cases
+        .iter()
+        .zip(sums)
+        .zip(fell)
+        .map(|((case, (lin, yaw, m)), fell)| {
+            let m = m as f64;
+            FixedCaseResult {
+                case: case.clone(),
+                achieved_lin_vel_mps: [lin[0] / m, lin[1] / m],
+                achieved_yaw_rate_radps: yaw / m,
+                fell,
+            }
+        })
+        .collect())
+}

@@ -1,0 +1,199 @@
+//! One policy path: the previous-action observation is the raw action last sent, and the
+//! stiffness protocol's policy sees exactly the observations of a plain `G1Env` run with the same
+//! forces (filter, delay, history and observation noise on).
+
+use ceer_env::commands::quat_to_mat;
+use ceer_env::env::{EnvConfig, EnvStep, G1Env};
+use ceer_env::perturbation::{EvalPerturbationConfig, eval_trials};
+use ceer_env::policy::{EnvPolicy, PolicyError};
+use ceer_env::protocol::{ProtocolConfig, run_env_stiffness_protocol_observed};
+use ceer_env::terms::ObsTerm;
+use ceer_sim::g1;
+use ceer_sim::rng::SplitMix64;
+
+/// Offset of the `PrevActions` term in one actor frame.
+fn prev_actions_offset(env: &G1Env) -> usize {
+    let iface = env.cfg.commands.interface;
+    let n_pert = env.perturbed_bodies().len();
+    env.cfg
+        .obs
+        .actor
+        .iter()
+        .take_while(|t| **t != ObsTerm::PrevActions)
+        .map(|t| t.dim(&env.model, iface, n_pert))
+        .sum()
+}
+
+#[test]
+fn prev_actions_is_the_action_just_sent() {
+    let cfg = EnvConfig {
+        num_envs: 3,
+        seed: 5,
+        // A filter: the observed action must be the raw one, not the filtered target.
+        action_filter: 0.5,
+        ..EnvConfig::default()
+    };
+    let mut env = G1Env::new(cfg).unwrap();
+    env.set_auto_reset(false);
+    let (n, nj) = (env.num_envs(), env.action_dim());
+    let fd = env.obs_dim() / env.cfg.obs.history;
+    let off = prev_actions_offset(&env);
+    let first = env.reset().obs.clone();
+    for e in 0..n {
+        let prev = &first[e * fd + off..e * fd + off + nj];
+        assert!(prev.iter().all(|a| *a == 0.0), "after a reset: zeros");
+    }
+    let mut rng = SplitMix64::new(17);
+    for k in 0..20 {
+        let mut actions: Vec<f32> = (0..n * nj).map(|_| rng.range(-0.3, 0.3) as f32).collect();
+        if k == 7 {
+            actions[3] = f32::NAN; // applied (and observed) as 0
+        }
+        let out = env.step(&actions);
+        for e in 0..n {
+            // History 1: the newest (only) frame of env e.
+            let seen = &out.obs[e * fd + off..e * fd + off + nj];
+            for j in 0..nj {
+                let sent = actions[e * nj + j];
+                let want = if sent.is_finite() { sent } else { 0.0 };
+                assert_eq!(
+                    seen[j].to_bits(),
+                    want.to_bits(),
+                    "step {k}, env {e}, joint {j}: observed {} sent {want}",
+                    seen[j]
+                );
+            }
+        }
+        assert_eq!(env.last_sent_actions()[3], if k == 7 { 0.0 } else { actions[3] });
+    }
+}
+
+/// A fixed deterministic policy: `a = 0.1 tanh(W o)` with `W` drawn once.
+struct Linear {
+    w: Vec<f32>,
+    obs_dim: usize,
+    action_dim: usize,
+}
+
+impl Linear {
+    fn new(obs_dim: usize, action_dim: usize) -> Self {
+        let mut rng = SplitMix64::new(99);
+        let k = 1.0 / (obs_dim as f64).sqrt();
+        Self {
+            w: (0..obs_dim * action_dim)
+                .map(|_| rng.range(-k, k) as f32)
+                .collect(),
+            obs_dim,
+            action_dim,
+        }
+    }
+
+    fn actions(&self, obs: &[f32]) -> Vec<f32> {
+        obs.chunks(self.obs_dim)
+            .flat_map(|o| {
+                (0..self.action_dim).map(move |a| {
+                    let row = &self.w[a * self.obs_dim..(a + 1) * self.obs_dim];
+                    let z: f32 = row.iter().zip(o).map(|(w, x)| w * x).sum();
+                    0.1 * z.tanh()
+                })
+            })
+            .collect()
+    }
+}
+
+impl EnvPolicy for Linear {
+    fn name(&self) -> String {
+        "linear".into()
+    }
+    fn act(&mut self, step: &EnvStep, _n: usize) -> Result<Vec<f32>, PolicyError> {
+        Ok(self.actions(&step.obs))
+    }
+}
+
+fn eval_env_config(n_envs: usize) -> EnvConfig {
+    let mut cfg = EnvConfig {
+        num_envs: n_envs,
+        seed: 21,
+        action_filter: 0.6,
+        ..EnvConfig::default()
+    };
+    cfg.obs.history = 3;
+    cfg.randomize = ceer_env::randomize::RandomizeConfig::none();
+    cfg.randomize.action_delay = [2, 2];
+    cfg
+}
+
+/// Fraction of the trial force at policy step `k` of a 50-step settle and a 25-step ramp.
+fn force_scale(k: usize) -> f64 {
+    match k {
+        0..50 => 0.0,
+        50..75 => (k + 1 - 50) as f64 / 25.0,
+        _ => 1.0,
+    }
+}
+
+#[test]
+fn protocol_observations_equal_a_plain_env_run_with_the_same_forces() {
+    let perturbation = EvalPerturbationConfig {
+        magnitudes_n: vec![10.0, 30.0],
+        settle_s: 1.0,
+        ramp_s: 0.5,
+        hold_s: 2.5,
+        measure_s: 0.5,
+    };
+    let trials = eval_trials(&perturbation.magnitudes_n);
+    let n = trials.len() + 1;
+    let protocol = ProtocolConfig {
+        perturbation,
+        ..ProtocolConfig::default()
+    };
+    // The protocol's run, recording what the policy was given at every step.
+    let mut env = G1Env::new(eval_env_config(n)).unwrap();
+    let mut policy = Linear::new(env.obs_dim(), env.action_dim());
+    let mut seen: Vec<Vec<f32>> = Vec::new();
+    let report = run_env_stiffness_protocol_observed(&mut env, &mut policy, &protocol, &mut |_,
+                                                                                        s| {
+        seen.push(s.obs.clone())
+    })
+    .unwrap();
+    assert_eq!(seen.len(), 200, "50 + 25 + 125 policy steps");
+    assert_eq!(report.trials.len(), trials.len());
+
+    // A plain env: the same settings, forces written by hand before every step.
+    let mut plain = G1Env::new(eval_env_config(n)).unwrap();
+    plain.set_auto_reset(false);
+    plain.freeze_commands_at_nominal();
+    plain.cfg.perturb = false;
+    let model = plain.model.clone();
+    let ee: Vec<(usize, [f32; 3])> = g1::HAND_FRAMES
+        .iter()
+        .map(|name| {
+            let f = &model.frames[model.frame_index(name).unwrap()];
+            (f.body, f.pose.pos.map(|x| x as f32))
+        })
+        .collect();
+    let mut actions = policy.actions(&plain.reset().obs);
+    for (k, want) in seen.iter().enumerate() {
+        for (e, t) in trials.iter().enumerate() {
+            let s = plain.state.stride;
+            let q: [f64; 4] = std::array::from_fn(|c| f64::from(plain.state.base_quat[c * s + e]));
+            let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let rot = quat_to_mat(q.map(|v| v / norm));
+            let f_root = t.force_root().map(|f| f * force_scale(k));
+            let f_world: [f32; 3] = std::array::from_fn(|r| {
+                (0..3).map(|c| rot[r][c] * f_root[c]).sum::<f64>() as f32
+            });
+            let (body, offset) = ee[t.hand as usize];
+            plain.data.set_external_force(e, body, f_world, offset);
+        }
+        let out = plain.step(&actions);
+        assert_eq!(out.obs.len(), want.len());
+        let same = out
+            .obs
+            .iter()
+            .zip(want)
+            .all(|(a, b)| a.to_bits() == b.to_bits());
+        assert!(same, "policy step {k}: observations differ");
+        actions = policy.actions(&out.obs);
+    }
+}
