@@ -15,7 +15,8 @@
 //!   perturbations, and returns observations, rewards, `terminated` (falls, non-finite state: no
 //!   bootstrapping) kept apart from `truncated` (time-outs), and the episodes that ended. Ended
 //!   environments are reset in the same call (only they change) and their returned observations
-//!   are those of their new first state.
+//!   are those of their new first state, unless [`G1Env::set_auto_reset`] turned that off
+//!   (evaluation).
 
 use std::sync::Arc;
 
@@ -257,6 +258,8 @@ pub struct G1Env {
     /// The new action's joint targets, in the simulator's layout `[nj * stride]`, until they
     /// reach the actuators after the env's delay.
     target_pending: Vec<f32>,
+    /// Whether ended environments are reset inside `step` (training); off for evaluation.
+    auto_reset: bool,
     history: Vec<f32>,
     frame_dim: usize,
     critic_dim: usize,
@@ -391,6 +394,7 @@ impl G1Env {
             target_pending: vec![0.0; nj * stride],
             residuals: vec![CommandResidual::default(); n],
             sent_commands,
+            auto_reset: true,
             frame_dim,
             critic_dim,
             model,
@@ -432,6 +436,10 @@ impl G1Env {
     /// Critic observation width.
     pub fn critic_obs_dim(&self) -> usize {
         self.critic_dim
+    }
+    /// Default joint positions (rad, model order): the initial pose and the zero action.
+    pub fn default_pose(&self) -> &[f64] {
+        &self.default_q
     }
     /// Action width.
     pub fn action_dim(&self) -> usize {
@@ -523,6 +531,45 @@ impl G1Env {
             term.write(&v, &t, &mut out[k..k + d]);
             k += d;
         }
+    }
+
+    /// Whether `step` resets the environments whose episode ended (default: on, as in
+    /// training). Evaluation turns it off: an ended environment then keeps running from where it
+    /// is, `terminated` / `truncated` still report the fall or time-out every step it holds, and
+    /// the caller latches them.
+    pub fn set_auto_reset(&mut self, on: bool) {
+        self.auto_reset = on;
+    }
+
+    /// See [`G1Env::set_auto_reset`].
+    pub fn auto_reset(&self) -> bool {
+        self.auto_reset
+    }
+
+    /// Holds the command of every environment fixed (`Some`, one per environment: resets and
+    /// updates keep it) or returns them to the random generators (`None`).
+    pub fn freeze_commands(&mut self, commands: Option<Vec<Command>>) -> Result<(), EnvError> {
+        self.commands
+            .freeze(commands)
+            .map_err(|e| EnvError::Invalid(format!("frozen commands: {e}")))?;
+        self.refresh_sent_commands();
+        Ok(())
+    }
+
+    /// Holds every environment's command at the nominal standing command (the default pose's
+    /// hands, zero velocity, the default height).
+    pub fn freeze_commands_at_nominal(&mut self) {
+        let nominal = vec![self.commands.nominal.command(); self.num_envs()];
+        self.commands
+            .freeze(Some(nominal))
+            .expect("one nominal command per environment");
+        self.refresh_sent_commands();
+    }
+
+    /// The raw actions last sent to `step`, `[num_envs, action_dim]` (zeros after a reset): the
+    /// `PrevActions` observation term.
+    pub fn last_sent_actions(&self) -> &[f32] {
+        &self.last_action
     }
 
     /// Resets every environment.
@@ -726,7 +773,7 @@ impl G1Env {
         let done: Vec<bool> = (0..n)
             .map(|e| self.out.terminated[e] || self.out.truncated[e])
             .collect();
-        if done.iter().any(|d| *d) {
+        if self.auto_reset && done.iter().any(|d| *d) {
             let ended: Vec<usize> = (0..n).filter(|&e| done[e]).collect();
             for &e in &ended {
                 self.reset_env(e);

@@ -9,6 +9,7 @@
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
+pub mod deterministic;
 pub mod device;
 pub mod distill;
 pub mod error;
@@ -27,6 +28,7 @@ pub mod vec_env;
 pub use config::{
     LrSchedule, PolicyConfig, PpoConfig, RunnerConfig, StdKind, TrainConfig, UpdateEngine,
 };
+pub use deterministic::DeterministicPolicy;
 pub use error::{LearnError, Result};
 pub use runner::{IterationMetrics, Runner};
 pub use vec_env::{EpisodeInfo, Observations, StepResult, VecEnv};

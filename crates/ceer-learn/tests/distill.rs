@@ -4,6 +4,7 @@
 //! fine-tuning with the asymmetric critic then keeps it there.
 
 use burn::module::Module;
+use ceer_learn::DeterministicPolicy;
 use ceer_learn::distill::{DistillConfig, Distiller};
 use ceer_learn::policy::to_vec;
 use ceer_learn::runner::evaluate_policy;
@@ -36,8 +37,11 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
     let env = PendulumVecEnv::new(64, 21, PendulumObs::Full);
     let mut teacher = Runner::new(env, cfg.clone()).unwrap();
     teacher.learn(40, |_, _| Ok(())).unwrap();
-    let teacher_ret =
-        mean(&teacher.evaluate(&mut PendulumVecEnv::new(20, 5, PendulumObs::Full), 400));
+    let teacher_ret = mean(
+        &teacher
+            .evaluate(&mut PendulumVecEnv::new(20, 5, PendulumObs::Full), 400)
+            .unwrap(),
+    );
 
     let student_cfg = PolicyConfig {
         actor_hidden: vec![128, 128],
@@ -60,10 +64,9 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
     let losses: Vec<f64> = (0..100).map(|_| d.iterate().action_loss).collect();
     let (first, last) = (mean(&losses[..5]), mean(&losses[90..]));
     let aux_after = d.aux_error(24).unwrap();
-    let dev = teacher.inference_device();
-    let student_model = d.student.policy.valid();
+    let mut student = DeterministicPolicy::new(&d.student.policy.valid(), None).unwrap();
     let mut eval = PendulumVecEnv::new(20, 5, HISTORY);
-    let student_returns = evaluate_policy(&student_model, None, &mut eval, 400, &dev);
+    let student_returns = evaluate_policy(&mut student, &mut eval, 400).unwrap();
     let student_ret = mean(&student_returns);
     let student_median = median(&student_returns);
     let mut sorted = student_returns.clone();
@@ -100,7 +103,10 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
     assert_eq!(to_vec(ft.ppo.model.actor.mlp.layers[0].weight.val()), w0);
     ft.learn(5, |_, _| Ok(())).unwrap();
     assert_ne!(to_vec(ft.ppo.model.actor.mlp.layers[0].weight.val()), w0);
-    let ft_ret = mean(&ft.evaluate(&mut PendulumVecEnv::new(20, 5, HISTORY), 400));
+    let ft_ret = mean(
+        &ft.evaluate(&mut PendulumVecEnv::new(20, 5, HISTORY), 400)
+            .unwrap(),
+    );
     eprintln!("fine-tuned student {ft_ret:.3} (before: {student_ret:.3})");
     assert!(
         ft_ret > teacher_ret - 150.0,
