@@ -20,6 +20,8 @@ enum Command {
     Train(cli::train::TrainArgs),
     /// Evaluation protocols: apparent stiffness under the paper's hand perturbations.
     Eval(cli::eval::EvalArgs),
+    /// Charts re-rendered from a run's metrics CSV or a stiffness report JSON.
+    Plot(cli::plot::PlotArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -28,6 +30,7 @@ fn main() -> std::process::ExitCode {
         Command::Sim(args) => cli::sim::run(args),
         Command::Train(args) => cli::train::run(args),
         Command::Eval(args) => cli::eval::run(args),
+        Command::Plot(args) => cli::plot::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -116,9 +116,12 @@ pub fn run(a: CartPoleArgs) -> anyhow::Result<()> {
     write_metrics(&out.join("metrics.csv"), &out, &runner.history)?;
     plot_curves(
         &out.join("curve.png"),
-        &[Curve::from_history("cartpole", &runner.history)],
-        Some(500.0),
-        50_000.0,
+        &format!("Cart-pole, PPO seed {}: mean episode return", a.seed),
+        &[Curve::from_history(
+            &format!("cart-pole, seed {}", a.seed),
+            &runner.history,
+        )],
+        Some(("maximum 500 (balanced all episode)", 500.0)),
     )?;
     let episodes = 10;
     let mut eval_env = make_env(episodes, 10_000 + a.seed)?;

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use ceer_env::perturbation::{Axis, Hand};
 use ceer_env::protocol::{
     EeRootCommand, PdController, ProtocolConfig, StepObserver, StepView, StiffnessReport,
-    plot_grid_step, plot_y_max, run_stiffness_protocol_observed,
+    run_stiffness_protocol_observed,
 };
 use ceer_env::record::{CommandMarker, RecordOptions, Recorder};
 use ceer_sim::{BaseKind, g1};
@@ -163,12 +163,6 @@ fn log_summary(report: &StiffnessReport) {
     eprintln!(
         "  overall median {:.1} N/m, P95 {:.1} N/m; nominal EE error {:.4} ± {:.4} m; falls {}",
         o.apparent_median, o.apparent_p95, e.mean, e.std, report.falls
-    );
-    let y_max = plot_y_max(report);
-    eprintln!(
-        "  plot: left hand | right hand, x y z in red green blue, 0–{y_max:.0} N/m, grid every \
-         {:.0} N/m, dotted at 200 and 600 N/m, black tick = analytic",
-        plot_grid_step(y_max)
     );
 }
 

@@ -4,6 +4,7 @@ pub mod backbone;
 pub mod backend;
 pub mod cartpole;
 pub mod eval;
+pub mod plot;
 pub mod sim;
 pub mod stage1;
 pub mod train;

@@ -20,7 +20,7 @@ use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Tensor, TensorData};
 use ceer_env::commands::Interface;
 use ceer_env::env::{EnvConfig, EnvStep, G1Env};
-use ceer_env::terms::ObsTerm;
+use ceer_env::terms::{EPISODE_REWARD_NAMES, ObsTerm};
 use ceer_learn::checkpoint::write_atomic;
 use ceer_learn::config::PolicyConfig;
 use ceer_learn::device::train_device;
@@ -217,6 +217,7 @@ pub(crate) fn step_result(out: &EnvStep, obs: &[f32]) -> StepResult {
                 env: e.env,
                 ret: e.ret,
                 length: e.length,
+                reward_terms: e.reward_terms.clone(),
             })
             .collect(),
     }
@@ -258,6 +259,9 @@ impl VecEnv for G1VecEnv {
         let view = self.view;
         let out = self.env.step(actions);
         step_result(out, actor_obs(view, out))
+    }
+    fn reward_term_names(&self) -> Vec<String> {
+        EPISODE_REWARD_NAMES.iter().map(|n| n.to_string()).collect()
     }
 }
 
@@ -425,7 +429,12 @@ fn ppo_phase(
         &runner.history,
     )?;
     let curve = Curve::from_history(name, &runner.history);
-    plot_curves(&out.join(format!("{name}_curve.png")), &[curve], None, 1e6)?;
+    plot_curves(
+        &out.join(format!("{name}_curve.png")),
+        &format!("Stage 1 {name} (G1 PPO): mean episode return"),
+        &[curve],
+        None,
+    )?;
     eprintln!(
         "stage1 {name}: {} env steps in {:.1} s this session, checkpoint {}",
         runner.env_steps,

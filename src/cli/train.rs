@@ -183,9 +183,14 @@ fn finish_pendulum(
 ) -> anyhow::Result<()> {
     runner.save_checkpoint(ckpt)?;
     write_metrics(&out.join("metrics.csv"), out, &runner.history)?;
-    let curve = Curve::from_history("pendulum", &runner.history);
-    plot_curves(&out.join("curve.png"), &[curve], Some(-200.0), 100_000.0)?;
     let seed = runner.cfg.runner.seed;
+    let curve = Curve::from_history(&format!("pendulum, seed {seed}"), &runner.history);
+    plot_curves(
+        &out.join("curve.png"),
+        &format!("Pendulum swing-up, PPO seed {seed}: mean episode return"),
+        &[curve],
+        Some(("target −200", -200.0)),
+    )?;
     let episodes = runner.cfg.runner.eval_episodes;
     let mut eval_env = PendulumVecEnv::new(episodes, 10_000 + seed, PendulumObs::Full);
     let returns = runner.evaluate(

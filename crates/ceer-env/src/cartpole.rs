@@ -207,6 +207,7 @@ impl CartPoleEnv {
                     ret: self.returns[e],
                     length: self.steps[e],
                     fell,
+                    reward_terms: Vec::new(),
                 });
                 self.reset_env(e);
             }

@@ -156,7 +156,7 @@ pub enum EnvError {
 }
 
 /// One finished episode.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Episode {
     /// Environment index.
     pub env: usize,
@@ -166,6 +166,10 @@ pub struct Episode {
     pub length: usize,
     /// Whether it ended by a fall (else a time-out).
     pub fell: bool,
+    /// Per-episode sum of each reward term, ordered as
+    /// [`crate::terms::EPISODE_REWARD_NAMES`] (they add up to `ret`); empty for environments
+    /// without named terms.
+    pub reward_terms: Vec<f64>,
 }
 
 /// Outputs of one policy step, row-major `[num_envs, dim]`.
@@ -191,6 +195,8 @@ struct EnvSlot {
     params: EnvParams,
     steps: usize,
     ret: f64,
+    /// Per-episode reward-term sums, ordered as [`crate::terms::EPISODE_REWARD_NAMES`].
+    term_sums: [f64; crate::terms::EPISODE_REWARD_NAMES.len()],
     rng: SplitMix64,
     foot_prev: [[f64; 3]; 2],
 }
@@ -307,6 +313,7 @@ impl G1Env {
                 },
                 steps: 0,
                 ret: 0.0,
+                term_sums: [0.0; crate::terms::EPISODE_REWARD_NAMES.len()],
                 rng: SplitMix64::new(
                     cfg.seed.wrapping_add(0x9E37_79B9)
                         ^ (e as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
@@ -420,6 +427,7 @@ impl G1Env {
         slot.params = randomize_env(&self.cfg.randomize, &mut slot.rng, &mut self.data, e, nj);
         slot.steps = 0;
         slot.ret = 0.0;
+        slot.term_sums = [0.0; crate::terms::EPISODE_REWARD_NAMES.len()];
         let z0 = standing_base_height(model, &self.default_q);
         let st = &mut self.state;
         for c in 0..3 {
@@ -674,12 +682,16 @@ impl G1Env {
             if fell {
                 r += self.cfg.rewards.termination;
             }
-            let r = if r.is_finite() {
-                r
-            } else {
-                self.cfg.rewards.termination
-            };
+            let finite = r.is_finite();
+            let termination = self.cfg.rewards.termination;
+            let r = if finite { r } else { termination };
             let slot = &mut self.slots[e];
+            let (step_terms, extra) = match (finite, fell) {
+                (true, true) => (Some(&terms), termination),
+                (true, false) => (Some(&terms), 0.0),
+                (false, _) => (None, termination),
+            };
+            crate::terms::add_episode_terms(&mut slot.term_sums, step_terms, dt, extra);
             slot.foot_prev = feet;
             slot.steps += 1;
             slot.ret += r;
@@ -693,6 +705,7 @@ impl G1Env {
                     ret: slot.ret,
                     length: slot.steps,
                     fell,
+                    reward_terms: slot.term_sums.to_vec(),
                 });
             }
         }

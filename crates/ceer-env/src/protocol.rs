@@ -1131,153 +1131,82 @@ impl StiffnessReport {
 }
 
 /// Plot colours of the x, y, z axes.
-const AXIS_COLORS: [plotters::style::RGBColor; 3] = [
-    plotters::style::RGBColor(214, 39, 40),
-    plotters::style::RGBColor(44, 160, 44),
-    plotters::style::RGBColor(31, 119, 180),
+const AXIS_COLORS: [ceer_plot::RGBColor; 3] = [
+    ceer_plot::RGBColor(214, 39, 40),
+    ceer_plot::RGBColor(44, 160, 44),
+    ceer_plot::RGBColor(31, 119, 180),
 ];
 
-/// Grid spacing of the plot's value axis for a top value `y_max` (N/m).
-pub fn plot_grid_step(y_max: f64) -> f64 {
-    [100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0]
-        .into_iter()
-        .find(|s| y_max / s <= 20.0)
-        .unwrap_or(10_000.0)
-}
+/// The paper's reference stiffness lines of its per-axis figure (N/m).
+pub const PAPER_REFERENCE_STIFFNESS_N_PER_M: [f64; 2] = [200.0, 600.0];
 
-/// Top of the plot's value axis (N/m): 15 % above the largest finite P95 or analytic value,
-/// rounded up to the grid.
-pub fn plot_y_max(report: &StiffnessReport) -> f64 {
-    let top = Hand::ALL
+/// The per-axis stiffness chart of `per_axis` (one panel per hand, x/y/z columns with the P5–P95
+/// whisker, P25–P75 box and median over the trials of that hand and axis, the analytic PD
+/// stiffness as a black tick where known, and the paper's 200 and 600 N/m lines), titled
+/// `title`.
+pub fn stiffness_chart(
+    per_axis: &Hands<Axes<AxisStats>>,
+    title: &str,
+) -> ceer_plot::DistributionChart {
+    let panels = Hand::ALL
         .iter()
-        .flat_map(|&h| Axis::ALL.map(|a| *report.per_axis.get(h).get(a)))
-        .flat_map(|s| [s.apparent_p95, s.analytic_pd.unwrap_or(0.0)])
-        .filter(|v| v.is_finite())
-        .fold(700.0, f64::max)
-        * 1.15;
-    let step = plot_grid_step(top);
-    (top / step).ceil() * step
+        .map(|&hand| ceer_plot::DistributionPanel {
+            title: format!("{} hand", hand.name()),
+            groups: Axis::ALL
+                .iter()
+                .map(|&axis| {
+                    let s = per_axis.get(hand).get(axis);
+                    ceer_plot::DistributionGroup {
+                        label: axis.name().to_string(),
+                        color: AXIS_COLORS[axis as usize],
+                        count: s.n_trials,
+                        distribution: ceer_plot::Distribution {
+                            p5: s.apparent_p5,
+                            p25: s.apparent_p25,
+                            median: s.apparent_median,
+                            p75: s.apparent_p75,
+                            p95: s.apparent_p95,
+                            marker: s.analytic_pd,
+                        },
+                    }
+                })
+                .collect(),
+        })
+        .collect();
+    let references = PAPER_REFERENCE_STIFFNESS_N_PER_M
+        .iter()
+        .map(|&value| ceer_plot::ReferenceLine {
+            label: format!("{value:.0} N/m (paper's reference)"),
+            value,
+        })
+        .collect();
+    ceer_plot::DistributionChart {
+        title: title.to_string(),
+        x_label: "force axis in the pelvis (root) frame".into(),
+        y_label: "apparent stiffness |F| / |dᵀΔp| (N/m, log scale)".into(),
+        panels,
+        references,
+        marker_label: "analytic PD 1/(J Kp⁻¹ Jᵀ)".into(),
+        size: (1000, 560),
+    }
 }
 
-/// Draws the per-axis distributions to a PNG (900 × 500). No text (no font is bundled, as in
-/// `ceer-learn`): the left panel is the left hand, the right panel the right hand; in each, x, y, z
-/// from left to right in red, green, blue. Thin bar = P5–P95, thick bar = P25–P75, dot = median,
-/// black tick = analytic PD stiffness (when present). The value axis starts at 0 N/m and goes to
-/// [`plot_y_max`]; light grey lines every [`plot_grid_step`] N/m, dark dotted lines at 200 and
-/// 600 N/m (the paper's reference lines).
+/// The title of a stiffness chart: the controller and, when known, the base (`fixed` or
+/// `floating`).
+pub fn stiffness_chart_title(controller: &str, base: Option<&str>) -> String {
+    match base {
+        Some(base) => format!("Apparent EE stiffness per axis — {controller} ({base} base)"),
+        None => format!("Apparent EE stiffness per axis — {controller}"),
+    }
+}
+
+/// Draws the per-axis distributions of `report` ([`stiffness_chart`]) to a PNG at `path`.
 pub fn plot_stiffness(report: &StiffnessReport, path: &Path) -> Result<(), ProtocolError> {
-    use plotters::prelude::*;
-    let err = |e: &dyn std::fmt::Display| ProtocolError::Plot {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    };
-    let y_max = plot_y_max(report);
-    let root = BitMapBackend::new(path, (900, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let panels = root.split_evenly((1, 2));
-    for (hand, area) in Hand::ALL.into_iter().zip(panels.iter()) {
-        let mut chart = ChartBuilder::on(area)
-            .margin(20)
-            .build_cartesian_2d(0.0..3.0, 0.0..y_max)
-            .map_err(|e| err(&e))?;
-        draw_grid(&mut chart, y_max).map_err(|e| err(&e))?;
-        for axis in Axis::ALL {
-            let s = report.per_axis.get(hand).get(axis);
-            draw_distribution(
-                &mut chart,
-                axis as usize as f64 + 0.5,
-                s,
-                y_max,
-                AXIS_COLORS[axis as usize],
-            )
-            .map_err(|e| err(&e))?;
-        }
-    }
-    root.present().map_err(|e| err(&e))?;
-    Ok(())
-}
-
-type Chart<'a, 'b> = plotters::chart::ChartContext<
-    'a,
-    plotters::prelude::BitMapBackend<'b>,
-    plotters::prelude::Cartesian2d<
-        plotters::coord::types::RangedCoordf64,
-        plotters::coord::types::RangedCoordf64,
-    >,
->;
-type DrawResult = Result<
-    (),
-    plotters::drawing::DrawingAreaErrorKind<
-        <plotters::prelude::BitMapBackend<'static> as plotters::prelude::DrawingBackend>::ErrorType,
-    >,
->;
-
-fn draw_grid(chart: &mut Chart<'_, '_>, y_max: f64) -> DrawResult {
-    use plotters::prelude::*;
-    let step = plot_grid_step(y_max);
-    let grey = RGBColor(225, 225, 225);
-    let mut y = 0.0;
-    while y <= y_max {
-        chart.draw_series(LineSeries::new([(0.0, y), (3.0, y)], grey))?;
-        y += step;
-    }
-    let dark = RGBColor(90, 90, 90);
-    for reference in [200.0, 600.0] {
-        let dots = (0..60).map(|i| {
-            let x0 = f64::from(i) * 0.05;
-            PathElement::new(
-                [(x0, reference), (x0 + 0.025, reference)],
-                dark.stroke_width(2),
-            )
-        });
-        chart.draw_series(dots)?;
-    }
-    chart.draw_series(LineSeries::new([(0.0, 0.0), (0.0, y_max)], BLACK))?;
-    chart.draw_series(LineSeries::new([(0.0, 0.0), (3.0, 0.0)], BLACK))?;
-    Ok(())
-}
-
-fn draw_distribution(
-    chart: &mut Chart<'_, '_>,
-    x: f64,
-    s: &AxisStats,
-    y_max: f64,
-    color: plotters::style::RGBColor,
-) -> DrawResult {
-    use plotters::prelude::*;
-    let clip = |v: f64| {
-        if v.is_finite() {
-            v.clamp(0.0, y_max)
-        } else {
-            y_max
-        }
-    };
-    if s.n_trials == 0 {
-        return Ok(());
-    }
-    let (p5, p25, p50, p75, p95) = (
-        clip(s.apparent_p5),
-        clip(s.apparent_p25),
-        clip(s.apparent_median),
-        clip(s.apparent_p75),
-        clip(s.apparent_p95),
-    );
-    chart.draw_series(std::iter::once(PathElement::new(
-        [(x, p5), (x, p95)],
-        color.stroke_width(2),
-    )))?;
-    chart.draw_series(std::iter::once(Rectangle::new(
-        [(x - 0.06, p25), (x + 0.06, p75)],
-        color.filled(),
-    )))?;
-    chart.draw_series(std::iter::once(Circle::new((x, p50), 7, color.filled())))?;
-    chart.draw_series(std::iter::once(Circle::new((x, p50), 7, BLACK)))?;
-    if let Some(a) = s.analytic_pd {
-        let a = clip(a);
-        chart.draw_series(std::iter::once(PathElement::new(
-            [(x - 0.2, a), (x + 0.2, a)],
-            BLACK.stroke_width(3),
-        )))?;
-    }
-    Ok(())
+    let title = stiffness_chart_title(&report.controller, Some(&report.base));
+    stiffness_chart(&report.per_axis, &title)
+        .save_png(path)
+        .map_err(|e| ProtocolError::Plot {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
 }

@@ -378,6 +378,38 @@ pub const REWARD_NAMES: [&str; 11] = [
     "alive",
 ];
 
+/// The per-episode reward sums an ended [`crate::env::Episode`] reports: the terms of
+/// [`REWARD_NAMES`] (each × the policy dt, as in the reward), then `termination` (the termination
+/// penalty, and the whole reward of a step whose reward was not finite). They add up to the
+/// episode's return.
+pub const EPISODE_REWARD_NAMES: [&str; REWARD_NAMES.len() + 1] = {
+    let mut out = ["termination"; REWARD_NAMES.len() + 1];
+    let mut i = 0;
+    while i < REWARD_NAMES.len() {
+        out[i] = REWARD_NAMES[i];
+        i += 1;
+    }
+    out
+};
+
+/// Adds one policy step to the per-episode sums laid out as [`EPISODE_REWARD_NAMES`]: each of
+/// `terms` × `dt` (skipped when `None`, a step whose reward was not finite), and
+/// `termination_reward` (what the step adds beyond the terms: the penalty of a fall, or the
+/// replacement reward of a non-finite step).
+pub fn add_episode_terms(
+    sums: &mut [f64; EPISODE_REWARD_NAMES.len()],
+    terms: Option<&[f64; REWARD_NAMES.len()]>,
+    dt: f64,
+    termination_reward: f64,
+) {
+    if let Some(terms) = terms {
+        for (sum, t) in sums.iter_mut().zip(terms) {
+            *sum += t * dt;
+        }
+    }
+    sums[REWARD_NAMES.len()] += termination_reward;
+}
+
 fn kernel(err_sq: f64, sigma: f64) -> f64 {
     (-err_sq / (sigma * sigma)).exp()
 }

@@ -1,4 +1,5 @@
-//! Progress bar, per-run metrics CSV and the learning-curve PNG.
+//! Progress bar, per-run metrics CSV (with one `reward/<term>` column per reward term), reading
+//! a metrics CSV back, and the learning-curve PNG (drawn by `ceer-plot`).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -8,14 +9,44 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use crate::error::{LearnError, Result};
 use crate::runner::IterationMetrics;
 
-/// CSV column names, in the order [`csv_row`] writes them.
+/// The fixed CSV columns, in the order [`csv_row`] writes them; the reward-term columns
+/// ([`csv_header`]) follow.
 pub const CSV_HEADER: &str = "iteration,env_steps,mean_return,mean_episode_length,episodes_ended,\
 episode_return_sum,surrogate_loss,value_loss,entropy,kl,learning_rate,action_std,iteration_s,steps_per_s";
 
-/// One CSV line (no newline) for `m`; missing means are empty fields.
-pub fn csv_row(m: &IterationMetrics) -> String {
+/// Prefix of the per-term reward columns (`reward/hand_pos`, …), as rsl_rl's `Episode_Reward/`.
+pub const REWARD_COLUMN_PREFIX: &str = "reward/";
+
+/// The reward-term names of a history, in first-seen order (empty for tasks without terms).
+pub fn reward_term_names(history: &[IterationMetrics]) -> Vec<String> {
+    let mut names: Vec<String> = Vec::new();
+    for m in history {
+        for (name, _) in &m.reward_term_sums {
+            if !names.contains(name) {
+                names.push(name.clone());
+            }
+        }
+    }
+    names
+}
+
+/// The CSV header line (no newline): [`CSV_HEADER`], then `reward/<term>` for each of `terms`.
+pub fn csv_header(terms: &[String]) -> String {
+    let mut out = String::from(CSV_HEADER);
+    for t in terms {
+        out.push(',');
+        out.push_str(REWARD_COLUMN_PREFIX);
+        out.push_str(t);
+    }
+    out
+}
+
+/// One CSV line (no newline) for `m`; missing means are empty fields. The `terms` columns hold
+/// each term's mean per-episode sum over the episodes that ended in this iteration
+/// ([`IterationMetrics::reward_term_mean`]).
+pub fn csv_row(m: &IterationMetrics, terms: &[String]) -> String {
     let opt = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
-    format!(
+    let mut row = format!(
         "{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{:.1}",
         m.iteration,
         m.env_steps,
@@ -31,15 +62,21 @@ pub fn csv_row(m: &IterationMetrics) -> String {
         m.action_std,
         m.iteration_s,
         m.steps_per_s
-    )
+    );
+    for t in terms {
+        row.push(',');
+        row.push_str(&opt(m.reward_term_mean(t)));
+    }
+    row
 }
 
 /// Writes the whole metrics history as CSV (atomically rewritten, so resumes stay consistent).
 pub fn write_csv(path: &Path, history: &[IterationMetrics]) -> Result<()> {
-    let mut text = String::from(CSV_HEADER);
+    let terms = reward_term_names(history);
+    let mut text = csv_header(&terms);
     text.push('\n');
     for m in history {
-        text.push_str(&csv_row(m));
+        text.push_str(&csv_row(m, &terms));
         text.push('\n');
     }
     crate::checkpoint::write_atomic(path, text.as_bytes())
@@ -115,9 +152,103 @@ pub fn log_line(path: Option<&PathBuf>, line: &str) -> Result<()> {
     Ok(())
 }
 
+/// A metrics CSV read back: its column names and, per row, each field parsed as a number
+/// (`None` where empty or not a number).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MetricsTable {
+    /// Column names from the header line.
+    pub columns: Vec<String>,
+    /// One entry per data row, one field per column.
+    pub rows: Vec<Vec<Option<f64>>>,
+}
+
+impl MetricsTable {
+    /// Parses CSV `text` (a header line, then comma-separated rows; `source` names it in errors).
+    /// Rows with a different field count than the header are an error naming the line.
+    pub fn parse(text: &str, source: &Path) -> Result<Self> {
+        let err = |msg: String| LearnError::Logging(format!("{}: {msg}", source.display()));
+        let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+        let header = lines.next().ok_or_else(|| err("empty file".into()))?;
+        let columns: Vec<String> = header.split(',').map(|c| c.trim().to_string()).collect();
+        let mut rows = Vec::new();
+        for (i, line) in lines.enumerate() {
+            let fields: Vec<Option<f64>> = line.split(',').map(|f| f.trim().parse().ok()).collect();
+            if fields.len() != columns.len() {
+                return Err(err(format!(
+                    "line {} has {} fields, the header has {}",
+                    i + 2,
+                    fields.len(),
+                    columns.len()
+                )));
+            }
+            rows.push(fields);
+        }
+        Ok(Self { columns, rows })
+    }
+
+    /// Reads and parses the CSV file at `path`.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| LearnError::io(path, e))?;
+        Self::parse(&text, path)
+    }
+
+    /// Index of column `name`.
+    pub fn column_index(&self, name: &str) -> Option<usize> {
+        self.columns.iter().position(|c| c == name)
+    }
+
+    /// The `(x, y)` points of columns `x` and `y`, skipping rows where either is missing; an
+    /// error names a column that is not in the table.
+    pub fn points(&self, x: &str, y: &str) -> Result<Vec<(f64, f64)>> {
+        let index = |name: &str| {
+            self.column_index(name).ok_or_else(|| {
+                LearnError::Logging(format!(
+                    "no column `{name}` (columns: {})",
+                    self.columns.join(", ")
+                ))
+            })
+        };
+        let (xi, yi) = (index(x)?, index(y)?);
+        Ok(self
+            .rows
+            .iter()
+            .filter_map(|r| Some((r[xi]?, r[yi]?)))
+            .collect())
+    }
+}
+
+/// The axis description, with its unit, of a metrics column (the column name itself for an
+/// unknown one).
+pub fn column_label(name: &str) -> String {
+    if let Some(term) = name.strip_prefix(REWARD_COLUMN_PREFIX) {
+        return format!("{term}: mean episode sum (reward units)");
+    }
+    let label = match name {
+        "iteration" => "iteration (count)",
+        "env_steps" => "environment steps (count)",
+        "mean_return" => "mean episode return (reward units)",
+        "mean_episode_length" => "mean episode length (policy steps)",
+        "episodes_ended" => "episodes ended per iteration (count)",
+        "episode_return_sum" => "sum of ended episodes' returns (reward units)",
+        "surrogate_loss" => "PPO surrogate loss (dimensionless)",
+        "value_loss" => "value loss (reward units²)",
+        "entropy" => "policy entropy (nats)",
+        "kl" => "KL(old ‖ new) (nats)",
+        "learning_rate" => "learning rate (dimensionless)",
+        "action_std" => "mean action std (action units)",
+        "iteration_s" => "iteration time (s)",
+        "steps_per_s" => "throughput (env steps/s)",
+        "action_mse" => "student–teacher action MSE (action units²)",
+        "aux_mse" => "auxiliary head MSE (target units²)",
+        _ => return name.to_string(),
+    };
+    label.to_string()
+}
+
 /// A learning curve to plot: `(env_steps, mean_return)` points.
+#[derive(Clone, Debug, PartialEq)]
 pub struct Curve {
-    /// Legend-less series label (kept for callers; text is not drawn, no fonts are bundled).
+    /// Legend text.
     pub name: String,
     /// Points.
     pub points: Vec<(f64, f64)>,
@@ -137,72 +268,34 @@ impl Curve {
     }
 }
 
-const COLORS: [plotters::style::RGBColor; 6] = [
-    plotters::style::RGBColor(31, 119, 180),
-    plotters::style::RGBColor(255, 127, 14),
-    plotters::style::RGBColor(44, 160, 44),
-    plotters::style::RGBColor(214, 39, 40),
-    plotters::style::RGBColor(148, 103, 189),
-    plotters::style::RGBColor(140, 86, 75),
-];
-
-/// Draws curves to a PNG. No text (this build bundles no font): the grey lines are every 100
-/// return units, the dashed-looking black line is `reference` (e.g. the −200 target), and the
-/// vertical grey lines are every `x_tick` env steps.
+/// Draws mean-return learning curves over environment steps to a PNG titled `title`, with an
+/// optional dashed `(label, value)` reference line (e.g. a target return).
 pub fn plot_curves(
     path: &Path,
+    title: &str,
     curves: &[Curve],
-    reference: Option<f64>,
-    x_tick: f64,
+    reference: Option<(&str, f64)>,
 ) -> Result<()> {
-    use plotters::prelude::*;
-    let err = |e: &dyn std::fmt::Display| LearnError::Logging(format!("{}: {e}", path.display()));
-    let pts = curves.iter().flat_map(|c| c.points.iter());
-    let (mut x1, mut y0, mut y1) = (1.0f64, f64::MAX, f64::MIN);
-    for &(x, y) in pts {
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
-    }
-    if y0 > y1 {
-        (y0, y1) = (-1.0, 0.0);
-    }
-    if let Some(r) = reference {
-        y0 = y0.min(r);
-        y1 = y1.max(r);
-    }
-    let (y0, y1) = (
-        (y0 / 100.0).floor() * 100.0,
-        (y1 / 100.0).ceil() * 100.0 + 1.0,
+    let mut chart = ceer_plot::LineChart::new(
+        title,
+        &column_label("env_steps"),
+        &column_label("mean_return"),
     );
-    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .margin(20)
-        .build_cartesian_2d(0.0..x1, y0..y1)
-        .map_err(|e| err(&e))?;
-    let grey = RGBColor(220, 220, 220);
-    let mut y = y0;
-    while y <= y1 {
-        let line = LineSeries::new([(0.0, y), (x1, y)], grey);
-        chart.draw_series(line).map_err(|e| err(&e))?;
-        y += 100.0;
-    }
-    let mut x = 0.0;
-    while x <= x1 && x_tick > 0.0 {
-        let line = LineSeries::new([(x, y0), (x, y1)], grey);
-        chart.draw_series(line).map_err(|e| err(&e))?;
-        x += x_tick;
-    }
-    if let Some(r) = reference {
-        let line = LineSeries::new([(0.0, r), (x1, r)], BLACK.stroke_width(2));
-        chart.draw_series(line).map_err(|e| err(&e))?;
-    }
-    for (i, c) in curves.iter().enumerate() {
-        let style = COLORS[i % COLORS.len()].stroke_width(2);
-        let line = LineSeries::new(c.points.iter().copied(), style);
-        chart.draw_series(line).map_err(|e| err(&e))?;
-    }
-    root.present().map_err(|e| err(&e))?;
-    Ok(())
+    chart.series = curves
+        .iter()
+        .map(|c| ceer_plot::Series {
+            label: c.name.clone(),
+            points: c.points.clone(),
+        })
+        .collect();
+    chart.references = reference
+        .map(|(label, value)| ceer_plot::ReferenceLine {
+            label: label.into(),
+            value,
+        })
+        .into_iter()
+        .collect();
+    chart
+        .save_png(path)
+        .map_err(|e| LearnError::Logging(e.to_string()))
 }

@@ -51,6 +51,11 @@ pub struct IterationMetrics {
     pub iteration_s: f64,
     /// Environment steps per second in this iteration (not deterministic).
     pub steps_per_s: f64,
+    /// Per reward term (the environment's [`VecEnv::reward_term_names`]), the sum over the
+    /// episodes that ended in this iteration of the term's episode sum; empty for tasks without
+    /// named terms (and in histories written before terms were logged).
+    #[serde(default)]
+    pub reward_term_sums: Vec<(String, f64)>,
 }
 
 impl IterationMetrics {
@@ -60,6 +65,41 @@ impl IterationMetrics {
             iteration_s: 0.0,
             steps_per_s: 0.0,
             ..self.clone()
+        }
+    }
+
+    /// Mean per-episode sum of reward term `name` over the episodes that ended in this
+    /// iteration (`None` when none ended or the term is not logged).
+    pub fn reward_term_mean(&self, name: &str) -> Option<f64> {
+        let (_, sum) = self.reward_term_sums.iter().find(|(n, _)| n == name)?;
+        (self.episodes_ended > 0).then(|| sum / self.episodes_ended as f64)
+    }
+}
+
+/// What a rollout's finished episodes add up to.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct EpisodeTotals {
+    ended: usize,
+    return_sum: f64,
+    /// Per reward term, the sum of its episode sums.
+    term_sums: Vec<f64>,
+}
+
+impl EpisodeTotals {
+    fn new(n_terms: usize) -> Self {
+        Self {
+            term_sums: vec![0.0; n_terms],
+            ..Self::default()
+        }
+    }
+
+    fn add(&mut self, episodes: &[EpisodeInfo]) {
+        self.ended += episodes.len();
+        for e in episodes {
+            self.return_sum += e.ret;
+            for (sum, v) in self.term_sums.iter_mut().zip(&e.reward_terms) {
+                *sum += v;
+            }
         }
     }
 }
@@ -171,7 +211,7 @@ impl<E: VecEnv> Runner<E> {
     /// One iteration: collect `T × N` transitions, compute returns, update.
     pub fn iterate(&mut self) -> IterationMetrics {
         let start = std::time::Instant::now();
-        let (ended, ret_sum) = self.collect_rollout();
+        let totals = self.collect_rollout();
         let stats = self.ppo.update(&self.storage, &mut self.rng);
         self.iteration += 1;
         self.env_steps += self.steps_per_iteration();
@@ -182,8 +222,8 @@ impl<E: VecEnv> Runner<E> {
             env_steps: self.env_steps,
             mean_return: mean(self.recent.iter().map(|r| r.0)),
             mean_episode_length: mean(self.recent.iter().map(|r| r.1 as f64)),
-            episodes_ended: ended,
-            episode_return_sum: ret_sum,
+            episodes_ended: totals.ended,
+            episode_return_sum: totals.return_sum,
             surrogate_loss: stats.surrogate_loss as f64,
             value_loss: stats.value_loss as f64,
             entropy: stats.entropy as f64,
@@ -193,6 +233,12 @@ impl<E: VecEnv> Runner<E> {
                 / log_std.len() as f64,
             iteration_s: secs,
             steps_per_s: self.steps_per_iteration() as f64 / secs.max(1e-9),
+            reward_term_sums: self
+                .env
+                .reward_term_names()
+                .into_iter()
+                .zip(totals.term_sums)
+                .collect(),
         };
         self.history.push(m.clone());
         m
@@ -215,13 +261,13 @@ impl<E: VecEnv> Runner<E> {
         (obs, cobs)
     }
 
-    fn collect_rollout(&mut self) -> (usize, f64) {
+    fn collect_rollout(&mut self) -> EpisodeTotals {
         self.ppo.begin_rollout();
         let (n, a) = (self.env.num_envs(), self.env.action_dim());
         let log_std = self.ppo.model.actor.log_std_vec();
         self.storage.clear();
         self.storage.log_std.copy_from_slice(&log_std);
-        let (mut ended, mut ret_sum) = (0usize, 0.0f64);
+        let mut totals = EpisodeTotals::new(self.env.reward_term_names().len());
         for _ in 0..self.cfg.ppo.num_steps_per_env {
             let (obs, cobs) = self.normalized(true);
             let (mean, values) = self.ppo.act(&obs, &cobs, n);
@@ -241,8 +287,7 @@ impl<E: VecEnv> Runner<E> {
                 },
                 self.cfg.ppo.gamma,
             );
-            ended += step.episodes.len();
-            ret_sum += step.episodes.iter().map(|e| e.ret).sum::<f64>();
+            totals.add(&step.episodes);
             self.record_episodes(&step.episodes);
             self.obs = step.obs;
         }
@@ -251,7 +296,7 @@ impl<E: VecEnv> Runner<E> {
         let p = &self.cfg.ppo;
         self.storage
             .compute_returns(&last, p.gamma, p.lam, p.normalize_advantage);
-        (ended, ret_sum)
+        totals
     }
 
     fn record_episodes(&mut self, eps: &[EpisodeInfo]) {

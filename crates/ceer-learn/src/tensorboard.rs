@@ -131,6 +131,10 @@ pub fn history_scalars(history: &[IterationMetrics], end_wall_time: f64) -> Vec<
         push("policy/action_std", Some(m.action_std));
         push("perf/env_steps", Some(m.env_steps as f64));
         push("perf/steps_per_s", Some(m.steps_per_s));
+        for (name, _) in &m.reward_term_sums {
+            // rsl_rl / Isaac Lab's tag for a term's mean episode sum.
+            push(&format!("Episode_Reward/{name}"), m.reward_term_mean(name));
+        }
     }
     out
 }

@@ -1,7 +1,7 @@
 //! The interface between the trainer and a batch of environments.
 
 /// A finished episode, reported by the step in which it ended.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct EpisodeInfo {
     /// Index of the environment.
     pub env: usize,
@@ -9,6 +9,9 @@ pub struct EpisodeInfo {
     pub ret: f64,
     /// Number of steps of the episode.
     pub length: usize,
+    /// The episode's sum of each reward term, in the order of [`VecEnv::reward_term_names`]
+    /// (empty for an environment without named terms).
+    pub reward_terms: Vec<f64>,
 }
 
 /// Observations of all environments, row-major `[num_envs, dim]`.
@@ -60,4 +63,9 @@ pub trait VecEnv {
     }
     /// Puts every environment at a random point of its episode (rsl_rl's `init_at_random_ep_len`).
     fn randomize_episode_progress(&mut self) {}
+    /// Names of the reward terms whose per-episode sums [`EpisodeInfo::reward_terms`] carries
+    /// (logged as `reward/<term>`); none by default.
+    fn reward_term_names(&self) -> Vec<String> {
+        Vec::new()
+    }
 }
