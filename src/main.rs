@@ -30,6 +30,8 @@ enum Command {
     Eval(cli::eval::EvalArgs),
     /// Configs: `config show stage1` prints the effective TOML a run would use.
     Config(cli::config::ConfigArgs),
+    /// Charts re-rendered from a run's metrics CSV or a stiffness report JSON.
+    Plot(cli::plot::PlotArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -39,6 +41,7 @@ fn main() -> std::process::ExitCode {
         Command::Train(args) => cli::train::run(args),
         Command::Eval(args) => cli::eval::run(args),
         Command::Config(args) => cli::config::run(args),
+        Command::Plot(args) => cli::plot::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -5,6 +5,7 @@ pub mod backend;
 pub mod cartpole;
 pub mod config;
 pub mod eval;
+pub mod plot;
 pub mod sim;
 pub mod stage1;
 pub mod train;
