@@ -31,8 +31,8 @@ fn episode_term_sums_add_up_to_the_return() {
     let (mut timeouts, mut falls) = (0, 0);
     for _ in 0..160 {
         let out = env.step(&actions).clone();
-        for e in 0..n {
-            step_sums[e] += f64::from(out.rewards[e]);
+        for (sum, r) in step_sums.iter_mut().zip(&out.rewards) {
+            *sum += f64::from(*r);
         }
         for ep in &out.episodes {
             assert_eq!(ep.reward_terms.len(), EPISODE_REWARD_NAMES.len());

@@ -132,8 +132,8 @@ impl ceer_learn::VecEnv for TermsEnv {
             truncated: vec![false; n],
             episodes: Vec::new(),
         };
-        for e in 0..n {
-            let a = f64::from(actions[e]);
+        for (e, &action) in actions.iter().enumerate().take(n) {
+            let a = f64::from(action);
             let terms = [1.0, -0.1 * a * a];
             out.rewards[e] = (terms[0] + terms[1]) as f32;
             self.sums[e][0] += terms[0];
