@@ -306,6 +306,25 @@ fn bad_overrides_name_the_key_and_write_nothing() {
         &out_arg,
     ];
     assert_fails(Path::new("/"), &eval, &["perturbation.magnitudes_n"]);
+    // So do the PPO benchmark tasks.
+    let pendulum = [
+        "train",
+        "pendulum",
+        "--set",
+        "ppo.gamma=2",
+        "--out",
+        &out_arg,
+    ];
+    assert_fails(Path::new("/"), &pendulum, &["ppo.gamma"]);
+    let cartpole = [
+        "train",
+        "cartpole",
+        "--set",
+        "ppo.bogus=1",
+        "--out",
+        &out_arg,
+    ];
+    assert_fails(Path::new("/"), &cartpole, &["ppo.bogus"]);
     // `eval backbone` finds the committed student from `/` and checks its overrides.
     let backbone = [
         "eval",

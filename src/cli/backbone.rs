@@ -287,11 +287,10 @@ fn summary(r: &StiffnessReport) -> serde_json::Value {
 
 /// Runs `ceer eval backbone`.
 pub fn run(args: BackboneArgs) -> Result<()> {
+    const DEFAULT_STUDENT: &str = "experiments/stage1/run/student.policy";
     let checkpoint = match &args.checkpoint {
         Some(path) => path.clone(),
-        None => {
-            super::config::committed_file("experiments/stage1/run/student.policy", "--checkpoint")?
-        }
+        None => super::config::committed_file(DEFAULT_STUDENT, "--checkpoint")?,
     };
     anyhow::ensure!(
         checkpoint.exists(),
@@ -306,6 +305,10 @@ pub fn run(args: BackboneArgs) -> Result<()> {
     });
     let cfg = load_stage1_config(&config_path, &args.overrides.set)?;
     let mut student = load_controller(&checkpoint, cfg)?;
+    if args.checkpoint.is_none() {
+        // Reports name the committed student the same way wherever the repository lies.
+        student.name = format!("student:{DEFAULT_STUDENT}");
+    }
     let protocol = ProtocolConfig::default();
     let learned = run_g1_stiffness_protocol(&mut student, BaseKind::Floating, &protocol)?;
     let model = g1::load(BaseKind::Floating)?;

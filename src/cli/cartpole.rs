@@ -28,6 +28,9 @@ pub struct CartPoleArgs {
     /// CPU threads.
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Overrides of the PPO config (`ppo.…`, `policy.…`, `runner.…`).
+    #[command(flatten)]
+    overrides: super::config::Overrides,
 }
 
 /// `CartPoleEnv` behind `ceer_learn::VecEnv`.
@@ -94,7 +97,8 @@ fn make_env(num_envs: usize, seed: u64) -> anyhow::Result<CartPoleVecEnv> {
 pub fn run(a: CartPoleArgs) -> anyhow::Result<()> {
     init_threads(a.threads);
     tune_allocator();
-    let cfg = config(a.seed);
+    let cfg = super::config::with_overrides(config(a.seed), &a.overrides.set)?;
+    cfg.validate()?;
     let out = a
         .out
         .clone()

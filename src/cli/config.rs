@@ -53,16 +53,36 @@ pub fn load<T: Layered>(file: Option<&Path>, sets: &[String]) -> Result<T> {
         cfg = settle::<T>(&mut table, None).with_context(|| format!("in {}", path.display()))?;
     }
     if !sets.is_empty() {
-        let mut layer = Table::new();
-        for set in sets {
-            let (key, value) = parse_set(set)?;
-            insert_dotted(&mut layer, &key, value).with_context(|| format!("--set {set}"))?;
-        }
+        let layer = set_layer(sets)?;
         merge(&mut table, layer.clone(), "").context("in --set")?;
         cfg = settle::<T>(&mut table, Some(&layer)).context("in --set")?;
     }
     cfg.validate()?;
     Ok(cfg)
+}
+
+/// `cfg` with `sets` merged over it (for configs whose default is built in code, such as the
+/// PPO benchmark tasks'); the caller validates the result.
+pub fn with_overrides<T: Serialize + DeserializeOwned>(cfg: T, sets: &[String]) -> Result<T> {
+    if sets.is_empty() {
+        return Ok(cfg);
+    }
+    let Value::Table(mut table) = Value::try_from(&cfg).context("serialising the config")? else {
+        bail!("the config does not serialise to a TOML table");
+    };
+    merge(&mut table, set_layer(sets)?, "").context("in --set")?;
+    serde_path_to_error::deserialize(Value::Table(table))
+        .map_err(|e| anyhow::anyhow!("in --set: `{}`: {}", e.path(), e.inner().message()))
+}
+
+/// The `--set` overrides as one table (the last value of a key wins).
+fn set_layer(sets: &[String]) -> Result<Table> {
+    let mut layer = Table::new();
+    for set in sets {
+        let (key, value) = parse_set(set)?;
+        insert_dotted(&mut layer, &key, value).with_context(|| format!("--set {set}"))?;
+    }
+    Ok(layer)
 }
 
 /// The TOML text of an effective config (what `config show` prints and a run records).

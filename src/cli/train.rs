@@ -58,6 +58,9 @@ struct PendulumArgs {
     /// Backend (`ndarray`, or `flex` if compiled in); overrides the config.
     #[arg(long)]
     device: Option<String>,
+    /// Overrides of the PPO config (`ppo.…`, `policy.…`, `runner.…`), after `--config`.
+    #[command(flatten)]
+    overrides: super::config::Overrides,
 }
 
 /// Arguments of `ceer train bench-update`.
@@ -131,6 +134,8 @@ fn pendulum(a: PendulumArgs) -> anyhow::Result<()> {
     if let Some(d) = &a.device {
         cfg.runner.device = d.clone();
     }
+    let cfg = super::config::with_overrides(cfg, &a.overrides.set)?;
+    cfg.validate()?;
     let out = a
         .out
         .clone()
@@ -139,7 +144,8 @@ fn pendulum(a: PendulumArgs) -> anyhow::Result<()> {
     let ckpt = out.join("checkpoint.ckpt");
     let env = PendulumVecEnv::new(cfg.runner.num_envs, cfg.runner.seed, PendulumObs::Full);
     let mut runner = if a.resume {
-        let explicit = (file_cfg.is_some() || a.device.is_some()).then(|| cfg.clone());
+        let explicit = (file_cfg.is_some() || a.device.is_some() || !a.overrides.set.is_empty())
+            .then(|| cfg.clone());
         Runner::resume_with_config(env, explicit, &ckpt)
             .with_context(|| format!("resuming from {}", ckpt.display()))?
     } else {

@@ -78,3 +78,32 @@ fn invalid_values_are_rejected() {
     let m = message("[ppo]\nnum_mini_batches = 5\n[runner]\nnum_envs = 3\n");
     assert!(m.contains("num_mini_batches"), "{m}");
 }
+
+#[test]
+fn every_range_names_its_key() {
+    for (text, key) in [
+        ("[ppo]\ngamma = 1.5\n", "ppo.gamma"),
+        ("[ppo]\nlearning_rate = 0.0\n", "ppo.learning_rate"),
+        ("[ppo]\nlr_min = 0.1\nlr_max = 0.01\n", "ppo.lr_min"),
+        (
+            "[ppo]\nnum_learning_epochs = 0\n",
+            "ppo.num_learning_epochs",
+        ),
+        ("[ppo]\nclip_param = -0.2\n", "ppo.clip_param"),
+        ("[policy]\ninit_noise_std = 0.0\n", "policy.init_noise_std"),
+        ("[policy]\nactor_hidden = [64, 0]\n", "policy.actor_hidden"),
+        ("[runner]\nnum_envs = 0\n", "runner.num_envs"),
+        (
+            "[runner]\nnum_envs = 1\n[ppo]\nnum_steps_per_env = 2\n",
+            "ppo.num_mini_batches",
+        ),
+    ] {
+        let m = message(text);
+        assert!(m.contains(key), "{text:?}: {m}");
+    }
+    let distill = ceer_learn::distill::DistillConfig {
+        num_mini_batches: 0,
+        ..Default::default()
+    };
+    assert_eq!(distill.check().unwrap_err().key, "num_mini_batches");
+}
