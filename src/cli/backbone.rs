@@ -252,11 +252,10 @@ fn log(f: &Figures) {
 
 /// Runs `ceer eval backbone`.
 pub fn run(args: BackboneArgs) -> Result<()> {
+    const DEFAULT_STUDENT: &str = "experiments/stage1/run/student.policy";
     let checkpoint = match &args.checkpoint {
         Some(path) => path.clone(),
-        None => {
-            super::config::committed_file("experiments/stage1/run/student.policy", "--checkpoint")?
-        }
+        None => super::config::committed_file(DEFAULT_STUDENT, "--checkpoint")?,
     };
     anyhow::ensure!(
         checkpoint.exists(),
@@ -272,7 +271,12 @@ pub fn run(args: BackboneArgs) -> Result<()> {
     });
     let cfg = load_stage1_config(&config_path, &args.overrides.set)?;
     let mut student = load_student(&checkpoint, &cfg)?;
-    let name = format!("student:{}", checkpoint.display());
+    // Reports name the committed student the same way wherever the repository lies.
+    let name = if args.checkpoint.is_none() {
+        format!("student:{DEFAULT_STUDENT}")
+    } else {
+        format!("student:{}", checkpoint.display())
+    };
     let figures = measure(&cfg, &name, &mut student, &args)?;
     log(&figures);
     std::fs::create_dir_all(&args.out)
