@@ -115,7 +115,10 @@ fn check_counts(v: &serde_json::Value, report: &serde_json::Value) {
     k.sort_by(f64::total_cmp);
     if let Some(median) = median(&k) {
         let got = v["apparent_stiffness_median_n_per_m"].as_f64().unwrap();
-        assert!((got - median).abs() <= 1e-9 * median.abs(), "{got} vs {median}");
+        assert!(
+            (got - median).abs() <= 1e-9 * median.abs(),
+            "{got} vs {median}"
+        );
     }
 }
 

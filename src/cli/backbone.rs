@@ -83,10 +83,7 @@ fn build_env(env_cfg: EnvConfig, cfg: &Stage1Config) -> Result<G1Env> {
 }
 
 /// The student behind the environment's policy interface.
-fn as_env_policy<'a>(
-    name: &'a str,
-    student: &'a mut DeterministicPolicy,
-) -> impl EnvPolicy + 'a {
+fn as_env_policy<'a>(name: &'a str, student: &'a mut DeterministicPolicy) -> impl EnvPolicy + 'a {
     FnPolicy {
         name: name.to_string(),
         f: move |obs: &[f32]| student.act(obs).map_err(|e| e.to_string()),

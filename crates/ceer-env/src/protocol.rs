@@ -595,7 +595,10 @@ impl Samples {
                 for hand in Hand::ALL {
                     let (root, heading) = pelvis.ee_root_and_heading(data, env, ee.get(hand));
                     add3(&mut self.ee_measure[env * 2 + hand as usize], root);
-                    add3(&mut self.ee_measure_heading[env * 2 + hand as usize], heading);
+                    add3(
+                        &mut self.ee_measure_heading[env * 2 + hand as usize],
+                        heading,
+                    );
                 }
                 add3(&mut self.base_measure[env], pelvis.pos_world);
                 self.tilt_measure[env] += pelvis.tilt_deg();

@@ -64,7 +64,10 @@ fn prev_actions_is_the_action_just_sent() {
                 );
             }
         }
-        assert_eq!(env.last_sent_actions()[3], if k == 7 { 0.0 } else { actions[3] });
+        assert_eq!(
+            env.last_sent_actions()[3],
+            if k == 7 { 0.0 } else { actions[3] }
+        );
     }
 }
 
@@ -151,11 +154,11 @@ fn protocol_observations_equal_a_plain_env_run_with_the_same_forces() {
     let mut env = G1Env::new(eval_env_config(n)).unwrap();
     let mut policy = Linear::new(env.obs_dim(), env.action_dim());
     let mut seen: Vec<Vec<f32>> = Vec::new();
-    let report = run_env_stiffness_protocol_observed(&mut env, &mut policy, &protocol, &mut |_,
-                                                                                        s| {
-        seen.push(s.obs.clone())
-    })
-    .unwrap();
+    let report =
+        run_env_stiffness_protocol_observed(&mut env, &mut policy, &protocol, &mut |_, s| {
+            seen.push(s.obs.clone())
+        })
+        .unwrap();
     assert_eq!(seen.len(), 200, "50 + 25 + 125 policy steps");
     assert_eq!(report.trials.len(), trials.len());
 
@@ -180,9 +183,8 @@ fn protocol_observations_equal_a_plain_env_run_with_the_same_forces() {
             let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
             let rot = quat_to_mat(q.map(|v| v / norm));
             let f_root = t.force_root().map(|f| f * force_scale(k));
-            let f_world: [f32; 3] = std::array::from_fn(|r| {
-                (0..3).map(|c| rot[r][c] * f_root[c]).sum::<f64>() as f32
-            });
+            let f_world: [f32; 3] =
+                std::array::from_fn(|r| (0..3).map(|c| rot[r][c] * f_root[c]).sum::<f64>() as f32);
             let (body, offset) = ee[t.hand as usize];
             plain.data.set_external_force(e, body, f_world, offset);
         }

@@ -25,10 +25,10 @@ pub mod tasks;
 pub mod tensorboard;
 pub mod vec_env;
 
-pub use deterministic::DeterministicPolicy;
 pub use config::{
     LrSchedule, PolicyConfig, PpoConfig, RunnerConfig, StdKind, TrainConfig, UpdateEngine,
 };
+pub use deterministic::DeterministicPolicy;
 pub use error::{LearnError, Result};
 pub use runner::{IterationMetrics, Runner};
 pub use vec_env::{EpisodeInfo, Observations, StepResult, VecEnv};

@@ -4,9 +4,9 @@
 //! fine-tuning with the asymmetric critic then keeps it there.
 
 use burn::module::Module;
+use ceer_learn::DeterministicPolicy;
 use ceer_learn::distill::{DistillConfig, Distiller};
 use ceer_learn::policy::to_vec;
-use ceer_learn::DeterministicPolicy;
 use ceer_learn::runner::evaluate_policy;
 use ceer_learn::tasks::pendulum::{PendulumObs, PendulumVecEnv, anchor_config};
 use ceer_learn::{PolicyConfig, Runner, StdKind};
@@ -37,8 +37,11 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
     let env = PendulumVecEnv::new(64, 21, PendulumObs::Full);
     let mut teacher = Runner::new(env, cfg.clone()).unwrap();
     teacher.learn(40, |_, _| Ok(())).unwrap();
-    let teacher_ret =
-        mean(&teacher.evaluate(&mut PendulumVecEnv::new(20, 5, PendulumObs::Full), 400).unwrap());
+    let teacher_ret = mean(
+        &teacher
+            .evaluate(&mut PendulumVecEnv::new(20, 5, PendulumObs::Full), 400)
+            .unwrap(),
+    );
 
     let student_cfg = PolicyConfig {
         actor_hidden: vec![128, 128],
@@ -100,7 +103,10 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
     assert_eq!(to_vec(ft.ppo.model.actor.mlp.layers[0].weight.val()), w0);
     ft.learn(5, |_, _| Ok(())).unwrap();
     assert_ne!(to_vec(ft.ppo.model.actor.mlp.layers[0].weight.val()), w0);
-    let ft_ret = mean(&ft.evaluate(&mut PendulumVecEnv::new(20, 5, HISTORY), 400).unwrap());
+    let ft_ret = mean(
+        &ft.evaluate(&mut PendulumVecEnv::new(20, 5, HISTORY), 400)
+            .unwrap(),
+    );
     eprintln!("fine-tuned student {ft_ret:.3} (before: {student_ret:.3})");
     assert!(
         ft_ret > teacher_ret - 150.0,
