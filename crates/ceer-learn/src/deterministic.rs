@@ -61,7 +61,7 @@ impl DeterministicPolicy {
     /// when `obs` is not a whole number of rows.
     pub fn act(&mut self, obs: &[f32]) -> Result<Vec<f32>> {
         let d = self.obs_dim();
-        if obs.is_empty() || obs.len() % d != 0 {
+        if obs.is_empty() || !obs.len().is_multiple_of(d) {
             return Err(LearnError::Env(format!(
                 "{} observation values are not rows of the policy's width {d}",
                 obs.len()
