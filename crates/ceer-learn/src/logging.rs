@@ -12,7 +12,7 @@ use crate::runner::IterationMetrics;
 /// The fixed CSV columns, in the order [`csv_row`] writes them; the reward-term columns
 /// ([`csv_header`]) follow.
 pub const CSV_HEADER: &str = "iteration,env_steps,mean_return,mean_episode_length,episodes_ended,\
-episode_return_sum,surrogate_loss,value_loss,entropy,kl,learning_rate,action_std,iteration_s,steps_per_s";
+episode_return_sum,surrogate_loss,value_loss,entropy,kl,learning_rate,action_std,skipped_updates,iteration_s,steps_per_s";
 
 /// Prefix of the per-term reward columns (`reward/hand_pos`, …), as rsl_rl's `Episode_Reward/`.
 pub const REWARD_COLUMN_PREFIX: &str = "reward/";
@@ -47,7 +47,7 @@ pub fn csv_header(terms: &[String]) -> String {
 pub fn csv_row(m: &IterationMetrics, terms: &[String]) -> String {
     let opt = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
     let mut row = format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{:.1}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{:.1}",
         m.iteration,
         m.env_steps,
         opt(m.mean_return),
@@ -60,6 +60,7 @@ pub fn csv_row(m: &IterationMetrics, terms: &[String]) -> String {
         m.kl,
         m.learning_rate,
         m.action_std,
+        m.skipped_updates,
         m.iteration_s,
         m.steps_per_s
     );

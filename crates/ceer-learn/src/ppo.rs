@@ -101,6 +101,19 @@ pub struct UpdateStats {
     pub kl: f32,
     /// Learning rate after the update.
     pub learning_rate: f64,
+    /// Minibatch steps skipped because their loss or gradient was not finite (the weights and
+    /// the optimiser state are left as they were; the loss means exclude them).
+    pub skipped_steps: u32,
+}
+
+impl UpdateStats {
+    /// Whether every loss term is finite.
+    pub fn is_finite(&self) -> bool {
+        self.surrogate_loss.is_finite()
+            && self.value_loss.is_finite()
+            && self.entropy.is_finite()
+            && self.kl.is_finite()
+    }
 }
 
 /// One minibatch uploaded to the device.
@@ -233,7 +246,10 @@ impl Ppo {
             let perm = permutation(rng, n);
             for chunk in perm.chunks_exact(mb) {
                 let batch = gather(storage, chunk, &self.device);
-                let s = self.step(batch);
+                let Some(s) = self.step(batch) else {
+                    sum.skipped_steps += 1;
+                    continue;
+                };
                 sum.surrogate_loss += s.surrogate_loss;
                 sum.value_loss += s.value_loss;
                 sum.entropy += s.entropy;
@@ -241,31 +257,42 @@ impl Ppo {
                 count += 1.0;
             }
         }
+        let count = count.max(1.0);
         UpdateStats {
             surrogate_loss: sum.surrogate_loss / count,
             value_loss: sum.value_loss / count,
             entropy: sum.entropy / count,
             kl: sum.kl / count,
             learning_rate: self.learning_rate,
+            skipped_steps: sum.skipped_steps,
         }
     }
 
-    fn step(&mut self, b: Minibatch) -> UpdateStats {
+    /// One minibatch step; `None` (and no change at all) when its loss or gradient is not
+    /// finite.
+    fn step(&mut self, b: Minibatch) -> Option<UpdateStats> {
         let (loss, stats) = self.loss(b);
+        if !stats.is_finite() {
+            return None;
+        }
+        let cfg = &self.cfg;
+        let mut grads = GradientsParams::from_grads(loss.backward(), &self.model);
+        let actor_norm = clip_grad_norm(&mut grads, &self.model.actor, cfg.max_grad_norm);
+        let critic_norm = clip_grad_norm(&mut grads, &self.model.critic, cfg.max_grad_norm);
+        // A non-finite gradient leaves the weights, the optimiser and the lr untouched.
+        if !(actor_norm.is_finite() && critic_norm.is_finite()) {
+            return None;
+        }
         if self.cfg.schedule == LrSchedule::Adaptive && !self.actor_frozen {
             self.learning_rate =
                 adapt_learning_rate(self.learning_rate, stats.kl as f64, &self.cfg);
         }
-        let cfg = &self.cfg;
-        let mut grads = GradientsParams::from_grads(loss.backward(), &self.model);
-        clip_grad_norm(&mut grads, &self.model.actor, cfg.max_grad_norm);
-        clip_grad_norm(&mut grads, &self.model.critic, cfg.max_grad_norm);
         let model = self.model.clone();
         self.model = self.optim.step(self.learning_rate, model, grads);
-        UpdateStats {
+        Some(UpdateStats {
             learning_rate: self.learning_rate,
             ..stats
-        }
+        })
     }
 
     /// Gradients (before clipping) and loss terms of the minibatch `idx` of `storage`, by burn
@@ -328,6 +355,7 @@ impl Ppo {
             entropy: ent.into_scalar(),
             kl,
             learning_rate: self.learning_rate,
+            skipped_steps: 0,
         };
         (loss, stats)
     }

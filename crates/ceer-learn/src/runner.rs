@@ -48,6 +48,9 @@ pub struct IterationMetrics {
     pub learning_rate: f64,
     /// Mean action standard deviation.
     pub action_std: f64,
+    /// Minibatch steps of this update skipped for a non-finite loss or gradient.
+    #[serde(default)]
+    pub skipped_updates: u32,
     /// Wall-clock seconds of this iteration (not deterministic).
     pub iteration_s: f64,
     /// Environment steps per second in this iteration (not deterministic).
@@ -230,6 +233,7 @@ impl<E: VecEnv> Runner<E> {
             entropy: stats.entropy as f64,
             kl: stats.kl as f64,
             learning_rate: stats.learning_rate,
+            skipped_updates: stats.skipped_steps,
             action_std: log_std.iter().map(|&l| (l as f64).exp()).sum::<f64>()
                 / log_std.len() as f64,
             iteration_s: secs,

@@ -129,6 +129,7 @@ pub fn history_scalars(history: &[IterationMetrics], end_wall_time: f64) -> Vec<
         push("policy/kl", Some(m.kl));
         push("policy/learning_rate", Some(m.learning_rate));
         push("policy/action_std", Some(m.action_std));
+        push("loss/skipped_updates", Some(m.skipped_updates as f64));
         push("perf/env_steps", Some(m.env_steps as f64));
         push("perf/steps_per_s", Some(m.steps_per_s));
         for (name, _) in &m.reward_term_sums {

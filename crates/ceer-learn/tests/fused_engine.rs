@@ -214,3 +214,51 @@ fn rollout_inference_on_the_fused_engine_equals_burn() {
     assert!(dm < 1e-5 && dv < 1e-5, "means {dm}, values {dv}");
     assert_eq!(fused.values(&s.critic_obs, n), values);
 }
+
+/// A non-finite sample poisons exactly the minibatch it lands in: that step is skipped (counted,
+/// weights and optimiser untouched), the others run; with every sample poisoned nothing moves.
+#[test]
+fn non_finite_minibatches_are_skipped_on_both_engines() {
+    let model = model(StdKind::PerAction, 5);
+    let mut one_bad = storage(&model, 6);
+    one_bad.advantages[17] = f32::NAN;
+    let mut all_bad = one_bad.clone();
+    all_bad.returns.fill(f32::INFINITY);
+    all_bad.advantages.fill(f32::NAN);
+    let cfg = PpoConfig {
+        num_mini_batches: 4,
+        num_learning_epochs: 5,
+        normalize_advantage: false,
+        ..PpoConfig::default()
+    };
+    for engine in [UpdateEngine::Burn, UpdateEngine::Fused] {
+        let run = |s: &RolloutStorage| {
+            let cfg = PpoConfig {
+                engine,
+                ..cfg.clone()
+            };
+            let mut ppo = Ppo::new(model.clone(), cfg, device());
+            let mut rng = rng_from_seed(9, 1);
+            let stats = ppo.update(s, &mut rng);
+            (host_from_burn(&ppo.model), stats)
+        };
+        let (net, stats) = run(&one_bad);
+        // One poisoned sample per epoch: 5 of the 20 steps.
+        assert_eq!(stats.skipped_steps, 5, "{engine:?}");
+        assert!(stats.is_finite(), "{engine:?}: {stats:?}");
+        assert!(
+            net.tensors()
+                .iter()
+                .all(|t| t.iter().all(|x| x.is_finite())),
+            "{engine:?}: non-finite weights"
+        );
+        let (net, stats) = run(&all_bad);
+        assert_eq!(stats.skipped_steps, 20, "{engine:?}");
+        let start = host_from_burn(&model);
+        assert_eq!(
+            worst_tensor_diff(&net, &start, 0.0),
+            0.0,
+            "{engine:?}: weights moved"
+        );
+    }
+}

@@ -20,6 +20,7 @@ fn row(i: usize, ended: usize, sums: &[(&str, f64)]) -> IterationMetrics {
         kl: 0.0,
         learning_rate: 1e-3,
         action_std: 1.0,
+        skipped_updates: 0,
         iteration_s: 1.0,
         steps_per_s: 1000.0,
         reward_term_sums: sums.iter().map(|(n, v)| (n.to_string(), *v)).collect(),

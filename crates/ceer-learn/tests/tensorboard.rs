@@ -56,6 +56,7 @@ fn history_scalars_cover_every_iteration_and_end_at_the_given_time() {
         kl: 0.01,
         learning_rate: 1e-3,
         action_std: 1.0,
+        skipped_updates: 0,
         iteration_s: 2.0,
         steps_per_s: 50.0,
         reward_term_sums: Vec::new(),

@@ -171,6 +171,7 @@ impl MinibatchStats {
             entropy: (self.entropy / count) as f32,
             kl: (self.kl / count) as f32,
             learning_rate,
+            skipped_steps: 0,
         }
     }
 }
@@ -201,11 +202,15 @@ impl FusedPpo {
         let mb = n / cfg.num_mini_batches;
         let mut sum = MinibatchStats::default();
         let mut count = 0.0f64;
+        let mut skipped = 0u32;
         for _ in 0..cfg.num_learning_epochs {
             let perm = permutation(rng, n);
             for chunk in perm.chunks_exact(mb) {
                 self.gather(storage, chunk);
-                let s = self.step(storage, learning_rate, cfg, actor_frozen);
+                let Some(s) = self.step(storage, learning_rate, cfg, actor_frozen) else {
+                    skipped += 1;
+                    continue;
+                };
                 sum.surrogate += s.surrogate;
                 sum.value += s.value;
                 sum.entropy += s.entropy;
@@ -213,7 +218,10 @@ impl FusedPpo {
                 count += 1.0;
             }
         }
-        sum.mean(count, *learning_rate)
+        UpdateStats {
+            skipped_steps: skipped,
+            ..sum.mean(count.max(1.0), *learning_rate)
+        }
     }
 
     /// Actor means `[batch, A]` and critic values `[batch]` of the current parameters (rollout
@@ -273,17 +281,29 @@ impl FusedPpo {
         learning_rate: &mut f64,
         cfg: &PpoConfig,
         actor_frozen: bool,
-    ) -> MinibatchStats {
+    ) -> Option<MinibatchStats> {
         let stats = self.gradients(&storage.log_std, cfg, actor_frozen);
-        if cfg.schedule == LrSchedule::Adaptive && !actor_frozen {
-            *learning_rate = adapt_learning_rate(*learning_rate, stats.kl, cfg);
+        let finite = [stats.surrogate, stats.value, stats.entropy, stats.kl]
+            .iter()
+            .all(|x| x.is_finite());
+        if !finite {
+            return None;
         }
         let n_actor = self.net.num_actor_tensors();
         let mut grads = self.grads.tensors_mut();
-        if !actor_frozen {
-            clip_grad_norm(&mut grads[..n_actor], cfg.max_grad_norm);
+        let actor_norm = if actor_frozen {
+            0.0
+        } else {
+            clip_grad_norm(&mut grads[..n_actor], cfg.max_grad_norm)
+        };
+        let critic_norm = clip_grad_norm(&mut grads[n_actor..], cfg.max_grad_norm);
+        // A non-finite gradient leaves the weights, Adam's moments and the lr untouched.
+        if !(actor_norm.is_finite() && critic_norm.is_finite()) {
+            return None;
         }
-        clip_grad_norm(&mut grads[n_actor..], cfg.max_grad_norm);
+        if cfg.schedule == LrSchedule::Adaptive && !actor_frozen {
+            *learning_rate = adapt_learning_rate(*learning_rate, stats.kl, cfg);
+        }
         let first = if actor_frozen { n_actor } else { 0 };
         for (i, (p, g)) in self
             .net
@@ -295,7 +315,7 @@ impl FusedPpo {
         {
             self.adam.step_tensor(i, *learning_rate, p, g);
         }
-        stats
+        Some(stats)
     }
 
     /// Loss terms and the gradient of `surr + c_v·V_loss − c_e·H` (or `c_v·V_loss` alone with
