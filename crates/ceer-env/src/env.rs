@@ -522,14 +522,19 @@ impl G1Env {
         self.out.obs.copy_from_slice(&self.history);
     }
 
-    /// The critic observation of env `e` (noise-free).
-    fn critic_frame(&self, e: usize, out: &mut [f32]) {
-        let v = EnvView {
+    /// A read-only view of env `e` for the observation, reward and termination terms.
+    fn view(&self, e: usize) -> EnvView<'_> {
+        EnvView {
             model: &self.model,
             state: &self.state,
             data: &self.data,
             env: e,
-        };
+        }
+    }
+
+    /// The critic observation of env `e` (noise-free).
+    fn critic_frame(&self, e: usize, out: &mut [f32]) {
+        let v = self.view(e);
         let t = self.term_inputs(e, [0.0; 2]);
         let n_pert = self.perturbed_bodies.len();
         let mut k = 0;
@@ -690,12 +695,7 @@ impl G1Env {
 
     /// One actor observation frame of env `e` (with noise).
     fn actor_frame(&self, e: usize, out: &mut [f32]) {
-        let v = EnvView {
-            model: &self.model,
-            state: &self.state,
-            data: &self.data,
-            env: e,
-        };
+        let v = self.view(e);
         let t = self.term_inputs(e, [0.0; 2]);
         let n_pert = self.perturbed_bodies.len();
         let iface = self.cfg.commands.interface;
