@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use ceer_env::env::{EnvConfig, G1Env};
-use ceer_env::policy::{EnvPolicy, FnPolicy, ZeroAction};
+use ceer_env::policy::{EnvPolicy, FnPolicy, PolicyInput, ZeroAction};
 use ceer_env::protocol::{
     ProtocolConfig, StiffnessReport, protocol_env_config, run_env_stiffness_protocol,
 };
@@ -25,7 +25,7 @@ use ceer_learn::{DeterministicPolicy, Runner};
 use clap::Args;
 
 use super::backend::install;
-use super::stage1::{Stage1Config, load_stage1_config, student_env};
+use super::stage1::{Stage1Config, load_stage1_config, student_env, teacher_env};
 
 /// Arguments of `ceer eval backbone`.
 #[derive(Args, Debug)]
@@ -54,6 +54,57 @@ pub struct BackboneArgs {
     /// One JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// Which policy the checkpoint holds: the proprioceptive `student` (deployable) or the
+    /// privileged `teacher` (`teacher.ckpt`, actor on the critic observation; a diagnostic).
+    #[arg(long, value_enum, default_value_t = PolicyKind::Student)]
+    policy: PolicyKind,
+    /// Command interface of the checkpoint (shorthand for `--set env.commands.interface=…`).
+    #[arg(long, value_parser = ["3kp", "5kp"])]
+    interface: Option<String>,
+}
+
+/// The two kinds of Stage-1 policy a checkpoint can hold.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PolicyKind {
+    /// Proprioceptive history, deployable.
+    Student,
+    /// Privileged observation (true forces, base velocity, contacts): a training-time teacher.
+    Teacher,
+}
+
+/// A loaded policy and the observation it reads.
+struct LoadedPolicy {
+    policy: DeterministicPolicy,
+    input: PolicyInput,
+    /// Proprioceptive history length of the environment it was trained in.
+    history: usize,
+}
+
+/// Loads the checkpoint's policy as a deterministic policy (see [`load_student`]); a teacher is
+/// a `teacher.ckpt` with its normaliser.
+fn load_policy(checkpoint: &Path, cfg: &Stage1Config, kind: PolicyKind) -> Result<LoadedPolicy> {
+    match kind {
+        PolicyKind::Student => Ok(LoadedPolicy {
+            policy: load_student(checkpoint, cfg)?,
+            input: PolicyInput::Actor,
+            history: cfg.student_history,
+        }),
+        PolicyKind::Teacher => {
+            let runner = Runner::resume_with_config(
+                teacher_env(cfg)?,
+                Some(cfg.teacher.clone()),
+                checkpoint,
+            )
+            .with_context(|| format!("loading the teacher {}", checkpoint.display()))?;
+            let policy = DeterministicPolicy::new(&runner.ppo.model, runner.obs_norm.clone())
+                .with_context(|| format!("the teacher in {}", checkpoint.display()))?;
+            Ok(LoadedPolicy {
+                policy,
+                input: PolicyInput::Privileged,
+                history: cfg.env.obs.history,
+            })
+        }
+    }
 }
 
 /// Loads a student as a deterministic policy: a fine-tuning checkpoint (`*.ckpt`, with its
@@ -73,10 +124,11 @@ fn load_student(checkpoint: &Path, cfg: &Stage1Config) -> Result<DeterministicPo
         .with_context(|| format!("the student in {}", checkpoint.display()))
 }
 
-/// The student's environment settings (its proprioceptive history) from the Stage-1 config.
-fn student_env_config(cfg: &Stage1Config) -> EnvConfig {
+/// The evaluated policy's environment settings (its proprioceptive history) from the Stage-1
+/// config.
+fn policy_env_config(cfg: &Stage1Config, history: usize) -> EnvConfig {
     let mut env = cfg.env.clone();
-    env.obs.history = cfg.student_history;
+    env.obs.history = history;
     env
 }
 
@@ -87,11 +139,13 @@ fn build_env(env_cfg: EnvConfig, cfg: &Stage1Config) -> Result<G1Env> {
     Ok(env)
 }
 
-/// The student behind the environment's policy interface.
-fn as_env_policy<'a>(name: &'a str, student: &'a mut DeterministicPolicy) -> impl EnvPolicy + 'a {
+/// The policy behind the environment's policy interface.
+fn as_env_policy<'a>(name: &'a str, loaded: &'a mut LoadedPolicy) -> impl EnvPolicy + 'a {
+    let policy = &mut loaded.policy;
     FnPolicy {
         name: name.to_string(),
-        f: move |obs: &[f32]| student.act(obs).map_err(|e| e.to_string()),
+        input: loaded.input,
+        f: move |obs: &[f32]| policy.act(obs).map_err(|e| e.to_string()),
     }
 }
 
@@ -107,10 +161,10 @@ struct Figures {
 fn measure(
     cfg: &Stage1Config,
     name: &str,
-    student: &mut DeterministicPolicy,
+    student: &mut LoadedPolicy,
     args: &BackboneArgs,
 ) -> Result<Figures> {
-    let train = student_env_config(cfg);
+    let train = policy_env_config(cfg, student.history);
     let protocol = ProtocolConfig::default();
     let mut env = build_env(protocol_env_config(&train, &protocol), cfg)?;
     let student_report =
@@ -188,6 +242,8 @@ fn summary(f: &Figures, cfg: &Stage1Config, seed: u64) -> Result<serde_json::Val
     s["tracking_height_err_m"] = f.tracking.height_err_m.into();
     s["fixed_cases"] = serde_json::to_value(&f.fixed)?;
     s["seed"] = seed.into();
+    s["training_seed"] = cfg.env.seed.into();
+    s["actuation"] = serde_json::to_value(cfg.env.actuation)?;
     s["interface"] = serde_json::to_value(cfg.env.commands.interface)?;
     s["kp"] = serde_json::to_value(&f.student.kp)?;
     s["kd"] = serde_json::to_value(&f.student.kd)?;
@@ -269,13 +325,21 @@ pub fn run(args: BackboneArgs) -> Result<()> {
             .unwrap_or(Path::new("."))
             .join("config.toml")
     });
-    let cfg = load_stage1_config(&config_path, &args.overrides.set)?;
-    let mut student = load_student(&checkpoint, &cfg)?;
+    let mut sets = args.overrides.set.clone();
+    if let Some(interface) = &args.interface {
+        sets.push(format!("env.commands.interface=\"{interface}\""));
+    }
+    let cfg = load_stage1_config(&config_path, &sets)?;
+    let mut student = load_policy(&checkpoint, &cfg, args.policy)?;
     // Reports name the committed student the same way wherever the repository lies.
     let name = if args.checkpoint.is_none() {
         format!("student:{DEFAULT_STUDENT}")
     } else {
-        format!("student:{}", checkpoint.display())
+        let kind = match args.policy {
+            PolicyKind::Student => "student",
+            PolicyKind::Teacher => "teacher",
+        };
+        format!("{kind}:{}", checkpoint.display())
     };
     let figures = measure(&cfg, &name, &mut student, &args)?;
     log(&figures);

@@ -344,6 +344,11 @@ pub(crate) fn student_env(cfg: &Stage1Config) -> Result<G1VecEnv> {
     make_env(cfg, ActorView::Proprioceptive, 2)
 }
 
+/// The teacher's environments (privileged actor observation) for `cfg`.
+pub(crate) fn teacher_env(cfg: &Stage1Config) -> Result<G1VecEnv> {
+    make_env(cfg, ActorView::Privileged, 0)
+}
+
 fn make_env(cfg: &Stage1Config, view: ActorView, seed_offset: u64) -> Result<G1VecEnv> {
     let mut env_cfg = cfg.env.clone();
     env_cfg.seed = env_cfg.seed.wrapping_add(seed_offset);

@@ -10,9 +10,27 @@
 //! command towards it at bounded speed, so trajectories are smooth; standing and walking modes
 //! are drawn per resample.
 
+use std::sync::Arc;
+
 use ceer_sim::rng::SplitMix64;
 use ceer_sim::spatial::M3;
 use serde::{Deserialize, Serialize};
+
+use crate::reach::{ArmQ, ArmWorkspace, step_towards};
+
+/// How hand goals are drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum HandTargets {
+    /// Positions uniform in the box, orientations a random rotation of at most
+    /// `max_hand_rotation` from the default; the target moves in a straight line at
+    /// `hand_speed`. Part of the box is out of the arm's reach.
+    #[default]
+    Box,
+    /// Arm configurations whose hand lies in the box ([`crate::reach`]): every target is
+    /// reachable; the arm reference moves in joint space at `hand_speed[1]` rad/s.
+    Reachable,
+}
 
 /// Which keypoints are commanded.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -60,6 +78,8 @@ pub struct CommandConfig {
     pub hand_speed: [f64; 2],
     /// Left-foot target box (5-kp) in the heading frame (m); the right foot's mirrors it.
     pub left_foot_box: Range3,
+    /// How hand goals are drawn (`box` or `reachable`).
+    pub hand_targets: HandTargets,
 }
 
 impl Default for CommandConfig {
@@ -83,6 +103,7 @@ impl Default for CommandConfig {
                 lo: [-0.10, 0.08, -0.80],
                 hi: [0.15, 0.20, -0.70],
             },
+            hand_targets: HandTargets::Box,
         }
     }
 }
@@ -233,6 +254,12 @@ pub struct CommandState {
     pub until_resample: f64,
     /// This environment's random stream.
     pub rng_state: u64,
+    /// Reachable hand targets: the arm reference the current hand command is the pose of.
+    #[serde(default)]
+    pub arm_q: ArmQ,
+    /// Reachable hand targets: the arm configuration of the goal.
+    #[serde(default)]
+    pub arm_q_goal: ArmQ,
 }
 
 /// Smooth random commands for a batch of environments.
@@ -248,6 +275,10 @@ pub struct CommandGenerator {
     /// ([`CommandGenerator::freeze`]; evaluation).
     #[serde(default)]
     pub frozen: Option<Vec<Command>>,
+    /// The arms' reachable goals (`hand_targets = "reachable"`; rebuilt by the environment, not
+    /// serialised).
+    #[serde(skip)]
+    pub workspace: Option<Arc<ArmWorkspace>>,
 }
 
 fn draw_in(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {
@@ -263,6 +294,8 @@ impl CommandGenerator {
                 goal: nominal.command(),
                 until_resample: 0.0,
                 rng_state: seed ^ (0x5851_F42D_4C95_7F2D_u64.wrapping_mul(e as u64 + 1)),
+                arm_q: ArmQ::default(),
+                arm_q_goal: ArmQ::default(),
             })
             .collect();
         Self {
@@ -270,7 +303,36 @@ impl CommandGenerator {
             nominal,
             envs,
             frozen: None,
+            workspace: None,
         }
+    }
+
+    /// Draws hand goals from `workspace` from now on (every arm reference restarts at the
+    /// default pose).
+    pub fn set_workspace(&mut self, workspace: Arc<ArmWorkspace>) {
+        for s in &mut self.envs {
+            s.arm_q = workspace.default;
+            s.arm_q_goal = workspace.default;
+        }
+        self.workspace = Some(workspace);
+    }
+
+    /// Whether the current hand commands are the forward kinematics of the arm references
+    /// (reachable targets, not frozen): the environment then writes them with
+    /// [`CommandGenerator::set_hand_pose`] after each update.
+    pub fn hands_from_arm_reference(&self) -> bool {
+        self.workspace.is_some() && self.frozen.is_none()
+    }
+
+    /// The arm reference of environment `e` (the default pose's arms without a workspace).
+    pub fn arm_reference(&self, e: usize) -> ArmQ {
+        self.envs[e].arm_q
+    }
+
+    /// Writes hand `h`'s current command pose of environment `e` (heading frame).
+    pub fn set_hand_pose(&mut self, e: usize, h: usize, pos: [f64; 3], quat: [f64; 4]) {
+        self.envs[e].current.hand_pos[h] = pos;
+        self.envs[e].current.hand_quat[h] = quat;
     }
 
     /// Holds environment `e`'s command at `commands[e]` from now on (`Some`: resets and updates
@@ -289,6 +351,11 @@ impl CommandGenerator {
             for (s, c) in self.envs.iter_mut().zip(c) {
                 s.current = *c;
                 s.goal = *c;
+                // A frozen command has no arm reference of its own: the default pose's.
+                if let Some(w) = &self.workspace {
+                    s.arm_q = w.default;
+                    s.arm_q_goal = w.default;
+                }
             }
         } else {
             self.envs.iter_mut().for_each(|s| s.until_resample = 0.0);
@@ -308,10 +375,20 @@ impl CommandGenerator {
         s.current = start;
         s.goal = start;
         s.until_resample = 0.0;
+        if let Some(w) = &self.workspace {
+            s.arm_q = w.default;
+            s.arm_q_goal = w.default;
+        }
     }
 
-    /// Draws a new goal for environment `e`.
-    fn draw_goal(cfg: &CommandConfig, nominal: &Nominal, rng: &mut SplitMix64) -> Command {
+    /// Draws a new goal for environment `e`, with its arm configurations when the hands are
+    /// drawn from a workspace.
+    fn draw_goal(
+        cfg: &CommandConfig,
+        nominal: &Nominal,
+        workspace: Option<&ArmWorkspace>,
+        rng: &mut SplitMix64,
+    ) -> (Command, Option<ArmQ>) {
         let walking = rng.uniform() < cfg.walk_probability;
         let (lin_vel, yaw_rate) = if walking {
             (
@@ -334,6 +411,16 @@ impl CommandGenerator {
             let angle = draw_in(rng, 0.0, cfg.max_hand_rotation);
             hand_quat[h] = quat_mul(quat_from_axis_angle(axis, angle), nominal.hand_quat[h]);
         }
+        let arm_goal = workspace.map(|w| {
+            let mut q = ArmQ::default();
+            for h in 0..2 {
+                let pose = w.draw(h, rng);
+                hand_pos[h] = pose.pos;
+                hand_quat[h] = pose.quat;
+                q[h] = pose.q;
+            }
+            q
+        });
         let f = &cfg.left_foot_box;
         let mut foot_pos = nominal.foot_pos;
         if cfg.interface == Interface::Kp5 {
@@ -342,14 +429,15 @@ impl CommandGenerator {
                 foot_pos[i] = [p[0], sign * p[1], p[2]];
             }
         }
-        Command {
+        let command = Command {
             lin_vel,
             yaw_rate,
             height: draw_in(rng, cfg.height[0], cfg.height[1]),
             hand_pos,
             hand_quat,
             foot_pos,
-        }
+        };
+        (command, arm_goal)
     }
 
     /// Advances every environment's command by `dt` seconds.
@@ -358,11 +446,16 @@ impl CommandGenerator {
             return;
         }
         let (cfg, nominal) = (&self.cfg, &self.nominal);
+        let workspace = self.workspace.as_deref();
         for s in &mut self.envs {
             s.until_resample -= dt;
             if s.until_resample <= 0.0 {
                 let mut rng = SplitMix64::new(s.rng_state);
-                s.goal = Self::draw_goal(cfg, nominal, &mut rng);
+                let (goal, arm_goal) = Self::draw_goal(cfg, nominal, workspace, &mut rng);
+                s.goal = goal;
+                if let Some(q) = arm_goal {
+                    s.arm_q_goal = q;
+                }
                 s.until_resample = draw_in(&mut rng, cfg.resample_s[0], cfg.resample_s[1]);
                 s.rng_state = rng.next_u64();
                 // Velocities and height are commanded directly; hands and feet move smoothly.
@@ -372,10 +465,15 @@ impl CommandGenerator {
             }
             let max_step = cfg.hand_speed[0] * dt;
             for h in 0..2 {
-                s.current.hand_pos[h] =
-                    move_towards(s.current.hand_pos[h], s.goal.hand_pos[h], max_step);
                 s.current.foot_pos[h] =
                     move_towards(s.current.foot_pos[h], s.goal.foot_pos[h], max_step);
+                if workspace.is_some() {
+                    // The hand pose follows from the arm reference (the env's forward kinematics).
+                    step_towards(&mut s.arm_q[h], &s.arm_q_goal[h], cfg.hand_speed[1] * dt);
+                    continue;
+                }
+                s.current.hand_pos[h] =
+                    move_towards(s.current.hand_pos[h], s.goal.hand_pos[h], max_step);
                 s.current.hand_quat[h] = rotate_towards(
                     s.current.hand_quat[h],
                     s.goal.hand_quat[h],

@@ -30,13 +30,14 @@ use ceer_sim::{BackendError, CpuBackend, StepBackend};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::commands::{Command, CommandConfig, CommandGenerator, Nominal};
+use crate::commands::{Command, CommandConfig, CommandGenerator, HandTargets, Nominal};
 use crate::perturbation::{PerturbationScheduler, TrainingPerturbationConfig};
 use crate::randomize::{EnvParams, RandomizeConfig, randomize_env};
+use crate::reach::{ArmWorkspace, HandFk, ReachError};
 use crate::residual::CommandResidual;
 use crate::terms::{
-    EnvView, GaitClock, GaitConfig, ObsTerm, RewardConfig, TermInputs, TerminationConfig,
-    reward_terms, terminated,
+    ArmReference, EnvView, GaitClock, GaitConfig, ObsTerm, RewardConfig, TermInputs,
+    TerminationConfig, reward_terms, terminated,
 };
 
 /// Which PD gains and action scales drive the joints.
@@ -179,6 +180,9 @@ pub enum EnvError {
     /// The physics backend failed.
     #[error(transparent)]
     Backend(#[from] BackendError),
+    /// Reachable hand targets could not be sampled.
+    #[error("commands.hand_targets = \"reachable\": {0}")]
+    Reach(#[from] ReachError),
 }
 
 /// One finished episode.
@@ -272,6 +276,8 @@ pub struct G1Env {
     out: EnvStep,
     /// Runs the physics substeps (the CPU unless [`G1Env::set_backend`] chose another).
     backend: Box<dyn StepBackend>,
+    /// Reachable hand targets: the kinematics that turn arm references into hand commands.
+    hand_fk: Option<HandFk>,
 }
 
 fn frame(model: &Model, name: &str) -> Result<usize, EnvError> {
@@ -330,7 +336,17 @@ impl G1Env {
             .collect();
         let nominal = nominal_targets(&model, &default_q, hand_frames, foot_frames);
         let foot_z_stand = nominal.height + 0.5 * (nominal.foot_pos[0][2] + nominal.foot_pos[1][2]);
-        let commands = CommandGenerator::new(cfg.commands.clone(), nominal, cfg.num_envs, cfg.seed);
+        let mut commands =
+            CommandGenerator::new(cfg.commands.clone(), nominal, cfg.num_envs, cfg.seed);
+        let hand_fk = if cfg.commands.hand_targets == HandTargets::Reachable {
+            let ws =
+                ArmWorkspace::sample(&model, &default_q, hand_frames, &cfg.commands, cfg.seed)?;
+            let fk = HandFk::new(&model, &default_q, hand_frames, ws.joints, cfg.num_envs);
+            commands.set_workspace(Arc::new(ws));
+            Some(fk)
+        } else {
+            None
+        };
         let sent_commands = (0..cfg.num_envs).map(|e| *commands.command(e)).collect();
         let n_pert = perturbed_bodies.len();
         let iface = cfg.commands.interface;
@@ -404,6 +420,7 @@ impl G1Env {
             auto_reset: true,
             frame_dim,
             critic_dim,
+            hand_fk,
             model,
             backend: Box::new(CpuBackend),
         })
@@ -499,6 +516,24 @@ impl G1Env {
         self.refresh_sent_commands();
         self.rebuild_newest_frame();
         Ok(&self.out)
+    }
+
+    /// Reachable hand targets: the hand commands are the poses of the current arm references.
+    fn hands_from_arm_reference(&mut self) {
+        let Some(fk) = self.hand_fk.as_mut() else {
+            return;
+        };
+        if !self.commands.hands_from_arm_reference() {
+            return;
+        }
+        let qs: Vec<_> = (0..self.cfg.num_envs)
+            .map(|e| self.commands.arm_reference(e))
+            .collect();
+        for (e, pose) in fk.poses(&qs).into_iter().enumerate() {
+            for (h, p) in pose.iter().enumerate() {
+                self.commands.set_hand_pose(e, h, p.pos, p.quat);
+            }
+        }
     }
 
     fn refresh_sent_commands(&mut self) {
@@ -690,6 +725,10 @@ impl G1Env {
             payload: p.payload,
             foot_speed_sq,
             foot_candidates: [&self.foot_candidates[0], &self.foot_candidates[1]],
+            arm_reference: self.commands.workspace.as_ref().map(|w| ArmReference {
+                joints: &w.joints,
+                q: self.commands.arm_reference(e),
+            }),
         }
     }
 
@@ -772,6 +811,7 @@ impl G1Env {
         batch::kinematics(&self.model, &self.state, &mut self.data);
         let dt = self.policy_dt();
         self.commands.update(dt);
+        self.hands_from_arm_reference();
         self.refresh_sent_commands();
         for (e, slot) in self.slots.iter_mut().enumerate() {
             slot.gait

@@ -23,6 +23,7 @@ pub mod perturbation;
 pub mod policy;
 pub mod protocol;
 pub mod randomize;
+pub mod reach;
 pub mod record;
 pub mod residual;
 pub mod terms;

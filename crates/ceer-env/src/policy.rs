@@ -43,11 +43,23 @@ impl EnvPolicy for ZeroAction {
     }
 }
 
-/// A named closure of the actor observations `[num_envs, obs_dim]` (e.g. a learned policy's
+/// Which observation of an environment step a policy reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum PolicyInput {
+    /// The deployable actor observation (`EnvStep::obs`): a student.
+    #[default]
+    Actor,
+    /// The privileged observation (`EnvStep::critic_obs`): a teacher.
+    Privileged,
+}
+
+/// A named closure of the observations `[num_envs, obs_dim]` it reads (e.g. a learned policy's
 /// mean action).
 pub struct FnPolicy<F> {
     /// Name for reports.
     pub name: String,
+    /// Which observation the closure receives.
+    pub input: PolicyInput,
     /// Observations → actions; an error message on failure.
     pub f: F,
 }
@@ -58,7 +70,11 @@ impl<F: FnMut(&[f32]) -> Result<Vec<f32>, String>> EnvPolicy for FnPolicy<F> {
     }
 
     fn act(&mut self, step: &EnvStep, _num_envs: usize) -> Result<Vec<f32>, PolicyError> {
-        (self.f)(&step.obs).map_err(|message| PolicyError {
+        let obs = match self.input {
+            PolicyInput::Actor => &step.obs,
+            PolicyInput::Privileged => &step.critic_obs,
+        };
+        (self.f)(obs).map_err(|message| PolicyError {
             policy: self.name.clone(),
             message,
         })

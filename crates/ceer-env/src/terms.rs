@@ -6,6 +6,7 @@ use ceer_sim::model::Model;
 use serde::{Deserialize, Serialize};
 
 use crate::commands::{Command, Interface, quat_angle};
+use crate::reach::{ARM_DOF, ArmQ};
 
 /// A read-only view of one environment after a policy step (body poses already computed by
 /// `batch::kinematics`).
@@ -197,6 +198,18 @@ pub enum ObsTerm {
     /// and restarts at 0 whenever the robot is commanded to stand. Derived from the command and
     /// time alone, so a deployed controller computes it the same way.
     GaitPhase,
+    /// Privileged: the arm reference of reachable hand targets minus the default pose (14,
+    /// left arm then right, [`crate::reach::ARM_JOINTS`]); zeros without one.
+    ArmReference,
+}
+
+/// The arm reference of an environment with reachable hand targets.
+#[derive(Clone, Copy, Debug)]
+pub struct ArmReference<'a> {
+    /// Model indices of the arm joints.
+    pub joints: &'a [[usize; ARM_DOF]; 2],
+    /// Reference joint positions (rad).
+    pub q: ArmQ,
 }
 
 /// Per-env extra inputs the terms need that are not in the simulator's buffers.
@@ -232,6 +245,8 @@ pub struct TermInputs<'a> {
     pub foot_speed_sq: [f64; 2],
     /// Contact candidates of each foot (indices into `data.candidates`).
     pub foot_candidates: [&'a [usize]; 2],
+    /// The arm reference (reachable hand targets only).
+    pub arm_reference: Option<ArmReference<'a>>,
 }
 
 /// The gait clock of one environment.
@@ -302,6 +317,7 @@ impl ObsTerm {
             ObsTerm::Payload => 4,
             ObsTerm::FootContacts => 2,
             ObsTerm::HandPos => 6,
+            ObsTerm::ArmReference => 2 * ARM_DOF,
         }
     }
 
@@ -354,6 +370,17 @@ impl ObsTerm {
             ObsTerm::HandPos => {
                 for h in 0..2 {
                     put3(&mut out[3 * h..], v.frame_pos_heading(t.hand_frames[h]));
+                }
+            }
+            ObsTerm::ArmReference => {
+                out[..2 * ARM_DOF].fill(0.0);
+                if let Some(r) = &t.arm_reference {
+                    for h in 0..2 {
+                        for k in 0..ARM_DOF {
+                            let j = r.joints[h][k];
+                            out[h * ARM_DOF + k] = (r.q[h][k] - t.default_q[j]) as f32;
+                        }
+                    }
                 }
             }
         }
@@ -425,6 +452,11 @@ pub struct RewardConfig {
     pub joint_vel: f64,
     /// Penalty on termination (not on time-out).
     pub termination: f64,
+    /// exp(−mean_j (q_j − q_ref,j)² / σ²) over the 14 arm joints, towards the arm reference of
+    /// reachable hand targets (0 without one).
+    pub arm_joint_pos: f64,
+    /// σ of the arm joint kernel (rad).
+    pub arm_joint_pos_sigma: f64,
 }
 
 impl Default for RewardConfig {
@@ -456,6 +488,8 @@ impl Default for RewardConfig {
             orientation: 0.0,
             joint_vel: 0.0,
             termination: -10.0,
+            arm_joint_pos: 0.0,
+            arm_joint_pos_sigma: 0.3,
         }
     }
 }
@@ -480,10 +514,11 @@ pub const REWARD_NAMES: [&str; N_REWARD_TERMS] = [
     "ang_vel_xy",
     "orientation",
     "joint_vel",
+    "arm_joint_pos",
 ];
 
 /// Number of reward terms.
-pub const N_REWARD_TERMS: usize = 18;
+pub const N_REWARD_TERMS: usize = 19;
 
 /// The per-episode reward sums an ended [`crate::env::Episode`] reports: the terms of
 /// [`REWARD_NAMES`] (each × the policy dt, as in the reward), then `termination` (the termination
@@ -597,6 +632,14 @@ pub fn reward_terms(
     let ang_body = v.base_ang_vel_body();
     let g = v.projected_gravity();
     let joint_vel_sq: f64 = (0..v.model.n_joints()).map(|j| v.qd(j).powi(2)).sum();
+    let arm_joint_pos = t.arm_reference.as_ref().map_or(0.0, |r| {
+        let mean_sq = (0..2)
+            .flat_map(|h| (0..ARM_DOF).map(move |k| (h, k)))
+            .map(|(h, k)| (v.q(r.joints[h][k]) - r.q[h][k]).powi(2))
+            .sum::<f64>()
+            / (2 * ARM_DOF) as f64;
+        kernel(mean_sq, cfg.arm_joint_pos_sigma)
+    });
     [
         cfg.hand_pos * hand_pos,
         cfg.hand_pos_fine * hand_pos_fine,
@@ -616,6 +659,7 @@ pub fn reward_terms(
         cfg.ang_vel_xy * (ang_body[0].powi(2) + ang_body[1].powi(2)),
         cfg.orientation * (g[0].powi(2) + g[1].powi(2)),
         cfg.joint_vel * joint_vel_sq,
+        cfg.arm_joint_pos * arm_joint_pos,
     ]
 }
 

@@ -5,12 +5,12 @@
 
 use ceer_sim::step::StepConfig;
 
-use crate::commands::{CommandConfig, Range3};
+use crate::commands::{CommandConfig, HandTargets, Range3};
 use crate::env::{EnvConfig, ObsConfig};
 use crate::perturbation::{EvalPerturbationConfig, StepRange, TrainingPerturbationConfig};
 use crate::protocol::ProtocolConfig;
 use crate::randomize::RandomizeConfig;
-use crate::terms::{GaitConfig, RewardConfig, TerminationConfig};
+use crate::terms::{GaitConfig, ObsTerm, RewardConfig, TerminationConfig};
 
 /// A config value outside its allowed range, named by its dotted key.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -155,6 +155,28 @@ impl EnvConfig {
             ),
         )?;
         self.commands.validate().map_err(|e| e.under("commands"))?;
+        let reachable = self.commands.hand_targets == HandTargets::Reachable;
+        require(
+            reachable || self.rewards.arm_joint_pos == 0.0,
+            "rewards.arm_joint_pos",
+            "needs an arm reference: set commands.hand_targets = \"reachable\" or the weight to 0",
+        )?;
+        require(
+            reachable
+                || !self
+                    .obs
+                    .actor
+                    .iter()
+                    .chain(&self.obs.critic)
+                    .any(|t| *t == ObsTerm::ArmReference),
+            "obs",
+            "the arm_reference term needs commands.hand_targets = \"reachable\"",
+        )?;
+        require(
+            !self.obs.actor.contains(&ObsTerm::ArmReference),
+            "obs.actor",
+            "arm_reference is privileged (a real G1 does not measure it): it belongs in obs.critic",
+        )?;
         self.obs.validate().map_err(|e| e.under("obs"))?;
         self.rewards.validate().map_err(|e| e.under("rewards"))?;
         self.terminations
@@ -222,6 +244,7 @@ impl RewardConfig {
             ("yaw_rate_sigma", self.yaw_rate_sigma),
             ("height_sigma", self.height_sigma),
             ("foot_pos_sigma", self.foot_pos_sigma),
+            ("arm_joint_pos_sigma", self.arm_joint_pos_sigma),
         ] {
             positive(key, sigma)?;
         }
@@ -245,6 +268,7 @@ impl RewardConfig {
             ("orientation", self.orientation),
             ("joint_vel", self.joint_vel),
             ("termination", self.termination),
+            ("arm_joint_pos", self.arm_joint_pos),
         ] {
             finite(key, weight)?;
         }

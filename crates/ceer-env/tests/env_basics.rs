@@ -225,6 +225,7 @@ fn tracking_rewards_follow_their_kernels() {
         payload: [0.0; 4],
         foot_speed_sq: [0.0; 2],
         foot_candidates: [&[], &[]],
+        arm_reference: None,
         gait: Default::default(),
         gait_cfg: &Default::default(),
         foot_z_stand: 0.0,

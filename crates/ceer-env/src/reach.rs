@@ -1,0 +1,293 @@
+//! Reachable hand targets: hand goals drawn in the arms' joint space, so that every commanded
+//! hand pose is one the G1 can take.
+//!
+//! A box of hand positions is not the arm's workspace: forward kinematics over the arm's joint
+//! ranges shows that about a tenth of the configured box lies ≥ 0.12 m from any pose the arm
+//! can reach (`tests/hand_workspace.rs`), and a target that cannot be reached teaches the tracker
+//! only a constant error. With `commands.hand_targets = "reachable"` the generator instead draws
+//! each hand's goal from an [`ArmWorkspace`]: arm configurations sampled within the joint limits
+//! (the wrists within `max_hand_rotation` of the default pose), kept when the hand lands inside
+//! the command box, with the waist and legs at the default pose. The commanded hand moves
+//! towards its goal along a straight line in joint space, and [`HandFk`] turns the current arm
+//! reference into the commanded hand pose (heading frame, pelvis upright) every policy step.
+//! The reference arm joints are also a privileged observation and the target of the
+//! `arm_joint_pos` reward, as the reference joint positions of a tracked motion are in the
+//! official CEER2 code; the deployable command stays the hand pose.
+
+use std::sync::Arc;
+
+use ceer_sim::batch::{self, Data, State};
+use ceer_sim::model::Model;
+use ceer_sim::rng::SplitMix64;
+use ceer_sim::scenario::standing_base_height;
+use serde::{Deserialize, Serialize};
+
+use crate::commands::{CommandConfig, Range3};
+use crate::terms::EnvView;
+
+/// Joints per arm (shoulder pitch / roll / yaw, elbow, wrist roll / pitch / yaw).
+pub const ARM_DOF: usize = 7;
+
+/// The arm joints of the G1, left arm first, in the order of [`ArmQ`].
+pub const ARM_JOINTS: [[&str; ARM_DOF]; 2] = [
+    [
+        "left_shoulder_pitch_joint",
+        "left_shoulder_roll_joint",
+        "left_shoulder_yaw_joint",
+        "left_elbow_joint",
+        "left_wrist_roll_joint",
+        "left_wrist_pitch_joint",
+        "left_wrist_yaw_joint",
+    ],
+    [
+        "right_shoulder_pitch_joint",
+        "right_shoulder_roll_joint",
+        "right_shoulder_yaw_joint",
+        "right_elbow_joint",
+        "right_wrist_roll_joint",
+        "right_wrist_pitch_joint",
+        "right_wrist_yaw_joint",
+    ],
+];
+
+/// Joint positions of both arms (rad), `[left, right]` in the order of [`ARM_JOINTS`].
+pub type ArmQ = [[f64; ARM_DOF]; 2];
+
+/// One reachable hand target: the arm configuration and the hand pose it gives.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReachablePose {
+    /// Arm joint positions (rad).
+    pub q: [f64; ARM_DOF],
+    /// Hand position in the heading frame (m).
+    pub pos: [f64; 3],
+    /// Hand orientation in the heading frame (w, x, y, z).
+    pub quat: [f64; 4],
+}
+
+/// Hand goals the arms can reach, per hand, and the arms' default configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ArmWorkspace {
+    /// Joint indices of the arm joints in the model.
+    pub joints: [[usize; ARM_DOF]; 2],
+    /// The default pose's arm joints.
+    pub default: ArmQ,
+    /// Accepted goals per hand (left, right).
+    pub poses: [Vec<ReachablePose>; 2],
+}
+
+/// Why a workspace could not be built.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ReachError {
+    /// The model lacks an arm joint.
+    #[error("the model has no joint `{0}` (reachable hand targets need the G1's arm joints)")]
+    MissingJoint(String),
+    /// Too few sampled configurations put the hand inside the box.
+    #[error(
+        "only {accepted} of {candidates} sampled {hand} arm configurations put the hand inside \
+         commands.left_hand_box (mirrored for the right hand); widen the box"
+    )]
+    BoxUnreachable {
+        /// Which hand.
+        hand: &'static str,
+        /// Accepted samples.
+        accepted: usize,
+        /// Samples tried.
+        candidates: usize,
+    },
+}
+
+/// Arm configurations sampled per hand when a workspace is built.
+pub const WORKSPACE_CANDIDATES: usize = 16_384;
+
+/// Fewest accepted goals per hand for a usable workspace.
+pub const MIN_REACHABLE_POSES: usize = 256;
+
+/// The box of hand `h` (0 left, 1 right: the left box mirrored in y).
+pub fn hand_box(cfg: &CommandConfig, h: usize) -> Range3 {
+    let b = cfg.left_hand_box;
+    if h == 0 {
+        b
+    } else {
+        Range3 {
+            lo: [b.lo[0], -b.hi[1], b.lo[2]],
+            hi: [b.hi[0], -b.lo[1], b.hi[2]],
+        }
+    }
+}
+
+fn inside(b: &Range3, p: [f64; 3]) -> bool {
+    (0..3).all(|k| p[k] >= b.lo[k] && p[k] <= b.hi[k])
+}
+
+impl ArmWorkspace {
+    /// Samples [`WORKSPACE_CANDIDATES`] arm configurations per hand (seeded by `seed`) and keeps
+    /// those whose hand lies in the command box.
+    pub fn sample(
+        model: &Model,
+        default_q: &[f64],
+        hand_frames: [usize; 2],
+        cfg: &CommandConfig,
+        seed: u64,
+    ) -> Result<Self, ReachError> {
+        let mut joints = [[0; ARM_DOF]; 2];
+        for (h, names) in ARM_JOINTS.iter().enumerate() {
+            for (k, name) in names.iter().enumerate() {
+                joints[h][k] = model
+                    .joint_index(name)
+                    .ok_or_else(|| ReachError::MissingJoint(name.to_string()))?;
+            }
+        }
+        let default: ArmQ = joints.map(|arm| arm.map(|j| default_q[j]));
+        let mut rng = SplitMix64::new(seed ^ 0xA2F1_9C3B_5D7E_4081);
+        let candidates: Vec<ArmQ> = (0..WORKSPACE_CANDIDATES)
+            .map(|_| {
+                std::array::from_fn(|h| {
+                    std::array::from_fn(|k| {
+                        let jt = &model.joints[joints[h][k]];
+                        let (lo, hi) = if k >= 4 {
+                            // Wrists: within max_hand_rotation of the default pose.
+                            let r = cfg.max_hand_rotation;
+                            (
+                                (default[h][k] - r).max(jt.lower),
+                                (default[h][k] + r).min(jt.upper),
+                            )
+                        } else {
+                            let margin = 0.05 * (jt.upper - jt.lower);
+                            (jt.lower + margin, jt.upper - margin)
+                        };
+                        rng.range(lo, hi)
+                    })
+                })
+            })
+            .collect();
+        let mut fk = HandFk::new(model, default_q, hand_frames, joints, candidates.len());
+        let poses_both = fk.poses(&candidates);
+        let poses: [Vec<ReachablePose>; 2] = std::array::from_fn(|h| {
+            let b = hand_box(cfg, h);
+            poses_both
+                .iter()
+                .map(|p| p[h])
+                .filter(|p| inside(&b, p.pos))
+                .collect()
+        });
+        for (h, hand) in ["left", "right"].into_iter().enumerate() {
+            if poses[h].len() < MIN_REACHABLE_POSES {
+                return Err(ReachError::BoxUnreachable {
+                    hand,
+                    accepted: poses[h].len(),
+                    candidates: WORKSPACE_CANDIDATES,
+                });
+            }
+        }
+        Ok(Self {
+            joints,
+            default,
+            poses,
+        })
+    }
+
+    /// A goal for hand `h`, drawn uniformly from the accepted ones.
+    pub fn draw(&self, h: usize, rng: &mut SplitMix64) -> ReachablePose {
+        let n = self.poses[h].len();
+        self.poses[h][((rng.uniform() * n as f64) as usize).min(n - 1)]
+    }
+}
+
+/// Forward kinematics of hand poses for arm configurations: the default pose with the given
+/// arm joints, pelvis upright at the standing height (a reusable batch).
+pub struct HandFk {
+    model: Arc<Model>,
+    state: State,
+    data: Data,
+    default_q: Vec<f64>,
+    hand_frames: [usize; 2],
+    joints: [[usize; ARM_DOF]; 2],
+}
+
+impl HandFk {
+    /// A kinematics batch for up to `n` configurations at a time.
+    pub fn new(
+        model: &Model,
+        default_q: &[f64],
+        hand_frames: [usize; 2],
+        joints: [[usize; ARM_DOF]; 2],
+        n: usize,
+    ) -> Self {
+        let mut state = State::new(model, n.max(1));
+        let z0 = standing_base_height(model, default_q) as f32;
+        for e in 0..state.stride {
+            state.base_pos[2 * state.stride + e] = z0;
+            state.base_quat[e] = 1.0;
+            for (j, v) in default_q.iter().enumerate() {
+                state.q[j * state.stride + e] = *v as f32;
+            }
+        }
+        let data = Data::new(model, &state);
+        Self {
+            model: Arc::new(model.clone()),
+            state,
+            data,
+            default_q: default_q.to_vec(),
+            hand_frames,
+            joints,
+        }
+    }
+
+    /// Hand poses (left, right) in the heading frame for each configuration (at most the batch
+    /// size given to [`HandFk::new`]).
+    pub fn poses(&mut self, qs: &[ArmQ]) -> Vec<[ReachablePose; 2]> {
+        let s = self.state.stride;
+        assert!(
+            qs.len() <= s,
+            "{} configurations for a batch of {s}",
+            qs.len()
+        );
+        for (e, q) in qs.iter().enumerate() {
+            for h in 0..2 {
+                for k in 0..ARM_DOF {
+                    self.state.q[self.joints[h][k] * s + e] = q[h][k] as f32;
+                }
+            }
+        }
+        batch::kinematics(&self.model, &self.state, &mut self.data);
+        qs.iter()
+            .enumerate()
+            .map(|(env, q)| {
+                let v = EnvView {
+                    model: &self.model,
+                    state: &self.state,
+                    data: &self.data,
+                    env,
+                };
+                std::array::from_fn(|h| ReachablePose {
+                    q: q[h],
+                    pos: v.frame_pos_heading(self.hand_frames[h]),
+                    quat: v.frame_quat_heading(self.hand_frames[h]),
+                })
+            })
+            .collect()
+    }
+
+    /// The default pose this batch starts from.
+    pub fn default_q(&self) -> &[f64] {
+        &self.default_q
+    }
+}
+
+/// Moves `q` towards `goal` along a straight line in joint space, by at most `max_step` (rad)
+/// in any joint.
+pub fn step_towards(q: &mut [f64; ARM_DOF], goal: &[f64; ARM_DOF], max_step: f64) {
+    let largest = q
+        .iter()
+        .zip(goal)
+        .map(|(a, b)| (b - a).abs())
+        .fold(0.0, f64::max);
+    if largest <= max_step || largest < 1e-12 {
+        *q = *goal;
+        return;
+    }
+    let t = max_step / largest;
+    for (a, b) in q.iter_mut().zip(goal) {
+        *a += t * (b - *a);
+    }
+}
