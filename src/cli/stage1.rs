@@ -624,20 +624,35 @@ fn student(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {
         // The optimiser state restarts; distillation is supervised, so this only costs a few steps.
         distiller.student.policy = policy;
     }
-    let mut csv = String::from("iteration,action_mse,aux_mse,mean_return\n");
+    let mut csv = String::from(
+        "iteration,env_steps,action_mse,aux_mse,mean_return,teacher_share,fall_fraction,iteration_s,steps_per_s\n",
+    );
+    let steps_per_iteration = cfg.distill.num_steps_per_env * cfg.env.num_envs;
     for it in 0..cfg.iterations.student {
+        let t0 = Instant::now();
         let m = distiller.iterate();
+        let secs = t0.elapsed().as_secs_f64();
         let ret = m.mean_return.map_or(String::new(), |r| format!("{r:.4}"));
+        let falls = m.fall_fraction.map_or(String::new(), |f| format!("{f:.3}"));
         eprintln!(
-            "stage1 student {it}: action mse {:.5}, force-head mse {:.5}, return {ret}",
-            m.action_loss, m.aux_loss
+            "stage1 student {it}: action mse {:.5}, force-head mse {:.5}, return {ret}, falls {falls} of ended episodes, teacher share {:.2}, {:.0} steps/s",
+            m.action_loss,
+            m.aux_loss,
+            m.teacher_share,
+            steps_per_iteration as f64 / secs
         );
         csv.push_str(&format!(
-            "{},{},{},{ret}\n",
-            m.iteration, m.action_loss, m.aux_loss
+            "{},{},{},{},{ret},{},{falls},{secs:.3},{:.1}\n",
+            m.iteration,
+            m.iteration * steps_per_iteration,
+            m.action_loss,
+            m.aux_loss,
+            m.teacher_share,
+            steps_per_iteration as f64 / secs
         ));
         if (it + 1) % 10 == 0 {
             save_policy(&distiller.student.policy, &path)?;
+            write_atomic(&args.out.join("student_metrics.csv"), csv.as_bytes())?;
         }
     }
     save_policy(&distiller.student.policy, &path)?;

@@ -377,6 +377,11 @@ impl crate::distill::DistillConfig {
             positive("label_clip", f64::from(c))?;
         }
         at_least_one("aggregate_rollouts", self.aggregate_rollouts)?;
+        require(
+            (0.0..=1.0).contains(&self.teacher_action_share),
+            "teacher_action_share",
+            format!("must be in [0, 1], got {}", self.teacher_action_share),
+        )?;
         require(!self.device.is_empty(), "device", "must name a backend")
     }
 }

@@ -11,6 +11,7 @@ use std::collections::VecDeque;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -57,6 +58,14 @@ pub struct DistillConfig {
     /// forgetting states its current policy stops visiting, which otherwise makes its return
     /// oscillate from iteration to iteration.
     pub aggregate_rollouts: usize,
+    /// DAgger's β: the share of environment steps that execute the teacher's action instead of
+    /// the student's, at the first iteration (each env and step draws independently). Early
+    /// rollouts of an untrained student are mostly falls, so its dataset starts far from the
+    /// states the teacher keeps it in; β = 1 first labels the teacher's own states.
+    pub teacher_action_share: f64,
+    /// Iterations over which β decays linearly to 0 (0: β is 0 from the start, plain DAgger on
+    /// the student's own rollouts).
+    pub teacher_action_decay_iterations: usize,
 }
 
 impl Default for DistillConfig {
@@ -74,7 +83,20 @@ impl Default for DistillConfig {
             seed: 0,
             device: "ndarray".into(),
             aggregate_rollouts: 1,
+            teacher_action_share: 0.0,
+            teacher_action_decay_iterations: 0,
         }
+    }
+}
+
+impl DistillConfig {
+    /// β at `iteration`: the share of steps that execute the teacher's action.
+    pub fn teacher_share_at(&self, iteration: usize) -> f64 {
+        let n = self.teacher_action_decay_iterations;
+        if n == 0 {
+            return 0.0;
+        }
+        self.teacher_action_share * (1.0 - iteration as f64 / n as f64).max(0.0)
     }
 }
 
@@ -99,6 +121,11 @@ pub struct DistillMetrics {
     pub aux_loss: f64,
     /// Mean return of the episodes (student acting) that ended in this iteration.
     pub mean_return: Option<f64>,
+    /// β of this iteration's rollout (the share of steps that ran the teacher's action).
+    pub teacher_share: f64,
+    /// Share of this iteration's ended episodes that ended by a fall (`None` if the env does not
+    /// tell, or nothing ended).
+    pub fall_fraction: Option<f64>,
 }
 
 /// DAgger distillation of a teacher into a student over a [`VecEnv`] whose `obs` are the
@@ -120,6 +147,13 @@ pub struct Distiller<E: VecEnv> {
     device: Device,
     iteration: usize,
     window: VecDeque<Rollout>,
+}
+
+/// What a rollout's ended episodes showed.
+struct RolloutStats {
+    mean_return: Option<f64>,
+    teacher_share: f64,
+    fall_fraction: Option<f64>,
 }
 
 #[derive(Default)]
@@ -188,7 +222,7 @@ impl<E: VecEnv> Distiller<E> {
 
     /// One iteration: a student rollout labelled by the teacher, then supervised epochs.
     pub fn iterate(&mut self) -> DistillMetrics {
-        let (latest, mean_return) = self.collect();
+        let (latest, stats) = self.collect();
         self.window.push_back(latest);
         while self.window.len() > self.cfg.aggregate_rollouts.max(1) {
             self.window.pop_front();
@@ -210,11 +244,13 @@ impl<E: VecEnv> Distiller<E> {
             iteration: self.iteration,
             action_loss: al / k,
             aux_loss: xl / k,
-            mean_return,
+            mean_return: stats.mean_return,
+            teacher_share: stats.teacher_share,
+            fall_fraction: stats.fall_fraction,
         }
     }
 
-    fn collect(&mut self) -> (Rollout, Option<f64>) {
+    fn collect(&mut self) -> (Rollout, RolloutStats) {
         // Both networks' widths were checked against the env in `new` (the student is built
         // from them), so `act` cannot fail on shapes.
         const FITS: &str = "network widths checked against the environment in Distiller::new";
@@ -229,13 +265,23 @@ impl<E: VecEnv> Distiller<E> {
             targets: Vec::new(),
             rows: 0,
         };
-        let (mut ended, mut sum) = (0usize, 0.0);
+        let (mut ended, mut sum, mut fell) = (0usize, 0.0, 0usize);
+        let beta = self.cfg.teacher_share_at(self.iteration);
+        let a_dim = self.env.action_dim();
         for _ in 0..self.cfg.num_steps_per_env {
-            let mut labels = teacher.act(&self.obs.critic_obs).expect(FITS);
+            let teacher_act = teacher.act(&self.obs.critic_obs).expect(FITS);
+            let mut labels = teacher_act.clone();
             if let Some(clip) = self.cfg.label_clip {
                 labels.iter_mut().for_each(|l| *l = l.clamp(-clip, clip));
             }
-            let act = student.act(&self.obs.obs).expect(FITS);
+            let mut act = student.act(&self.obs.obs).expect(FITS);
+            if beta > 0.0 {
+                for (a, t) in act.chunks_mut(a_dim).zip(teacher_act.chunks(a_dim)) {
+                    if self.rng.random::<f64>() < beta {
+                        a.copy_from_slice(t);
+                    }
+                }
+            }
             r.obs.extend_from_slice(&self.obs.obs);
             r.labels.extend_from_slice(&labels);
             for row in self.obs.critic_obs.chunks(c) {
@@ -245,9 +291,15 @@ impl<E: VecEnv> Distiller<E> {
             let step = self.env.step(&act);
             ended += step.episodes.len();
             sum += step.episodes.iter().map(|e| e.ret).sum::<f64>();
+            fell += step.terminated.iter().filter(|t| **t).count();
             self.obs = step.obs;
         }
-        (r, (ended > 0).then(|| sum / ended as f64))
+        let stats = RolloutStats {
+            mean_return: (ended > 0).then(|| sum / ended as f64),
+            teacher_share: beta,
+            fall_fraction: (ended > 0).then(|| fell as f64 / ended as f64),
+        };
+        (r, stats)
     }
 
     fn step(&mut self, roll: &Rollout, idx: &[usize]) -> (f64, f64) {
@@ -299,5 +351,23 @@ impl<E: VecEnv> Distiller<E> {
             .map(|(p, t)| ((p - t) as f64).powi(2))
             .sum();
         Some(se / (roll.rows * na) as f64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::DistillConfig;
+
+    /// β starts at the configured share and falls linearly to 0 over the decay iterations.
+    #[test]
+    fn teacher_share_decays_linearly_to_zero() {
+        let cfg = DistillConfig {
+            teacher_action_share: 0.8,
+            teacher_action_decay_iterations: 10,
+            ..DistillConfig::default()
+        };
+        let shares: Vec<f64> = [0, 5, 10, 50].map(|i| cfg.teacher_share_at(i)).to_vec();
+        assert_eq!(shares, vec![0.8, 0.4, 0.0, 0.0]);
+        assert_eq!(DistillConfig::default().teacher_share_at(0), 0.0);
     }
 }
