@@ -452,7 +452,7 @@ pub struct RewardConfig {
     pub joint_vel: f64,
     /// Penalty on termination (not on time-out).
     pub termination: f64,
-    /// exp(−mean_j (q_j − q_ref,j)² / σ²) over the 14 arm joints, towards the arm reference of
+    /// mean_j exp(−(q_j − q_ref,j)² / σ²) over the 14 arm joints, towards the arm reference of
     /// reachable hand targets (0 without one).
     pub arm_joint_pos: f64,
     /// σ of the arm joint kernel (rad).
@@ -632,13 +632,14 @@ pub fn reward_terms(
     let ang_body = v.base_ang_vel_body();
     let g = v.projected_gravity();
     let joint_vel_sq: f64 = (0..v.model.n_joints()).map(|j| v.qd(j).powi(2)).sum();
+    // One kernel per joint, averaged: a kernel of the summed error is flat (no gradient) as soon
+    // as a few joints are far from the reference, which is where an untrained arm starts.
     let arm_joint_pos = t.arm_reference.as_ref().map_or(0.0, |r| {
-        let mean_sq = (0..2)
+        (0..2)
             .flat_map(|h| (0..ARM_DOF).map(move |k| (h, k)))
-            .map(|(h, k)| (v.q(r.joints[h][k]) - r.q[h][k]).powi(2))
+            .map(|(h, k)| kernel((v.q(r.joints[h][k]) - r.q[h][k]).powi(2), cfg.arm_joint_pos_sigma))
             .sum::<f64>()
-            / (2 * ARM_DOF) as f64;
-        kernel(mean_sq, cfg.arm_joint_pos_sigma)
+            / (2 * ARM_DOF) as f64
     });
     [
         cfg.hand_pos * hand_pos,
