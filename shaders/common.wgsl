@@ -154,12 +154,23 @@ fn body_inertia(b: u32) -> Inertia {
 // The payload point mass of the step (ceer_sim::Data::payload_*), added to one body's inertia.
 var<private> g_payload_body: u32 = 0xffffffffu;
 var<private> g_payload: Inertia;
-// Body inertia with this environment's payload (the step; other stages leave it off).
+// Centre-of-mass shifts of the step (ceer_sim::Data::com_shift_*), one body per slot.
+const MAX_COM_SHIFTS: u32 = 2u;
+var<private> g_shift_body: array<u32, 2> = array<u32, 2>(0xffffffffu, 0xffffffffu);
+var<private> g_shift: array<Inertia, 2>;
+// Body inertia with this environment's payload and centre-of-mass shifts (the step; other
+// stages leave them off).
 fn body_inertia_p(b: u32) -> Inertia {
+    var i = body_inertia(b);
     if (b == g_payload_body) {
-        return in_add(body_inertia(b), g_payload);
+        i = in_add(i, g_payload);
     }
-    return body_inertia(b);
+    for (var k = 0u; k < MAX_COM_SHIFTS; k++) {
+        if (b == g_shift_body[k]) {
+            i = in_add(i, g_shift[k]);
+        }
+    }
+    return i;
 }
 fn armature(k: u32) -> f32 { return model_f[n_bodies() * BODY_F + k]; }
 fn gravity() -> vec3<f32> { return mf3(n_bodies() * BODY_F + n_v()); }

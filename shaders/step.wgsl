@@ -11,8 +11,11 @@ fn in_armature_scale() -> u32 { return in_q_target() + 3u * n_joints(); }
 fn in_friction() -> u32 { return in_q_target() + 4u * n_joints(); }
 fn in_payload_mass() -> u32 { return in_friction() + 1u; }
 fn in_payload_pos() -> u32 { return in_friction() + 2u; }
-// Step setting: payload body (−1: none).
+// Centre-of-mass shift of slot k (3 rows each, body frame).
+fn in_com_shift(k: u32) -> u32 { return in_payload_pos() + 3u + 3u * k; }
+// Step settings: payload body, then one body per centre-of-mass shift slot (−1: none).
 const CFG_PAYLOAD_BODY: u32 = 19u;
+const CFG_COM_SHIFT_BODY: u32 = 20u;
 
 fn finite(x: f32) -> bool { return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u; }
 
@@ -112,12 +115,34 @@ fn state_finite(env: u32) -> bool {
     return ok;
 }
 
-// Payload of this environment, when the step has one.
+// ceer_sim::dynamics::com_shift: what moving body b's centre of mass by `shift` adds to its
+// inertia about the body origin (zero mass, first moment m·shift).
+fn com_shift(b: u32, shift: vec3<f32>) -> Inertia {
+    let base = body_inertia(b);
+    let m = base.mass;
+    var inv_m = 0.0;
+    if (m > 0.0) {
+        inv_m = 1.0 / m;
+    }
+    let com = base.h * inv_m;
+    let moved = point_mass(m, com + shift);
+    let old = point_mass(m, com);
+    return Inertia(0.0, shift * m, Sym3(moved.rot.d - old.rot.d, moved.rot.o - old.rot.o));
+}
+
+// Payload and centre-of-mass shifts of this environment, when the step has them.
 fn load_payload(env: u32) {
     let pb = cfg_at(CFG_PAYLOAD_BODY);
     if (pb >= 0.0) {
         g_payload_body = u32(pb);
         g_payload = point_mass(inp(in_payload_mass(), env), inp3(in_payload_pos(), env));
+    }
+    for (var k = 0u; k < MAX_COM_SHIFTS; k++) {
+        let sb = cfg_at(CFG_COM_SHIFT_BODY + k);
+        if (sb >= 0.0) {
+            g_shift_body[k] = u32(sb);
+            g_shift[k] = com_shift(u32(sb), inp3(in_com_shift(k), env));
+        }
     }
 }
 

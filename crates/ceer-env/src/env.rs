@@ -296,7 +296,10 @@ impl G1Env {
         let model = Arc::new(model);
         let state = State::new(&model, cfg.num_envs);
         let mut data = Data::new(&model, &state);
-        data.payload_body = Some(frame(&model, "torso_link").map(|f| model.frames[f].body)?);
+        let torso = frame(&model, "torso_link").map(|f| model.frames[f].body)?;
+        data.payload_body = Some(torso);
+        // The randomised centres of mass: the pelvis (the root body) and the torso.
+        data.com_shift_bodies = [Some(0), Some(torso)];
         let hand_frames = [
             frame(&model, g1::HAND_FRAMES[0])?,
             frame(&model, g1::HAND_FRAMES[1])?,
@@ -375,6 +378,7 @@ impl G1Env {
                     joint_offset: vec![0.0; nj],
                     action_delay: 0,
                     action_filter: None,
+                    com_shift: [[0.0; 3]; ceer_sim::batch::MAX_COM_SHIFTS],
                 },
                 steps: 0,
                 ret: 0.0,

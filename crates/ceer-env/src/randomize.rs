@@ -1,6 +1,6 @@
 //! Per-environment domain randomisation, drawn at each reset of that environment only.
 
-use ceer_sim::batch::Data;
+use ceer_sim::batch::{Data, MAX_COM_SHIFTS};
 use ceer_sim::rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +29,9 @@ pub struct RandomizeConfig {
     pub action_filter: [f64; 2],
     /// Half-width of the per-step jitter added to the episode's α (clamped to [0, 1]).
     pub action_filter_jitter: f64,
+    /// Shift of the pelvis' and the torso's centre of mass, per axis, in the body frame (m); the
+    /// body keeps its mass and its inertia about the centre of mass.
+    pub com_shift: [f64; 2],
 }
 
 impl Default for RandomizeConfig {
@@ -44,6 +47,7 @@ impl Default for RandomizeConfig {
             action_delay: [0, 4],
             action_filter: [0.8, 1.0],
             action_filter_jitter: 0.025,
+            com_shift: [-0.02, 0.02],
         }
     }
 }
@@ -62,6 +66,7 @@ impl RandomizeConfig {
             action_delay: [0, 0],
             action_filter: [1.0, 1.0],
             action_filter_jitter: 0.0,
+            com_shift: [0.0, 0.0],
         }
     }
 }
@@ -83,6 +88,9 @@ pub struct EnvParams {
     pub action_delay: usize,
     /// Action filter factor α of this episode (`None`: the env's nominal one).
     pub action_filter: Option<f64>,
+    /// Centre-of-mass shift of each of `Data::com_shift_bodies` (the pelvis, the torso), body
+    /// frame (m).
+    pub com_shift: [[f64; 3]; MAX_COM_SHIFTS],
 }
 
 fn draw(rng: &mut SplitMix64, r: [f64; 2]) -> f64 {
@@ -94,7 +102,7 @@ fn draw(rng: &mut SplitMix64, r: [f64; 2]) -> f64 {
 }
 
 /// Draws parameters for environment `env`, writes the simulator-side ones (friction, payload,
-/// armature scale) into `data`, and returns them; kp/kd scales and offsets are applied by the
+/// armature scale, centre-of-mass shifts) into `data`, and returns them; kp/kd scales and offsets are applied by the
 /// environment when it sets the PD gains and targets.
 pub fn randomize_env(
     cfg: &RandomizeConfig,
@@ -120,6 +128,7 @@ pub fn randomize_env(
         joint_offset: Vec::with_capacity(n_joints),
         action_delay: 0,
         action_filter: None,
+        com_shift: [[0.0; 3]; MAX_COM_SHIFTS],
     };
     for j in 0..n_joints {
         params.kp_scale.push(draw(rng, cfg.kp_scale));
@@ -131,6 +140,13 @@ pub fn randomize_env(
     params.action_delay = cfg.action_delay[0] + (rng.next_u64() % span as u64) as usize;
     if cfg.action_filter[0] != cfg.action_filter[1] {
         params.action_filter = Some(rng.range(cfg.action_filter[0], cfg.action_filter[1]));
+    }
+    // Drawn last, so that a config without it keeps every other draw of the stream.
+    for (k, shift) in params.com_shift.iter_mut().enumerate() {
+        for (c, v) in shift.iter_mut().enumerate() {
+            *v = draw(rng, cfg.com_shift);
+            data.com_shift_body[(3 * k + c) * s + env] = *v as f32;
+        }
     }
     params
 }

@@ -637,7 +637,12 @@ pub fn reward_terms(
     let arm_joint_pos = t.arm_reference.as_ref().map_or(0.0, |r| {
         (0..2)
             .flat_map(|h| (0..ARM_DOF).map(move |k| (h, k)))
-            .map(|(h, k)| kernel((v.q(r.joints[h][k]) - r.q[h][k]).powi(2), cfg.arm_joint_pos_sigma))
+            .map(|(h, k)| {
+                kernel(
+                    (v.q(r.joints[h][k]) - r.q[h][k]).powi(2),
+                    cfg.arm_joint_pos_sigma,
+                )
+            })
             .sum::<f64>()
             / (2 * ARM_DOF) as f64
     });

@@ -315,6 +315,15 @@ impl RandomizeConfig {
             (0.0..0.5).contains(&self.action_filter_jitter),
             "action_filter_jitter",
             format!("must be in [0, 0.5), got {}", self.action_filter_jitter),
+        )?;
+        any_range("com_shift", self.com_shift)?;
+        require(
+            self.com_shift.iter().all(|v| v.abs() <= 0.2),
+            "com_shift",
+            format!(
+                "must stay within ±0.2 m (a centre of mass outside the body), got {:?}",
+                self.com_shift
+            ),
         )
     }
 }

@@ -288,7 +288,8 @@ pub fn run(
 /// offsets (±0.05 rad) and velocities, the base lowered 0–4 mm into the ground (feet in
 /// contact), random yaw and small tilt, base velocities; PD targets around the pose (upper body
 /// ±0.3 rad), gains scaled 0.8–1.2, feed-forward torques, friction 0.4–1.2, armature scale
-/// 0.8–1.2, a 0–3 kg torso payload, forces on both hands and a pelvis torque; every fifth
+/// 0.8–1.2, a 0–3 kg torso payload, pelvis and torso centre-of-mass shifts of ±0.02 m per axis,
+/// forces on both hands and a pelvis torque; every fifth
 /// environment has one joint just inside a limit and moving out of it (limit rows).
 pub fn stepped_states(model: &Model, n_envs: usize, seed: u64) -> (State, Data) {
     let mut state = State::new(model, n_envs);
@@ -309,6 +310,7 @@ pub fn stepped_states(model: &Model, n_envs: usize, seed: u64) -> (State, Data) 
         .collect();
     let torso = body_point("torso_link").map(|(b, _)| b);
     data.payload_body = torso;
+    data.com_shift_bodies = [Some(0), torso];
     let q0 = g1::stand_pose(model);
     for e in 0..n_envs {
         state.base_pos[e] = rf(&mut rng, -0.5, 0.5);
@@ -368,6 +370,9 @@ pub fn stepped_states(model: &Model, n_envs: usize, seed: u64) -> (State, Data) 
         data.payload_mass[e] = rng.range(0.0, 3.0) as f32;
         for c in 0..3 {
             data.payload_pos_body[c * s + e] = rng.range(-0.1, 0.1) as f32;
+        }
+        for row in 0..3 * ceer_sim::batch::MAX_COM_SHIFTS {
+            data.com_shift_body[row * s + e] = rng.range(-0.02, 0.02) as f32;
         }
         for &(body, point) in &hands {
             let f = [
@@ -674,6 +679,8 @@ fn copy_inputs(src: &Data, dst: &mut Data) {
     dst.payload_body = src.payload_body;
     dst.payload_mass.copy_from_slice(&src.payload_mass);
     dst.payload_pos_body.copy_from_slice(&src.payload_pos_body);
+    dst.com_shift_bodies = src.com_shift_bodies;
+    dst.com_shift_body.copy_from_slice(&src.com_shift_body);
     for e in 0..src.stride {
         for b in 0..src.ext_used.len() {
             if src.ext_used[b] {
@@ -683,6 +690,44 @@ fn copy_inputs(src: &Data, dst: &mut Data) {
             }
         }
     }
+}
+
+/// Environment `e`'s payload and centre-of-mass shifts in f64 (as `ceer_sim::batch::step` builds
+/// them in f32).
+fn extra_inertia_f64(
+    model: &Model,
+    data: &Data,
+    e: usize,
+) -> [Option<(usize, ceer_sim::spatial::Inertia<f64>)>; dynamics::MAX_EXTRA_INERTIA] {
+    let s = data.stride;
+    let col3 = |buf: &[f32], row: usize| {
+        V3::new(
+            buf[row * s + e] as f64,
+            buf[(row + 1) * s + e] as f64,
+            buf[(row + 2) * s + e] as f64,
+        )
+    };
+    let p = &model.p64;
+    let mut out = [None; dynamics::MAX_EXTRA_INERTIA];
+    out[0] = data.payload_body.map(|b| {
+        let pos = col3(&data.payload_pos_body, 0);
+        (b, dynamics::point_mass(data.payload_mass[e] as f64, pos))
+    });
+    for (k, body) in data.com_shift_bodies.iter().enumerate() {
+        out[1 + k] = body.map(|b| {
+            let inv_mass = if p.mass[b] > 0.0 {
+                1.0 / p.mass[b]
+            } else {
+                0.0
+            };
+            let com = V3::new(p.h[b][0], p.h[b][1], p.h[b][2]).scale(inv_mass);
+            (
+                b,
+                dynamics::com_shift(p.mass[b], com, col3(&data.com_shift_body, 3 * k)),
+            )
+        });
+    }
+    out
 }
 
 /// The CPU step in f64, environment by environment (scalar `ceer_sim::step::step`).
@@ -706,7 +751,7 @@ struct F64Env {
     tau: Vec<f64>,
     ext: Vec<ExtWrench<f64>>,
     friction: f64,
-    payload: Option<(usize, ceer_sim::spatial::Inertia<f64>)>,
+    extra_inertia: [Option<(usize, ceer_sim::spatial::Inertia<f64>)>; dynamics::MAX_EXTRA_INERTIA],
 }
 
 impl<'a> F64Run<'a> {
@@ -721,14 +766,7 @@ impl<'a> F64Run<'a> {
                 let col =
                     |buf: &[f32]| -> Vec<f64> { (0..nj).map(|j| buf[j * s + e] as f64).collect() };
                 let ext = ext_wrenches_f64(model, data, e);
-                let payload = data.payload_body.map(|b| {
-                    let p = V3::new(
-                        data.payload_pos_body[e] as f64,
-                        data.payload_pos_body[s + e] as f64,
-                        data.payload_pos_body[2 * s + e] as f64,
-                    );
-                    (b, dynamics::point_mass(data.payload_mass[e] as f64, p))
-                });
+                let extra_inertia = extra_inertia_f64(model, data, e);
                 F64Env {
                     base,
                     q,
@@ -742,7 +780,7 @@ impl<'a> F64Run<'a> {
                     tau: col(&data.tau),
                     ext,
                     friction: data.friction[e] as f64,
-                    payload,
+                    extra_inertia,
                 }
             })
             .collect();
@@ -759,7 +797,7 @@ impl<'a> F64Run<'a> {
 
     fn step(&mut self) {
         for env in &mut self.envs {
-            self.sc.ws.payload = env.payload;
+            self.sc.ws.extra_inertia = env.extra_inertia;
             let inputs = StepInputs {
                 q_target: &env.q_target,
                 kp: &env.kp,

@@ -1,6 +1,7 @@
 //! [`GpuSim`]: the model uploaded once, the batched state and inputs in GPU buffers with the CPU
 //! backend's struct-of-arrays layout, and the stage kernels (one thread per environment).
 
+use ceer_sim::batch::MAX_COM_SHIFTS;
 use ceer_sim::model::{BaseKind, JointKind, Model};
 use ceer_sim::step::{StepConfig, contact_candidates, tangents};
 use ceer_sim::{Data, State};
@@ -31,9 +32,11 @@ const BODY_F: usize = 25;
 /// u32 header words of the model structure buffer.
 const HDR: usize = 8;
 /// Floats of the step settings at the end of the model's f32 buffer (`CFG_*` in contact.wgsl).
-const CFG_FLOATS: usize = 20;
+const CFG_FLOATS: usize = 22;
 /// Index of the payload body among the step settings.
 const CFG_PAYLOAD_BODY: usize = 19;
+/// Index of the first centre-of-mass shift body among the step settings (one per slot).
+const CFG_COM_SHIFT_BODY: usize = 20;
 
 /// A pipeline stage with its own kernel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -123,7 +126,11 @@ pub fn model_buffers(model: &Model) -> (Vec<f32>, Vec<u32>) {
         let vmax = ceer_sim::step::velocity_limit(j) as f32;
         f.extend_from_slice(&[lo, hi, j.damping as f32, j.effort.min(1e30) as f32, vmax]);
     }
-    f.extend_from_slice(&step_config_floats(&StepConfig::default(), None));
+    f.extend_from_slice(&step_config_floats(
+        &StepConfig::default(),
+        None,
+        [None; MAX_COM_SHIFTS],
+    ));
     let nb0 = match model.base {
         BaseKind::Floating => 6,
         BaseKind::Fixed => 0,
@@ -155,7 +162,11 @@ pub fn model_buffers(model: &Model) -> (Vec<f32>, Vec<u32>) {
 
 /// The step settings as the kernels read them (`CFG_*` in contact.wgsl), rounded to f32 the way
 /// `ceer_sim::step` rounds them (constants in f64, then f32; `R_t = f32(R_n) · f32(ε)`).
-pub fn step_config_floats(cfg: &StepConfig, payload_body: Option<usize>) -> [f32; CFG_FLOATS] {
+pub fn step_config_floats(
+    cfg: &StepConfig,
+    payload_body: Option<usize>,
+    com_shift_bodies: [Option<usize>; MAX_COM_SHIFTS],
+) -> [f32; CFG_FLOATS] {
     let (k, c, dt) = (cfg.contact_stiffness, cfg.contact_damping, cfg.dt);
     let h = dt as f32;
     let r_normal = (1.0 / (dt * (c + dt * k))) as f32;
@@ -179,6 +190,9 @@ pub fn step_config_floats(cfg: &StepConfig, payload_body: Option<usize>) -> [f32
     }
     out[18] = 1e-6;
     out[CFG_PAYLOAD_BODY] = payload_body.map_or(-1.0, |b| b as f32);
+    for (k, body) in com_shift_bodies.iter().enumerate() {
+        out[CFG_COM_SHIFT_BODY + k] = body.map_or(-1.0, |b| b as f32);
+    }
     out
 }
 
@@ -231,9 +245,10 @@ pub fn scratch_slots(model: &Model) -> usize {
 }
 
 /// Rows of the input buffer: tau (nj), external force/point/torque (3·nb each), q_target, kp,
-/// kd, armature scale (nj each), friction, payload mass, payload position (3).
+/// kd, armature scale (nj each), friction, payload mass, payload position (3), centre-of-mass
+/// shifts (3 per slot).
 fn input_rows(model: &Model) -> usize {
-    5 * model.n_joints() + 9 * model.n_bodies() + 5
+    5 * model.n_joints() + 9 * model.n_bodies() + 5 + 3 * MAX_COM_SHIFTS
 }
 
 /// Rows the step writes to the output buffer: normal force (n_cand), tangential force
@@ -726,7 +741,7 @@ impl GpuSim {
     /// sphere points, penetration and point velocities, against the current step settings' plane.
     pub fn contacts(&self, state: &State) -> Result<ContactPoints, GpuError> {
         self.upload_state(state)?;
-        self.write_step_config(None);
+        self.write_step_config(None, [None; MAX_COM_SHIFTS]);
         self.dispatch(Stage::Contacts, 1);
         let nc = self.n_cand;
         let mut point = self.read_outputs(0, 7 * nc)?;
@@ -756,8 +771,12 @@ impl GpuSim {
         self.cfg.lock().expect("config lock").clone()
     }
 
-    fn write_step_config(&self, payload_body: Option<usize>) {
-        let floats = step_config_floats(&self.step_config(), payload_body);
+    fn write_step_config(
+        &self,
+        payload_body: Option<usize>,
+        com_shift_bodies: [Option<usize>; MAX_COM_SHIFTS],
+    ) {
+        let floats = step_config_floats(&self.step_config(), payload_body, com_shift_bodies);
         self.ctx.queue.write_buffer(
             &self.model_f,
             self.cfg_offset,
@@ -770,13 +789,20 @@ impl GpuSim {
     /// the step settings. Called once per policy step by [`GpuSim::step`].
     pub fn upload_step_inputs(&self, data: &Data) -> Result<(), GpuError> {
         self.check_data(data)?;
-        if let Some(b) = data.payload_body
-            && b >= self.n_bodies
-        {
-            return Err(GpuError::Layout(format!(
-                "payload body {b} out of range ({} bodies)",
-                self.n_bodies
-            )));
+        let bodies = std::iter::once(("payload", data.payload_body)).chain(
+            data.com_shift_bodies
+                .iter()
+                .map(|b| ("centre-of-mass shift", *b)),
+        );
+        for (what, body) in bodies {
+            if let Some(b) = body
+                && b >= self.n_bodies
+            {
+                return Err(GpuError::Layout(format!(
+                    "{what} body {b} out of range ({} bodies)",
+                    self.n_bodies
+                )));
+            }
         }
         self.write_rows(0, &data.tau);
         self.write_ext(data);
@@ -789,13 +815,14 @@ impl GpuSim {
             &data.friction,
             &data.payload_mass,
             &data.payload_pos_body,
+            &data.com_shift_body,
         ] {
             self.ctx
                 .queue
                 .write_buffer(&self.inputs, off, bytemuck::cast_slice(buf));
             off += 4 * buf.len() as u64;
         }
-        self.write_step_config(data.payload_body);
+        self.write_step_config(data.payload_body, data.com_shift_bodies);
         Ok(())
     }
 

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use crate::dynamics::{self, BaseState, ExtWrench, Workspace};
 use crate::model::Model;
 use crate::scalar::{LANES, Lanes, Real};
-use crate::spatial::{Sv, V3};
+use crate::spatial::{Inertia, Sv, V3};
 use crate::step::{
     self, ContactCandidate, StepConfig, StepInputs, StepScratch, contact_candidates,
 };
@@ -123,6 +123,12 @@ pub struct Data {
     pub payload_mass: Vec<f32>,
     /// Payload position in the payload body's frame, `[3][stride]` (m).
     pub payload_pos_body: Vec<f32>,
+    /// Bodies whose centre of mass is shifted per environment (domain randomisation), slot by
+    /// slot; `None` leaves a slot unused.
+    pub com_shift_bodies: [Option<usize>; MAX_COM_SHIFTS],
+    /// Each slot's centre-of-mass shift in its body's frame, `[3·MAX_COM_SHIFTS][stride]` (m):
+    /// the body keeps its mass and its inertia about the centre of mass.
+    pub com_shift_body: Vec<f32>,
     /// Per-joint armature scale per environment, `[n_joints][stride]` (1 = the model's armature).
     pub armature_scale: Vec<f32>,
     /// Contact candidates (sphere centres, capsule ends, box corners).
@@ -175,6 +181,8 @@ impl Data {
             payload_body: None,
             payload_mass: vec![0.0; s],
             payload_pos_body: vec![0.0; 3 * s],
+            com_shift_bodies: [None; MAX_COM_SHIFTS],
+            com_shift_body: vec![0.0; 3 * MAX_COM_SHIFTS * s],
             armature_scale: vec![1.0; model.n_joints() * s],
             contact_normal_force: vec![0.0; candidates.len() * s],
             contact_tangent_force: vec![0.0; candidates.len() * 3 * s],
@@ -346,6 +354,40 @@ fn gather(model: &Model, state: &State, data: &Data, e0: usize, g: &mut Gathered
     }
 }
 
+/// Centre-of-mass shift slots of [`Data`] (the G1's pelvis and torso).
+pub const MAX_COM_SHIFTS: usize = dynamics::MAX_EXTRA_INERTIA - 1;
+
+/// The lane group's inertia additions: the payload point mass, then the centre-of-mass shifts.
+fn extra_inertia(
+    model: &Model,
+    data: &Data,
+    e0: usize,
+) -> [Option<(usize, Inertia<L>)>; dynamics::MAX_EXTRA_INERTIA] {
+    let s = data.stride;
+    let p = &model.p32;
+    let mut out = [None; dynamics::MAX_EXTRA_INERTIA];
+    out[0] = data.payload_body.map(|body| {
+        let m = L::load(&data.payload_mass[e0..]);
+        let pos = load3(&data.payload_pos_body, 0, s, e0);
+        (body, dynamics::point_mass(m, pos))
+    });
+    for (k, body) in data.com_shift_bodies.iter().enumerate() {
+        out[1 + k] = body.map(|b| {
+            let mass = L::splat(p.mass[b]);
+            // A massless body has no centre of mass to move (its shift adds nothing).
+            let inv_mass = if p.mass[b] > 0.0 {
+                1.0 / p.mass[b]
+            } else {
+                0.0
+            };
+            let com = V3::splat(p.h[b]).scale(L::splat(inv_mass));
+            let shift = load3(&data.com_shift_body, 3 * k, s, e0);
+            (b, dynamics::com_shift(mass, com, shift))
+        });
+    }
+    out
+}
+
 /// Forward dynamics for every environment: fills `data.qdd`.
 pub fn forward_dynamics(model: &Model, state: &State, data: &mut Data) {
     let s = state.stride;
@@ -437,11 +479,7 @@ pub fn step(model: &Model, cfg: &StepConfig, state: &mut State, data: &mut Data)
             let scale = L::load(&data_ref.armature_scale[j * s + e0..]);
             armature_extra[j] = (scale - L::one()) * L::splat(arm[j]);
         }
-        sc.ws.payload = data_ref.payload_body.map(|body| {
-            let m = L::load(&data_ref.payload_mass[e0..]);
-            let p = load3(&data_ref.payload_pos_body, 0, s, e0);
-            (body, dynamics::point_mass(m, p))
-        });
+        sc.ws.extra_inertia = extra_inertia(model, data_ref, e0);
         let inputs = StepInputs {
             q_target,
             kp,

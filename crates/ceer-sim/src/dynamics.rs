@@ -75,9 +75,15 @@ pub struct Workspace<S> {
     pub mass: Vec<S>,
     /// Right-hand side, then the solution `q̈`.
     pub rhs: Vec<S>,
-    /// An extra point mass on one body (domain randomisation of payloads), per environment.
-    pub payload: Option<(usize, Inertia<S>)>,
+    /// Per-environment additions to body inertias (domain randomisation): a payload point mass
+    /// ([`point_mass`]) and centre-of-mass shifts ([`com_shift`]), each on one body; unused
+    /// slots are `None`.
+    pub extra_inertia: [Option<(usize, Inertia<S>)>; MAX_EXTRA_INERTIA],
 }
+
+/// Most per-environment inertia additions a step carries: the payload and
+/// [`crate::batch::MAX_COM_SHIFTS`] centre-of-mass shifts.
+pub const MAX_EXTRA_INERTIA: usize = 3;
 
 impl<S: HasParams> Workspace<S> {
     /// A workspace sized for `model`.
@@ -94,7 +100,7 @@ impl<S: HasParams> Workspace<S> {
             ext_body: vec![Sv::zero(); nb],
             mass: vec![S::zero(); model.m_nnz()],
             rhs: vec![S::zero(); model.nv()],
-            payload: None,
+            extra_inertia: [None; MAX_EXTRA_INERTIA],
         }
     }
 }
@@ -109,9 +115,27 @@ fn body_inertia<S: HasParams>(model: &Model, ws: &Workspace<S>, b: usize) -> Ine
             e: p.rot_inertia[b].map(S::splat),
         },
     };
-    match &ws.payload {
-        Some((body, extra)) if *body == b => base.add(extra),
-        _ => base,
+    ws.extra_inertia
+        .iter()
+        .flatten()
+        .filter(|(body, _)| *body == b)
+        .fold(base, |acc, (_, extra)| acc.add(extra))
+}
+
+/// What moving a body's centre of mass from `com` by `shift` (body frame) adds to its inertia
+/// about the body origin, keeping its mass and its rotational inertia about the centre of mass:
+/// `point_mass(m, com + shift) − point_mass(m, com)` (zero mass, first moment `m·shift`).
+pub fn com_shift<S: Real>(mass: S, com: V3<S>, shift: V3<S>) -> Inertia<S> {
+    let moved = point_mass(mass, com.add(shift));
+    let old = point_mass(mass, com);
+    let mut rot = moved.rot.e;
+    for (r, o) in rot.iter_mut().zip(old.rot.e) {
+        *r -= o;
+    }
+    Inertia {
+        mass: S::zero(),
+        h: shift.scale(mass),
+        rot: Sym3 { e: rot },
     }
 }
 
