@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 use crate::commands::{Command, CommandConfig, CommandGenerator, HandTargets, Nominal};
 use crate::perturbation::{PerturbationScheduler, TrainingPerturbationConfig};
 use crate::randomize::{EnvParams, RandomizeConfig, randomize_env};
-use crate::reach::{ArmWorkspace, HandFk, ReachError};
+use crate::reach::{ARM_DOF, ARM_JOINTS, ArmIk, ArmQ, ArmWorkspace, HandFk, ReachError};
 use crate::residual::CommandResidual;
 use crate::terms::{
     ArmReference, EnvView, GaitClock, GaitConfig, ObsTerm, RewardConfig, TermInputs,
@@ -124,6 +124,13 @@ pub struct EnvConfig {
     pub action_filter: f64,
     /// Multiplier on the actuation's PD gains.
     pub gain_scale: f64,
+    /// Arm feed-forward from the hand command: each arm joint's target becomes
+    /// `q_ik + s·a` instead of `q_default + s·a`, where `q_ik` is the inverse kinematics of the
+    /// sent hand poses ([`crate::reach::ArmIk`], warm-started each step). The policy then
+    /// learns the corrections (gravity, balance, resisting force), not the whole inverse
+    /// kinematics; `q_ik` is a function of the command alone, so a deployed controller computes
+    /// it the same way.
+    pub arm_feedforward: bool,
     /// The gait clock and its rewards.
     pub gait: GaitConfig,
     /// Command generators.
@@ -152,6 +159,7 @@ impl Default for EnvConfig {
             actuation: ActuationKind::Deployed,
             action_scale: 1.0,
             action_filter: 0.9,
+            arm_feedforward: false,
             gain_scale: 1.0,
             gait: GaitConfig::default(),
             commands: CommandConfig::default(),
@@ -278,6 +286,17 @@ pub struct G1Env {
     backend: Box<dyn StepBackend>,
     /// Reachable hand targets: the kinematics that turn arm references into hand commands.
     hand_fk: Option<HandFk>,
+    /// Arm feed-forward: the IK and each env's current solution.
+    arm_ff: Option<ArmFeedforward>,
+}
+
+/// The arm feed-forward state ([`EnvConfig::arm_feedforward`]).
+struct ArmFeedforward {
+    ik: ArmIk,
+    joints: [[usize; ARM_DOF]; 2],
+    default: ArmQ,
+    /// Each env's IK solution for its sent hand command.
+    q: Vec<ArmQ>,
 }
 
 fn frame(model: &Model, name: &str) -> Result<usize, EnvError> {
@@ -351,6 +370,25 @@ impl G1Env {
             None
         };
         let sent_commands = (0..cfg.num_envs).map(|e| *commands.command(e)).collect();
+        let arm_ff = if cfg.arm_feedforward {
+            let mut joints = [[0; ARM_DOF]; 2];
+            for (h, names) in ARM_JOINTS.iter().enumerate() {
+                for (k, name) in names.iter().enumerate() {
+                    joints[h][k] = model
+                        .joint_index(name)
+                        .ok_or_else(|| EnvError::UnknownLink(name.to_string()))?;
+                }
+            }
+            let default: ArmQ = joints.map(|arm| arm.map(|j| default_q[j]));
+            Some(ArmFeedforward {
+                ik: ArmIk::new(&model, &default_q, hand_frames, joints),
+                joints,
+                default,
+                q: vec![default; cfg.num_envs],
+            })
+        } else {
+            None
+        };
         let n_pert = perturbed_bodies.len();
         let iface = cfg.commands.interface;
         let frame_dim: usize = cfg
@@ -425,6 +463,7 @@ impl G1Env {
             frame_dim,
             critic_dim,
             hand_fk,
+            arm_ff,
             model,
             backend: Box::new(CpuBackend),
         })
@@ -544,6 +583,20 @@ impl G1Env {
         for e in 0..self.num_envs() {
             self.sent_commands[e] = self.residuals[e].apply(self.commands.command(e));
         }
+        self.update_arm_feedforward();
+    }
+
+    /// Arm feed-forward: the IK of every env's sent hand poses, from its last solution.
+    fn update_arm_feedforward(&mut self) {
+        let Some(ff) = self.arm_ff.as_mut() else {
+            return;
+        };
+        let targets: Vec<[crate::reach::HandPose; 2]> = self
+            .sent_commands
+            .iter()
+            .map(|c| std::array::from_fn(|h| (c.hand_pos[h], c.hand_quat[h])))
+            .collect();
+        ff.ik.solve(&targets, &mut ff.q);
     }
 
     /// Recomputes the newest history frame and the critic observation from the current state.
@@ -680,6 +733,10 @@ impl G1Env {
         self.commands.reset(e);
         self.residuals[e] = CommandResidual::default();
         self.sent_commands[e] = *self.commands.command(e);
+        if let Some(ff) = self.arm_ff.as_mut() {
+            // The nominal command's IK is the default pose.
+            ff.q[e] = ff.default;
+        }
         let slot = &mut self.slots[e];
         slot.gait = GaitClock::default();
         slot.gait
@@ -853,6 +910,14 @@ impl G1Env {
                 nominal
             } as f32;
             let p = &slot.params;
+            let mut base = self.default_q.clone();
+            if let Some(ff) = &self.arm_ff {
+                for h in 0..2 {
+                    for k in 0..ARM_DOF {
+                        base[ff.joints[h][k]] = ff.q[e][h][k];
+                    }
+                }
+            }
             for j in 0..nj {
                 let i = e * nj + j;
                 let a = actions[i];
@@ -860,8 +925,7 @@ impl G1Env {
                 self.last_action[i] = a;
                 let filtered = alpha * a + (1.0 - alpha) * self.filtered_action[i];
                 self.filtered_action[i] = filtered;
-                let target =
-                    self.default_q[j] + p.joint_offset[j] + self.action_scale[j] * filtered as f64;
+                let target = base[j] + p.joint_offset[j] + self.action_scale[j] * filtered as f64;
                 let joint = &self.model.joints[j];
                 self.target_pending[j * stride + e] = target.clamp(joint.lower, joint.upper) as f32;
             }

@@ -17,7 +17,7 @@
 use std::sync::Arc;
 
 use ceer_sim::batch::{self, Data, State};
-use ceer_sim::model::Model;
+use ceer_sim::model::{Model, Pose};
 use ceer_sim::rng::SplitMix64;
 use ceer_sim::scenario::standing_base_height;
 use serde::{Deserialize, Serialize};
@@ -289,5 +289,304 @@ pub fn step_towards(q: &mut [f64; ARM_DOF], goal: &[f64; ARM_DOF], max_step: f64
     let t = max_step / largest;
     for (a, b) in q.iter_mut().zip(goal) {
         *a += t * (b - *a);
+    }
+}
+
+/// How a link of an [`ArmChain`] moves.
+#[derive(Clone, Copy, Debug)]
+enum LinkAngle {
+    /// The `k`-th arm joint (variable).
+    Arm(usize),
+    /// A joint held at its default angle (the waist).
+    Fixed(f64),
+}
+
+/// One arm's kinematic chain from the pelvis (upright: the heading frame) to the hand frame, in
+/// f64, with the analytic Jacobian of a chain of revolute joints.
+#[derive(Clone, Debug)]
+struct ArmChain {
+    /// Each body's joint origin in its parent, axis (joint frame) and angle.
+    links: Vec<(Pose, [f64; 3], LinkAngle)>,
+    /// The hand frame on the last body.
+    hand: Pose,
+}
+
+/// The hand pose of an [`ArmChain`] and its 6 × 7 Jacobian (position rows, rotation rows).
+struct ChainPose {
+    pos: [f64; 3],
+    rot: [[f64; 3]; 3],
+    jac: [[f64; 6]; ARM_DOF],
+}
+
+fn axis_rotation(axis: [f64; 3], angle: f64) -> [[f64; 3]; 3] {
+    let (s, c) = angle.sin_cos();
+    let [x, y, z] = axis;
+    let t = 1.0 - c;
+    [
+        [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+        [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+        [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+    ]
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+impl ArmChain {
+    fn new(model: &Model, default_q: &[f64], hand_frame: usize, arm: &[usize; ARM_DOF]) -> Self {
+        let frame = &model.frames[hand_frame];
+        let mut bodies = Vec::new();
+        let mut b = frame.body;
+        while b != 0 {
+            bodies.push(b);
+            b = model.bodies[b].parent.unwrap_or(0);
+        }
+        bodies.reverse();
+        let links = bodies
+            .iter()
+            .map(|&b| {
+                let j = b - 1;
+                let joint = &model.joints[j];
+                let angle = match arm.iter().position(|&a| a == j) {
+                    Some(k) => LinkAngle::Arm(k),
+                    None => LinkAngle::Fixed(default_q[j]),
+                };
+                (joint.origin, joint.axis, angle)
+            })
+            .collect();
+        Self {
+            links,
+            hand: frame.pose,
+        }
+    }
+
+    fn pose(&self, q: &[f64; ARM_DOF]) -> ChainPose {
+        let mut x = Pose::IDENTITY;
+        let mut axes = [([0.0; 3], [0.0; 3]); ARM_DOF];
+        for (origin, axis, angle) in &self.links {
+            x = x.compose(origin);
+            let a = match angle {
+                LinkAngle::Arm(k) => {
+                    axes[*k] = (x.rotate(*axis), x.pos);
+                    q[*k]
+                }
+                LinkAngle::Fixed(a) => *a,
+            };
+            x = x.compose(&Pose {
+                rot: axis_rotation(*axis, a),
+                pos: [0.0; 3],
+            });
+        }
+        let hand = x.compose(&self.hand);
+        let mut jac = [[0.0; 6]; ARM_DOF];
+        for (k, (w, p)) in axes.iter().enumerate() {
+            let r = [hand.pos[0] - p[0], hand.pos[1] - p[1], hand.pos[2] - p[2]];
+            let v = cross(*w, r);
+            jac[k] = [v[0], v[1], v[2], w[0], w[1], w[2]];
+        }
+        ChainPose {
+            pos: hand.pos,
+            rot: hand.rot,
+            jac,
+        }
+    }
+}
+
+/// Damped-least-squares inverse kinematics of both hands' poses over the arm joints, batched over
+/// environments: each arm's chain from the pelvis (upright, waist and legs at the default pose),
+/// with its analytic Jacobian (the same kinematics as [`HandFk`], checked by the tests). Each
+/// solve starts from the caller's previous solution, so a smoothly moving target needs one or
+/// two iterations per policy step.
+pub struct ArmIk {
+    chains: [ArmChain; 2],
+    limits: [[(f64, f64); ARM_DOF]; 2],
+    /// Damped-least-squares iterations per solve.
+    pub iterations: usize,
+    /// Damping λ (m): bounds the step near singular configurations.
+    pub damping: f64,
+    /// Weight of the orientation error against the position error (m/rad).
+    pub orientation_weight: f64,
+}
+
+/// The rotation vector (axis·angle) of a rotation matrix (the log map).
+fn rotation_vector_of(r: &[[f64; 3]; 3]) -> [f64; 3] {
+    let cos = ((r[0][0] + r[1][1] + r[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0);
+    let angle = cos.acos();
+    let v = [r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]];
+    let s = angle.sin();
+    if s.abs() < 1e-9 {
+        // Near 0 the skew part is 2·ω; near π (not reached from a warm start) this is a fallback.
+        return v.map(|x| 0.5 * x);
+    }
+    v.map(|x| x * angle / (2.0 * s))
+}
+
+fn mat_mul_t(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    // a · bᵀ
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[j][k]).sum()))
+}
+
+/// The unit quaternion (w, x, y, z, w ≥ 0) of a rotation matrix (Shepperd's method).
+fn mat_to_quat(r: &[[f64; 3]; 3]) -> [f64; 4] {
+    let tr = r[0][0] + r[1][1] + r[2][2];
+    let q = if tr > 0.0 {
+        let s = 2.0 * (1.0 + tr).sqrt();
+        [
+            0.25 * s,
+            (r[2][1] - r[1][2]) / s,
+            (r[0][2] - r[2][0]) / s,
+            (r[1][0] - r[0][1]) / s,
+        ]
+    } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
+        let s = 2.0 * (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt();
+        [
+            (r[2][1] - r[1][2]) / s,
+            0.25 * s,
+            (r[0][1] + r[1][0]) / s,
+            (r[0][2] + r[2][0]) / s,
+        ]
+    } else if r[1][1] > r[2][2] {
+        let s = 2.0 * (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt();
+        [
+            (r[0][2] - r[2][0]) / s,
+            (r[0][1] + r[1][0]) / s,
+            0.25 * s,
+            (r[1][2] + r[2][1]) / s,
+        ]
+    } else {
+        let s = 2.0 * (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt();
+        [
+            (r[1][0] - r[0][1]) / s,
+            (r[0][2] + r[2][0]) / s,
+            (r[1][2] + r[2][1]) / s,
+            0.25 * s,
+        ]
+    };
+    if q[0] < 0.0 { q.map(|x| -x) } else { q }
+}
+
+/// Solves `(A + λ²I) x = b` for a symmetric positive semi-definite 6×6 `A` (Cholesky).
+fn solve6(mut a: [[f64; 6]; 6], b: [f64; 6], lambda_sq: f64) -> [f64; 6] {
+    for (i, row) in a.iter_mut().enumerate() {
+        row[i] += lambda_sq;
+    }
+    let mut l = [[0.0; 6]; 6];
+    for i in 0..6 {
+        for j in 0..=i {
+            let s: f64 = (0..j).map(|k| l[i][k] * l[j][k]).sum();
+            if i == j {
+                l[i][i] = (a[i][i] - s).max(1e-12).sqrt();
+            } else {
+                l[i][j] = (a[i][j] - s) / l[j][j];
+            }
+        }
+    }
+    let mut y = [0.0; 6];
+    for i in 0..6 {
+        let s: f64 = (0..i).map(|k| l[i][k] * y[k]).sum();
+        y[i] = (b[i] - s) / l[i][i];
+    }
+    let mut x = [0.0; 6];
+    for i in (0..6).rev() {
+        let s: f64 = (i + 1..6).map(|k| l[k][i] * x[k]).sum();
+        x[i] = (y[i] - s) / l[i][i];
+    }
+    x
+}
+
+/// A hand pose target: position (m) and orientation (w, x, y, z), heading frame.
+pub type HandPose = ([f64; 3], [f64; 4]);
+
+impl ArmIk {
+    /// The IK of `model`'s arms (`joints`, left then right) at its default pose `default_q`.
+    pub fn new(
+        model: &Model,
+        default_q: &[f64],
+        hand_frames: [usize; 2],
+        joints: [[usize; ARM_DOF]; 2],
+    ) -> Self {
+        let chains =
+            std::array::from_fn(|h| ArmChain::new(model, default_q, hand_frames[h], &joints[h]));
+        let limits = joints.map(|arm| {
+            arm.map(|j| {
+                let jt = &model.joints[j];
+                (jt.lower, jt.upper)
+            })
+        });
+        Self {
+            chains,
+            limits,
+            iterations: 2,
+            damping: 0.05,
+            orientation_weight: 0.1,
+        }
+    }
+
+    /// Hand `h`'s position (m) and orientation (w, x, y, z) at arm joints `q` (heading frame,
+    /// pelvis upright).
+    pub fn hand_pose(&self, h: usize, q: &[f64; ARM_DOF]) -> HandPose {
+        let p = self.chains[h].pose(q);
+        (p.pos, mat_to_quat(&p.rot))
+    }
+
+    /// Moves each environment's arm configuration `q[e]` towards the joint positions that put its
+    /// hands at `targets[e]`, within the joint limits; returns each hand's position error (m)
+    /// before the last iteration's step.
+    pub fn solve(&self, targets: &[[HandPose; 2]], q: &mut [ArmQ]) -> Vec<[f64; 2]> {
+        assert_eq!(targets.len(), q.len(), "one target pair per configuration");
+        targets
+            .iter()
+            .zip(q.iter_mut())
+            .map(|(t, qe)| {
+                std::array::from_fn(|h| {
+                    let mut err = 0.0;
+                    for _ in 0..self.iterations {
+                        err = self.iterate(h, &t[h], &mut qe[h]);
+                    }
+                    err
+                })
+            })
+            .collect()
+    }
+
+    /// One damped-least-squares step of hand `h`; returns the position error before it.
+    fn iterate(&self, h: usize, target: &HandPose, q: &mut [f64; ARM_DOF]) -> f64 {
+        let p = self.chains[h].pose(q);
+        let target_rot = crate::commands::quat_to_mat(target.1);
+        let r = rotation_vector_of(&mat_mul_t(&target_rot, &p.rot));
+        let w = self.orientation_weight;
+        let err = [
+            target.0[0] - p.pos[0],
+            target.0[1] - p.pos[1],
+            target.0[2] - p.pos[2],
+            w * r[0],
+            w * r[1],
+            w * r[2],
+        ];
+        let mut jac = p.jac;
+        for col in &mut jac {
+            for v in &mut col[3..] {
+                *v *= w;
+            }
+        }
+        // Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ e
+        let mut jjt = [[0.0; 6]; 6];
+        for (a, row) in jjt.iter_mut().enumerate() {
+            for (b, v) in row.iter_mut().enumerate() {
+                *v = (0..ARM_DOF).map(|k| jac[k][a] * jac[k][b]).sum();
+            }
+        }
+        let y = solve6(jjt, err, self.damping * self.damping);
+        for k in 0..ARM_DOF {
+            let dq: f64 = (0..6).map(|r| jac[k][r] * y[r]).sum();
+            let (lo, hi) = self.limits[h][k];
+            q[k] = (q[k] + dq).clamp(lo, hi);
+        }
+        (err[0] * err[0] + err[1] * err[1] + err[2] * err[2]).sqrt()
     }
 }

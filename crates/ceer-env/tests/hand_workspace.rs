@@ -178,3 +178,205 @@ fn commanded_hands_are_where_the_arm_reference_puts_them() {
         "the left hand command moved only {moved:.3} m in 2 s"
     );
 }
+
+fn g1_ik(n: usize) -> (ArmWorkspace, ceer_env::reach::ArmIk, [[f64; ARM_DOF]; 2]) {
+    let model = g1::load(BaseKind::Floating).unwrap();
+    let q0 = g1::stand_pose(&model);
+    let hands = g1::HAND_FRAMES.map(|f| model.frame_index(f).unwrap());
+    let ws = ArmWorkspace::sample(&model, &q0, hands, &CommandConfig::default(), 2).unwrap();
+    let _ = n;
+    let ik = ceer_env::reach::ArmIk::new(&model, &q0, hands, ws.joints);
+    let default = ws.default;
+    (ws, ik, default)
+}
+
+/// From the default pose, damped least squares reaches sampled reachable hand poses (the
+/// workspace's own forward kinematics): position to < 1 mm for ≥ 95 % of 200 targets.
+#[test]
+fn ik_reaches_reachable_poses_from_the_default_pose() {
+    let n = 200;
+    let (ws, mut ik, default) = g1_ik(n);
+    ik.iterations = 40;
+    // The IK's chain is the simulator's kinematics: its hand poses equal HandFk's.
+    {
+        let model = g1::load(BaseKind::Floating).unwrap();
+        let q0 = g1::stand_pose(&model);
+        let hands = g1::HAND_FRAMES.map(|f| model.frame_index(f).unwrap());
+        let mut fk = ceer_env::reach::HandFk::new(&model, &q0, hands, ws.joints, 64);
+        let mut r = SplitMix64::new(1);
+        let qs: Vec<_> = (0..64)
+            .map(|_| [ws.draw(0, &mut r).q, ws.draw(1, &mut r).q])
+            .collect();
+        for (p, q) in fk.poses(&qs).iter().zip(&qs) {
+            for h in 0..2 {
+                let (pos, quat) = ik.hand_pose(h, &q[h]);
+                let dp = (0..3)
+                    .map(|c| (pos[c] - p[h].pos[c]).abs())
+                    .fold(0.0, f64::max);
+                let dq = ceer_env::commands::quat_angle(quat, p[h].quat);
+                assert!(dp < 1e-5 && dq < 1e-4, "hand {h}: {dp:.2e} m, {dq:.2e} rad");
+            }
+        }
+    }
+    let mut rng = SplitMix64::new(5);
+    let targets: Vec<[ceer_env::reach::HandPose; 2]> = (0..n)
+        .map(|_| {
+            std::array::from_fn(|h| {
+                let p = ws.draw(h, &mut rng);
+                (p.pos, p.quat)
+            })
+        })
+        .collect();
+    let mut q = vec![default; n];
+    ik.solve(&targets, &mut q);
+    // The achieved error, measured by the simulator's own kinematics (not the IK's chain).
+    let model = g1::load(BaseKind::Floating).unwrap();
+    let q0 = g1::stand_pose(&model);
+    let hands = g1::HAND_FRAMES.map(|f| model.frame_index(f).unwrap());
+    let mut fk = ceer_env::reach::HandFk::new(&model, &q0, hands, ws.joints, n);
+    let reached = fk.poses(&q);
+    let mut all: Vec<f64> = reached
+        .iter()
+        .zip(&targets)
+        .flat_map(|(p, t)| {
+            (0..2).map(move |h| {
+                (0..3)
+                    .map(|c| (p[h].pos[c] - t[h].0[c]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+        })
+        .collect();
+    let p95 = quantile(&mut all, 0.95);
+    eprintln!(
+        "IK from default: position error P50 {:.2e} P95 {p95:.2e} m",
+        quantile(&mut all, 0.5)
+    );
+    assert!(p95 < 1e-3, "P95 {p95}");
+}
+
+/// Warm-started from the last solution, two iterations per 20 ms step follow a reference moving
+/// at the generator's joint speed (1.5 rad/s) to < 5 mm at every step.
+#[test]
+fn warm_started_ik_follows_a_moving_reference() {
+    let n = 16;
+    let (ws, ik, default) = g1_ik(n);
+    let model = g1::load(BaseKind::Floating).unwrap();
+    let q0 = g1::stand_pose(&model);
+    let hands = g1::HAND_FRAMES.map(|f| model.frame_index(f).unwrap());
+    let mut fk = ceer_env::reach::HandFk::new(&model, &q0, hands, ws.joints, n);
+    let mut rng = SplitMix64::new(8);
+    let mut reference = vec![default; n];
+    let mut goals: Vec<_> = (0..n)
+        .map(|_| [ws.draw(0, &mut rng).q, ws.draw(1, &mut rng).q])
+        .collect();
+    let mut q = vec![default; n];
+    let mut worst = 0.0f64;
+    for step in 0..250 {
+        if step % 100 == 99 {
+            goals = (0..n)
+                .map(|_| [ws.draw(0, &mut rng).q, ws.draw(1, &mut rng).q])
+                .collect();
+        }
+        for (r, g) in reference.iter_mut().zip(&goals) {
+            for h in 0..2 {
+                ceer_env::reach::step_towards(&mut r[h], &g[h], 1.5 * 0.02);
+            }
+        }
+        let targets: Vec<[ceer_env::reach::HandPose; 2]> = fk
+            .poses(&reference)
+            .iter()
+            .map(|p| std::array::from_fn(|h| (p[h].pos, p[h].quat)))
+            .collect();
+        ik.solve(&targets, &mut q);
+        for (p, t) in fk.poses(&q).iter().zip(&targets) {
+            for h in 0..2 {
+                let e = (0..3)
+                    .map(|c| (p[h].pos[c] - t[h].0[c]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                worst = worst.max(e);
+            }
+        }
+    }
+    eprintln!("warm-started IK: worst position error {worst:.2e} m over 250 steps");
+    assert!(worst < 5e-3, "{worst}");
+}
+
+/// With `arm_feedforward` the zero action sends the arm joints to the inverse kinematics of the
+/// sent hand command: the hand pose of the arm targets (simulator kinematics) is the commanded
+/// one to < 5 mm at every step of moving reachable commands; without it they stay at the default.
+#[test]
+fn the_arm_feedforward_targets_the_commanded_hand_pose() {
+    let mut cfg = EnvConfig {
+        num_envs: 4,
+        seed: 3,
+        randomize: RandomizeConfig::none(),
+        perturb: false,
+        arm_feedforward: true,
+        ..EnvConfig::default()
+    };
+    cfg.commands.hand_targets = HandTargets::Reachable;
+    cfg.commands.resample_s = [0.4, 0.8];
+    let mut env = G1Env::new(cfg.clone()).unwrap();
+    env.set_auto_reset(false);
+    env.reset();
+    let joints = env.commands.workspace.as_ref().unwrap().joints;
+    let model = g1::load(BaseKind::Floating).unwrap();
+    let q0 = g1::stand_pose(&model);
+    let hands = g1::HAND_FRAMES.map(|f| model.frame_index(f).unwrap());
+    let mut fk = ceer_env::reach::HandFk::new(&model, &q0, hands, joints, 4);
+    let (n, nj) = (env.num_envs(), env.action_dim());
+    let s = env.state.stride;
+    let mut worst = 0.0f64;
+    let mut moved = 0.0f64;
+    for step in 0..40 {
+        // The targets the next action will use are those of the command now sent.
+        let commands: Vec<_> = (0..n).map(|e| *env.sent_command(e)).collect();
+        env.step(&vec![0.0; n * nj]);
+        let arm_targets: Vec<_> = (0..n)
+            .map(|e| joints.map(|arm| arm.map(|j| env.data.q_target[j * s + e] as f64)))
+            .collect();
+        if step < 5 {
+            continue; // the IK converging from the default pose after the first goal
+        }
+        for (e, p) in fk.poses(&arm_targets).iter().enumerate() {
+            for h in 0..2 {
+                let c = commands[e].hand_pos[h];
+                let err = (0..3)
+                    .map(|k| (p[h].pos[k] - c[k]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                worst = worst.max(err);
+                let d = commands[e].hand_pos[h];
+                let nominal = env.commands.nominal.hand_pos[h];
+                moved = moved.max(
+                    (0..3)
+                        .map(|k| (d[k] - nominal[k]).powi(2))
+                        .sum::<f64>()
+                        .sqrt(),
+                );
+            }
+        }
+    }
+    eprintln!(
+        "feed-forward hand pose error ≤ {worst:.2e} m; commands up to {moved:.2} m from nominal"
+    );
+    assert!(worst < 5e-3, "{worst}");
+    assert!(moved > 0.1, "{moved}");
+    cfg.arm_feedforward = false;
+    let mut plain = G1Env::new(cfg).unwrap();
+    plain.reset();
+    for _ in 0..10 {
+        plain.step(&vec![0.0; n * nj]);
+    }
+    for (h, arm) in joints.iter().enumerate() {
+        for &j in arm {
+            let t = plain.data.q_target[j * s] as f64;
+            assert!(
+                (t - plain.default_pose()[j]).abs() < 1e-6,
+                "hand {h} joint {j}: {t}"
+            );
+        }
+    }
+}
