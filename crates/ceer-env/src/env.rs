@@ -131,6 +131,9 @@ pub struct EnvConfig {
     /// kinematics; `q_ik` is a function of the command alone, so a deployed controller computes
     /// it the same way.
     pub arm_feedforward: bool,
+    /// Extra multiplier on the arm joints' action scales (with the feed-forward the policy's arm
+    /// output is a correction, which needs less range than a whole arm posture).
+    pub arm_action_scale: f64,
     /// The gait clock and its rewards.
     pub gait: GaitConfig,
     /// Command generators.
@@ -160,6 +163,7 @@ impl Default for EnvConfig {
             action_scale: 1.0,
             action_filter: 0.9,
             arm_feedforward: false,
+            arm_action_scale: 1.0,
             gain_scale: 1.0,
             gait: GaitConfig::default(),
             commands: CommandConfig::default(),
@@ -351,10 +355,23 @@ impl G1Env {
             .zip(&actuation.kd)
             .map(|(p, d)| (p * cfg.gain_scale, d * cfg.gain_scale))
             .collect();
+        let arm_joints: Vec<usize> = ARM_JOINTS
+            .iter()
+            .flatten()
+            .filter_map(|name| model.joint_index(name))
+            .collect();
         let action_scale = actuation
             .action_scale
             .iter()
-            .map(|s| s * cfg.action_scale)
+            .enumerate()
+            .map(|(j, s)| {
+                let arm = if arm_joints.contains(&j) {
+                    cfg.arm_action_scale
+                } else {
+                    1.0
+                };
+                s * cfg.action_scale * arm
+            })
             .collect();
         let nominal = nominal_targets(&model, &default_q, hand_frames, foot_frames);
         let foot_z_stand = nominal.height + 0.5 * (nominal.foot_pos[0][2] + nominal.foot_pos[1][2]);

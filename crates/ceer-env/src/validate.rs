@@ -145,6 +145,7 @@ impl EnvConfig {
             format!("must be in (0, 1], got {}", self.action_filter),
         )?;
         positive("gain_scale", self.gain_scale)?;
+        positive("arm_action_scale", self.arm_action_scale)?;
         self.gait.validate().map_err(|e| e.under("gait"))?;
         require(
             self.randomize.action_delay[1] <= self.decimation,
