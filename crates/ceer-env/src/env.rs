@@ -482,6 +482,50 @@ impl G1Env {
         &self.perturbed_bodies
     }
 
+    /// The outputs of the last `step`, `reset` or `set_command_residuals`.
+    pub fn last_step(&self) -> &EnvStep {
+        &self.out
+    }
+
+    /// Frame indices of the hands' EE points `[left, right]`.
+    pub fn hand_frames(&self) -> [usize; 2] {
+        self.hand_frames
+    }
+
+    /// Resets the environments flagged in `done` (one flag per environment) after a step taken
+    /// with automatic resets off, and rebuilds their observations (history filled with the new
+    /// first frame, critic observation of the new state); the others keep theirs. This is the
+    /// reset `step` itself does with automatic resets on, so a caller that first reads the
+    /// terminal state (a Stage-2 wrapper computing its own rewards) gets the same observations.
+    pub fn reset_ended(&mut self, done: &[bool]) -> Result<&EnvStep, EnvError> {
+        if done.len() != self.num_envs() {
+            return Err(EnvError::Invalid(format!(
+                "{} reset flags for {} environments",
+                done.len(),
+                self.num_envs()
+            )));
+        }
+        let ended: Vec<usize> = (0..done.len()).filter(|&e| done[e]).collect();
+        if ended.is_empty() {
+            return Ok(&self.out);
+        }
+        for &e in &ended {
+            self.reset_env(e);
+        }
+        self.perturbations.reset_envs(&ended, &mut self.data);
+        batch::kinematics(&self.model, &self.state, &mut self.data);
+        self.init_feet_and_history(Some(done));
+        let (fd, h, cd) = (self.frame_dim, self.cfg.obs.history, self.critic_dim);
+        let mut critic = std::mem::take(&mut self.out.critic_obs);
+        for &e in &ended {
+            self.critic_frame(e, &mut critic[e * cd..(e + 1) * cd]);
+            let rows = e * h * fd..(e + 1) * h * fd;
+            self.out.obs[rows.clone()].copy_from_slice(&self.history[rows]);
+        }
+        self.out.critic_obs = critic;
+        Ok(&self.out)
+    }
+
     /// The generator's (nominal) command of env `e`.
     pub fn nominal_command(&self, e: usize) -> &Command {
         self.commands.command(e)
@@ -558,7 +602,7 @@ impl G1Env {
     }
 
     /// A read-only view of env `e` for the observation, reward and termination terms.
-    fn view(&self, e: usize) -> EnvView<'_> {
+    pub fn view(&self, e: usize) -> EnvView<'_> {
         EnvView {
             model: &self.model,
             state: &self.state,

@@ -490,7 +490,7 @@ fn draw(rng: &mut ChaCha8Rng, r: StepRange) -> u32 {
 }
 
 /// A direction uniform on the unit sphere (Archimedes: uniform z and azimuth).
-fn unit_sphere(rng: &mut ChaCha8Rng) -> [f64; 3] {
+pub fn unit_sphere(rng: &mut ChaCha8Rng) -> [f64; 3] {
     let z = 2.0 * rng.random::<f64>() - 1.0;
     let phi = std::f64::consts::TAU * rng.random::<f64>();
     let r = (1.0 - z * z).max(0.0).sqrt();
