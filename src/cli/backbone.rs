@@ -109,7 +109,7 @@ fn load_policy(checkpoint: &Path, cfg: &Stage1Config, kind: PolicyKind) -> Resul
 
 /// Loads a student as a deterministic policy: a fine-tuning checkpoint (`*.ckpt`, with its
 /// normaliser) or a distilled student's parameters (`student.policy`, raw observations).
-fn load_student(checkpoint: &Path, cfg: &Stage1Config) -> Result<DeterministicPolicy> {
+pub(crate) fn load_student(checkpoint: &Path, cfg: &Stage1Config) -> Result<DeterministicPolicy> {
     let mut small = cfg.clone();
     small.env.num_envs = cfg.finetune.runner.num_envs;
     let env = student_env(&small)?;

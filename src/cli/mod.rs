@@ -8,4 +8,5 @@ pub mod eval;
 pub mod plot;
 pub mod sim;
 pub mod stage1;
+pub mod stage2;
 pub mod train;

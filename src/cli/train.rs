@@ -29,6 +29,9 @@ enum TrainTask {
     /// Stage 1: the stiff low-level whole-body tracker (teacher PPO → student distillation →
     /// student PPO fine-tuning).
     Stage1(super::stage1::Stage1Args),
+    /// Stage 2: one EE compliance expert on the frozen backbone (teacher PPO → force head +
+    /// distilled student).
+    Stage2(super::stage2::Stage2Args),
 }
 
 /// Arguments of `ceer train pendulum`.
@@ -115,6 +118,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         TrainTask::BenchUpdate(a) => bench(a),
         TrainTask::Cartpole(a) => super::cartpole::run(a),
         TrainTask::Stage1(a) => super::stage1::run(a),
+        TrainTask::Stage2(a) => super::stage2::run(a),
     }
 }
 
