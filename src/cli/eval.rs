@@ -27,6 +27,9 @@ enum EvalCommand {
     Stiffness(StiffnessArgs),
     /// The Stage-1 backbone characterisation: the protocol on the trained student, PD beside it.
     Backbone(super::backbone::BackboneArgs),
+    /// The EE compliance protocol of a Stage-2 expert (60 trials at the EE centre, through the
+    /// training hierarchy).
+    Compliance(super::compliance::ComplianceArgs),
 }
 
 /// Which controller to evaluate.
@@ -72,6 +75,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     match args.command {
         EvalCommand::Stiffness(a) => stiffness(a),
         EvalCommand::Backbone(a) => super::backbone::run(a),
+        EvalCommand::Compliance(a) => super::compliance::run(a),
     }
 }
 

@@ -47,9 +47,6 @@ use super::backend::{BackendArg, install};
 use super::config::{Layered, Overrides, committed_file, load, to_toml};
 use super::stage1::{Stage1Config, load_stage1_config};
 
-/// The committed default backbone.
-pub const DEFAULT_BACKBONE: &str = "experiments/stage1/run/student.policy";
-
 /// Which phase(s) to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Phase {

@@ -20,6 +20,7 @@ pub mod compliance;
 pub mod ee_force;
 pub mod env;
 pub mod hier;
+pub mod hier_eval;
 pub mod mixture;
 pub mod perturbation;
 pub mod policy;
