@@ -761,3 +761,60 @@ fn read_or_header(path: &Path, header: &str, keep: bool) -> String {
     }
     header.to_string()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tiny run: teacher (1 PPO iteration), force head and student (DAgger); the deployed
+    /// expert loaded from the files is exactly F̂ + the distilled actor in memory, and the student
+    /// moved towards the teacher's labels it was trained on.
+    #[test]
+    fn deployed_expert_is_force_head_plus_distilled_actor() {
+        let dir = std::env::temp_dir().join(format!("ceer-stage2-unit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let sets = [
+            "num_envs=8",
+            "iterations.teacher=1",
+            "iterations.force_head=2",
+            "iterations.student=3",
+        ]
+        .map(String::from);
+        let cfg: Stage2Config = load(None, &sets).unwrap();
+        let backbone = load_backbone(&backbone_path(None, &cfg.backbone).unwrap()).unwrap();
+        write_atomic(&dir.join("config.toml"), to_toml(&cfg).unwrap().as_bytes()).unwrap();
+        let run = Stage2Run {
+            cfg: &cfg,
+            backbone: &backbone,
+            out: &dir,
+            resume: false,
+        };
+        run.teacher().unwrap();
+        run.student().unwrap();
+        let csv = std::fs::read_to_string(dir.join("student_metrics.csv")).unwrap();
+        let mse: Vec<f64> = csv
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+            .collect();
+        assert_eq!(mse.len(), 3);
+        assert!(mse[2] < mse[0], "the student learns its labels: {mse:?}");
+
+        let mut env = run.env(HlView::Student(None), 5).unwrap();
+        let (o, c) = (env.env.obs_dim(), env.critic_obs_dim());
+        let obs = env.reset().obs;
+        let mut deployed = load_deployed(&dir, o, c).unwrap();
+        let (actions, est) = deployed.act(&obs).unwrap();
+        // The same networks, composed by hand from the saved files.
+        let head = load_force_head(&cfg, o, &dir.join("force_head.bpk")).unwrap();
+        let mut head = DeterministicPolicy::from_mlp(mlp_from_burn(&head.valid()), None).unwrap();
+        let student = load_student_policy(&cfg, o, c, &dir.join("student.policy")).unwrap();
+        let mut actor = DeterministicPolicy::new(&student.valid(), None).unwrap();
+        let est2 = head.act(&obs).unwrap();
+        assert_eq!(est, est2);
+        assert_eq!(actions, actor.act(&with_estimate(&obs, &est2, 8)).unwrap());
+        assert_eq!(actions.len(), 8 * 6);
+        assert!(actions.iter().all(|a| a.is_finite()));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
