@@ -26,7 +26,16 @@ fn stage2_trains_resumes_and_evaluates() {
     let dir = std::env::temp_dir().join(format!("ceer-stage2-test-{}", std::process::id()));
     let out = dir.to_str().unwrap();
     let base = [
-        "train", "stage2", "--expert", "z100", "--num-envs", "8", "--threads", "1", "--out", out,
+        "train",
+        "stage2",
+        "--expert",
+        "z100",
+        "--num-envs",
+        "8",
+        "--threads",
+        "1",
+        "--out",
+        out,
     ];
     ceer(&[&base[..], &["--iterations", "2"]].concat());
     for file in [
@@ -84,7 +93,10 @@ fn stage2_trains_resumes_and_evaluates() {
     ] {
         assert!(v.pointer(key).is_some_and(|x| x.is_number()), "{key}: {v}");
     }
-    assert_eq!(v["stiffness_cmd_n_per_m"], serde_json::json!([600.0, 600.0, 100.0]));
+    assert_eq!(
+        v["stiffness_cmd_n_per_m"],
+        serde_json::json!([600.0, 600.0, 100.0])
+    );
     // A bad expert name is an error that names the valid ones.
     let bad = Command::new(env!("CARGO_BIN_EXE_ceer"))
         .args(["train", "stage2", "--expert", "w100", "--out", out])

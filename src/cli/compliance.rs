@@ -79,9 +79,9 @@ impl HlController for ExpertController {
 
 /// `expert:NAME` / `backbone:NAME` → (is an expert, NAME).
 fn parse_controller(s: &str) -> Result<(bool, String)> {
-    let (kind, name) = s.split_once(':').with_context(|| {
-        format!("--controller {s}: expected expert:NAME or backbone:NAME")
-    })?;
+    let (kind, name) = s
+        .split_once(':')
+        .with_context(|| format!("--controller {s}: expected expert:NAME or backbone:NAME"))?;
     ExpertSpec::named(name).map_err(|e| anyhow::anyhow!("--controller {s}: {e}"))?;
     match kind {
         "expert" => Ok((true, name.to_string())),
@@ -99,8 +99,11 @@ fn run_dir(arg: Option<&Path>, name: &str) -> Result<PathBuf> {
             Ok(p.parent().unwrap_or(Path::new(".")).to_path_buf())
         }
         None => {
-            let file = committed_file(&format!("experiments/stage2/{name}/student.policy"), "--checkpoint")
-                .with_context(|| format!("no committed expert {name}"))?;
+            let file = committed_file(
+                &format!("experiments/stage2/{name}/student.policy"),
+                "--checkpoint",
+            )
+            .with_context(|| format!("no committed expert {name}"))?;
             Ok(file.parent().unwrap_or(Path::new(".")).to_path_buf())
         }
     }
@@ -155,7 +158,10 @@ pub fn run(args: ComplianceArgs) -> Result<()> {
         stiffness_cmd_n_per_m: stiffness,
         ..ComplianceProtocol::default()
     };
-    let backbone = load_backbone(&backbone_path(args.backbone.as_deref(), &configured_backbone)?)?;
+    let backbone = load_backbone(&backbone_path(
+        args.backbone.as_deref(),
+        &configured_backbone,
+    )?)?;
     let mut train = backbone.cfg.env.clone();
     train.obs.history = backbone.cfg.student_history;
     let env_cfg = hier_env_config(&compliance_env_config(&train, &proto), &hier);
@@ -173,7 +179,8 @@ pub fn run(args: ComplianceArgs) -> Result<()> {
         None => run_compliance_protocol(&mut env, &mut ZeroHl, &proto)?,
     };
     log(&report);
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let path = args.out.join("compliance.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)?)
         .with_context(|| format!("writing {}", path.display()))?;
@@ -204,6 +211,7 @@ fn log(r: &ComplianceReport) {
         a.per_axis.z.median,
         r.stiffness_cmd_n_per_m,
         r.stiffness_mape,
-        r.force_head_rmse_n.map_or("-".into(), |v| format!("{v:.2} N"))
+        r.force_head_rmse_n
+            .map_or("-".into(), |v| format!("{v:.2} N"))
     );
 }

@@ -268,6 +268,8 @@ enum ConfigCommand {
 enum ConfigName {
     /// `ceer train stage1` (default: `experiments/stage1/default.toml`).
     Stage1,
+    /// `ceer train stage2` (default: `experiments/stage2/default.toml`).
+    Stage2,
     /// The stiffness protocol of `ceer eval stiffness`.
     Protocol,
 }
@@ -291,6 +293,10 @@ pub fn run(args: ConfigArgs) -> Result<()> {
     let file = a.config.as_deref();
     let text = match a.name {
         ConfigName::Stage1 => to_toml(&load::<super::stage1::Stage1Config>(
+            file,
+            &a.overrides.set,
+        )?)?,
+        ConfigName::Stage2 => to_toml(&load::<super::stage2::Stage2Config>(
             file,
             &a.overrides.set,
         )?)?,

@@ -27,7 +27,9 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
 use ceer_env::env::G1Env;
-use ceer_env::hier::{FORCE_OBS_DIM, HIER_REWARD_NAMES, HierConfig, HierEnv, HierStep, hier_env_config};
+use ceer_env::hier::{
+    FORCE_OBS_DIM, HIER_REWARD_NAMES, HierConfig, HierEnv, HierStep, hier_env_config,
+};
 use ceer_env::policy::{FnPolicy, PolicyInput};
 use ceer_learn::checkpoint::write_atomic;
 use ceer_learn::config::PolicyConfig;
@@ -428,7 +430,13 @@ fn load_module<M: Module>(template: M, path: &Path, what: &str) -> Result<M> {
 pub(crate) fn load_force_head(cfg: &Stage2Config, obs_dim: usize, path: &Path) -> Result<Mlp> {
     let device = train_device(&cfg.force_head.device)?;
     let mut rng = rng_from_seed(0, 0);
-    let template = Mlp::new(obs_dim, &cfg.force_head.aux_hidden, FORCE_OBS_DIM, &mut rng, &device);
+    let template = Mlp::new(
+        obs_dim,
+        &cfg.force_head.aux_hidden,
+        FORCE_OBS_DIM,
+        &mut rng,
+        &device,
+    );
     load_module(template, path, "force head")
 }
 
@@ -453,7 +461,11 @@ pub(crate) fn load_student_policy(
 }
 
 /// The deployed expert in `dir` (`force_head.bpk`, `student.policy`, `config.toml`).
-pub(crate) fn load_deployed(dir: &Path, obs_dim: usize, critic_dim: usize) -> Result<DeployedExpert> {
+pub(crate) fn load_deployed(
+    dir: &Path,
+    obs_dim: usize,
+    critic_dim: usize,
+) -> Result<DeployedExpert> {
     let cfg_path = dir.join("config.toml");
     anyhow::ensure!(
         cfg_path.exists(),
@@ -490,7 +502,12 @@ fn flag_overrides(args: &Stage2Args) -> Vec<String> {
         sets.push(format!("num_envs={n}"));
     }
     if let Some(seed) = args.seed {
-        for key in ["seed", "teacher.runner.seed", "force_head.seed", "distill.seed"] {
+        for key in [
+            "seed",
+            "teacher.runner.seed",
+            "force_head.seed",
+            "distill.seed",
+        ] {
             sets.push(format!("{key}={seed}"));
         }
     }
@@ -510,7 +527,8 @@ fn flag_overrides(args: &Stage2Args) -> Vec<String> {
 pub fn run(args: Stage2Args) -> Result<()> {
     init_threads(args.threads);
     tune_allocator();
-    ceer_env::compliance::ExpertSpec::named(&args.expert).map_err(|e| anyhow::anyhow!("--expert: {e}"))?;
+    ceer_env::compliance::ExpertSpec::named(&args.expert)
+        .map_err(|e| anyhow::anyhow!("--expert: {e}"))?;
     let cfg: Stage2Config = load(args.config.as_deref(), &flag_overrides(&args))?;
     let out = args
         .out
@@ -602,7 +620,8 @@ impl Stage2Run<'_> {
                 m.env_steps,
                 m.steps_per_s,
                 m.mean_return.map_or("-".into(), |r| format!("{r:.3}")),
-                m.mean_episode_length.map_or("-".into(), |l| format!("{l:.1}")),
+                m.mean_episode_length
+                    .map_or("-".into(), |l| format!("{l:.1}")),
                 m.kl,
                 m.action_std,
                 100.0 * stats.hand_targets_outside_box as f64 / stats.hand_targets.max(1) as f64
@@ -617,7 +636,10 @@ impl Stage2Run<'_> {
         write_metrics(&metrics, &tb, &runner.history)?;
         plot_curves(
             &self.out.join("teacher_curve.png"),
-            &format!("Stage 2 {} teacher: mean episode return", self.cfg.hier.expert),
+            &format!(
+                "Stage 2 {} teacher: mean episode return",
+                self.cfg.hier.expert
+            ),
             &[Curve::from_history("teacher", &runner.history)],
             None,
         )?;
@@ -663,14 +685,24 @@ impl Stage2Run<'_> {
     }
 
     /// The force head: the auxiliary head of a DAgger run whose student sees the HL observation.
-    fn force_head(&self, teacher: &Runner<HierVecEnv>, progress: &mut StudentProgress) -> Result<Mlp> {
+    fn force_head(
+        &self,
+        teacher: &Runner<HierVecEnv>,
+        progress: &mut StudentProgress,
+    ) -> Result<Mlp> {
         let c = self.cfg;
         let env = self.env(HlView::Student(None), 1)?;
         let obs_dim = env.obs_dim();
         let mut dcfg = c.force_head.clone();
         dcfg.aux_target_indices = env.force_indices();
         let path = self.out.join("force_head.bpk");
-        let mut d = Distiller::new(env, &teacher.ppo.model, teacher.obs_norm.clone(), &c.student, dcfg)?;
+        let mut d = Distiller::new(
+            env,
+            &teacher.ppo.model,
+            teacher.obs_norm.clone(),
+            &c.student,
+            dcfg,
+        )?;
         if self.resume && path.exists() {
             d.student.aux = Some(load_force_head(c, obs_dim, &path)?);
         } else {
@@ -698,7 +730,11 @@ impl Stage2Run<'_> {
                 "{},{},{},{rmse},{ret}\n",
                 progress.force_head, m.action_loss, m.aux_loss
             ));
-            let aux = d.student.aux.as_ref().expect("the force-head run has an auxiliary head");
+            let aux = d
+                .student
+                .aux
+                .as_ref()
+                .expect("the force-head run has an auxiliary head");
             save_module(aux, &self.out.join("force_head.bpk"))?;
             write_atomic(&self.out.join("force_head_metrics.csv"), csv.as_bytes())?;
             self.save_progress(progress)?;
@@ -724,7 +760,13 @@ impl Stage2Run<'_> {
         let env = self.env(HlView::Student(Some(estimator)), 2)?;
         let (obs_dim, critic_dim) = (env.env.obs_dim(), env.critic_obs_dim());
         let path = self.out.join("student.policy");
-        let mut d = Distiller::new(env, &teacher.ppo.model, teacher.obs_norm.clone(), &c.student, c.distill.clone())?;
+        let mut d = Distiller::new(
+            env,
+            &teacher.ppo.model,
+            teacher.obs_norm.clone(),
+            &c.student,
+            c.distill.clone(),
+        )?;
         if self.resume && path.exists() && progress.student > 0 {
             d.student.policy = load_student_policy(c, obs_dim, critic_dim, &path)?;
         } else {
@@ -749,7 +791,11 @@ impl Stage2Run<'_> {
             self.save_progress(progress)?;
         }
         save_module(&d.student.policy, &path)?;
-        eprintln!("stage2 student: deployed expert = {} + {}", self.out.join("force_head.bpk").display(), path.display());
+        eprintln!(
+            "stage2 student: deployed expert = {} + {}",
+            self.out.join("force_head.bpk").display(),
+            path.display()
+        );
         Ok(())
     }
 }

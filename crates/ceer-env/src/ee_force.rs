@@ -83,8 +83,9 @@ impl EeForceConfig {
     /// Checks ranges and probabilities.
     pub fn validate(&self) -> Result<(), EeForceError> {
         let bad = |m: String| Err(EeForceError(m));
-        if !(0.0 <= self.min_force_n && self.min_force_n <= self.max_force_n)
-            || !self.max_force_n.is_finite()
+        if !(0.0 <= self.min_force_n
+            && self.min_force_n <= self.max_force_n
+            && self.max_force_n.is_finite())
         {
             return bad(format!(
                 "need 0 ≤ min_force_n ({}) ≤ max_force_n ({})",
@@ -98,7 +99,10 @@ impl EeForceConfig {
             ));
         }
         if !(self.margin_scale > 0.0 && self.margin_scale <= 1.0) {
-            return bad(format!("margin_scale = {} not in (0, 1]", self.margin_scale));
+            return bad(format!(
+                "margin_scale = {} not in (0, 1]",
+                self.margin_scale
+            ));
         }
         for (name, r, min) in [
             ("ramp_up_steps", self.ramp_up_steps, 1),
@@ -107,7 +111,10 @@ impl EeForceConfig {
             ("rest_steps", self.rest_steps, 1),
         ] {
             if r.min > r.max || r.min < min {
-                return bad(format!("{name} = [{}, {}] (need {min} ≤ min ≤ max)", r.min, r.max));
+                return bad(format!(
+                    "{name} = [{}, {}] (need {min} ≤ min ≤ max)",
+                    r.min, r.max
+                ));
             }
         }
         Ok(())
@@ -255,12 +262,20 @@ impl EeForceSchedule {
         let rng = &mut self.rngs[e];
         let hand = usize::from(rng.random::<bool>());
         let zero = rng.random::<f64>() < cfg.zero_force_prob;
-        let mut magnitude_n = cfg.min_force_n + rng.random::<f64>() * (cfg.max_force_n - cfg.min_force_n);
+        let mut magnitude_n =
+            cfg.min_force_n + rng.random::<f64>() * (cfg.max_force_n - cfg.min_force_n);
         let mut dir_heading = unit_sphere(rng);
         if let Some(m) = &self.margin {
             let b = &m.hand_box[hand];
             let cap_of = |d: [f64; 3]| {
-                margin_force_cap(x_nom_heading[hand], d, m.stiffness_n_per_m, b.lo, b.hi, cfg.margin_scale)
+                margin_force_cap(
+                    x_nom_heading[hand],
+                    d,
+                    m.stiffness_n_per_m,
+                    b.lo,
+                    b.hi,
+                    cfg.margin_scale,
+                )
             };
             let mut cap = cap_of(dir_heading);
             let mut draws = 1;

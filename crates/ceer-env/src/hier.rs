@@ -41,8 +41,7 @@ use crate::compliance::{
     force_limit_penalty, residual_smoothness, tracking_reward,
 };
 use crate::ee_force::{
-    EeForceConfig, EeForceError, EeForceSchedule, MarginMode, MarginSampling,
-    mirrored_hand_boxes,
+    EeForceConfig, EeForceError, EeForceSchedule, MarginMode, MarginSampling, mirrored_hand_boxes,
 };
 use crate::env::{EnvConfig, EnvError, Episode, G1Env};
 use crate::perturbation::LinkTarget;
@@ -330,7 +329,7 @@ impl HierEnv {
         g1.cfg.perturb = false;
         let n = g1.num_envs();
         let hand_box = mirrored_hand_boxes(g1.cfg.commands.left_hand_box);
-        let margin = cfg.margin_on(&expert).then(|| MarginSampling {
+        let margin = cfg.margin_on(&expert).then_some(MarginSampling {
             stiffness_n_per_m: expert.stiffness_n_per_m,
             hand_box,
         });
@@ -349,7 +348,9 @@ impl HierEnv {
             ee_cmd: vec![0.0; n * o.prev_history * 6],
             hl_prev: vec![0.0; n * o.prev_history * HL_ACTION_DIM],
         };
-        let slots = (0..n).map(|e| HlSlot::fresh(g1.nominal_command(e))).collect();
+        let slots = (0..n)
+            .map(|e| HlSlot::fresh(g1.nominal_command(e)))
+            .collect();
         let cmd_dim = Command::obs_len(g1.cfg.commands.interface);
         let mut s = Self {
             cfg,
@@ -388,10 +389,7 @@ impl HierEnv {
     pub fn obs_dim(&self) -> usize {
         let nj = self.g1.action_dim();
         let o = &self.cfg.obs;
-        self.cmd_dim
-            + 6
-            + o.joint_pos_history * nj
-            + o.prev_history * (nj + 6 + HL_ACTION_DIM)
+        self.cmd_dim + 6 + o.joint_pos_history * nj + o.prev_history * (nj + 6 + HL_ACTION_DIM)
     }
 
     /// Width of the privileged observation.
@@ -427,7 +425,10 @@ impl HierEnv {
 
     /// Replaces the force schedule by the given per-env forces (N, heading frame, `[hand]`)
     /// for every following step (`None`: back to the schedule). For evaluation.
-    pub fn set_force_override(&mut self, forces: Option<Vec<[[f64; 3]; 2]>>) -> Result<(), HierError> {
+    pub fn set_force_override(
+        &mut self,
+        forces: Option<Vec<[[f64; 3]; 2]>>,
+    ) -> Result<(), HierError> {
         if let Some(f) = &forces
             && f.len() != self.num_envs()
         {
@@ -483,8 +484,9 @@ impl HierEnv {
             )));
         }
         let raw = sanitize_actions(actions);
-        let nominal: Vec<[[f64; 3]; 2]> =
-            (0..n).map(|e| self.g1.nominal_command(e).hand_pos).collect();
+        let nominal: Vec<[[f64; 3]; 2]> = (0..n)
+            .map(|e| self.g1.nominal_command(e).hand_pos)
+            .collect();
         let residuals = self.residuals(&raw, &nominal);
         let out = self.g1.set_command_residuals(&residuals)?;
         let ll_actions = self.ll.act(out, n)?;
@@ -570,7 +572,11 @@ impl HierEnv {
         self.out.episodes.clear();
         for e in 0..n {
             let (fell, timeout) = g1_out_terminated[e];
-            let terms = self.step_terms(e, &raw[e * HL_ACTION_DIM..(e + 1) * HL_ACTION_DIM], nominal[e]);
+            let terms = self.step_terms(
+                e,
+                &raw[e * HL_ACTION_DIM..(e + 1) * HL_ACTION_DIM],
+                nominal[e],
+            );
             let dense: f64 = terms.iter().sum::<f64>() * scale;
             let mut r = dense + if fell { self.cfg.termination } else { 0.0 };
             let finite = r.is_finite();
@@ -586,12 +592,11 @@ impl HierEnv {
             }
             slot.ret += r;
             slot.steps += 1;
-            let a: [f32; HL_ACTION_DIM] =
-                std::array::from_fn(|i| raw[e * HL_ACTION_DIM + i]);
+            let a: [f32; HL_ACTION_DIM] = std::array::from_fn(|i| raw[e * HL_ACTION_DIM + i]);
             slot.prev = [a, slot.prev[0]];
             self.out.rewards[e] = r as f32;
             self.out.terminated[e] = fell || !finite;
-            self.out.truncated[e] = timeout && !(fell || !finite);
+            self.out.truncated[e] = timeout && !fell && finite;
             if self.out.terminated[e] || self.out.truncated[e] {
                 self.out.episodes.push(Episode {
                     env: e,
@@ -660,9 +665,12 @@ impl HierEnv {
                     ^ ((e as u64) << 20)
                     ^ (slot.steps as u64).wrapping_mul(0x2545_F491_4F6C_DD1D),
             );
-            let mut noisy = |x: f64, s: f64| (x + if s > 0.0 { rng.range(-s, s) } else { 0.0 }) as f32;
+            let mut noisy =
+                |x: f64, s: f64| (x + if s > 0.0 { rng.range(-s, s) } else { 0.0 }) as f32;
             let row = &mut self.out.obs[e * od..(e + 1) * od];
-            self.g1.nominal_command(e).write_obs(interface, &mut row[..self.cmd_dim]);
+            self.g1
+                .nominal_command(e)
+                .write_obs(interface, &mut row[..self.cmd_dim]);
             let mut k = self.cmd_dim;
             for x in v.base_ang_vel_body() {
                 row[k] = noisy(x, o.ang_vel_noise);
@@ -685,7 +693,10 @@ impl HierEnv {
                 (&mut h.joint_pos[e * jh * nj..(e + 1) * jh * nj], &jp),
                 (&mut h.ll_prev[e * ph * nj..(e + 1) * ph * nj], ll_prev),
                 (&mut h.ee_cmd[e * ph * 6..(e + 1) * ph * 6], &ee),
-                (&mut h.hl_prev[e * ph * HL_ACTION_DIM..(e + 1) * ph * HL_ACTION_DIM], &hl),
+                (
+                    &mut h.hl_prev[e * ph * HL_ACTION_DIM..(e + 1) * ph * HL_ACTION_DIM],
+                    &hl,
+                ),
             ];
             for (hist, frame) in parts {
                 push_frame(hist, frame, fill);
@@ -693,9 +704,14 @@ impl HierEnv {
                 k += hist.len();
             }
             debug_assert_eq!(k, od);
-            let f = if fill { [[0.0; 3]; 2] } else { slot.force_heading_n };
+            let f = if fill {
+                [[0.0; 3]; 2]
+            } else {
+                slot.force_heading_n
+            };
             for i in 0..FORCE_OBS_DIM {
-                self.out.force[e * FORCE_OBS_DIM + i] = (f[i / 3][i % 3] / FORCE_OBS_SCALE_N) as f32;
+                self.out.force[e * FORCE_OBS_DIM + i] =
+                    (f[i / 3][i % 3] / FORCE_OBS_SCALE_N) as f32;
             }
         }
         debug_assert_eq!(self.out.privileged.len(), n * pd);

@@ -1,6 +1,9 @@
 //! The Stage-2 hierarchy: action bounds, the zero-action identity with the plain `G1Env`, the
 //! reward and penalty by hand, the EE force schedule and the margin cap.
 
+// Index loops mirror the equations they check.
+#![allow(clippy::needless_range_loop)]
+
 use std::sync::{Arc, Mutex};
 
 use ceer_env::commands::Range3;
@@ -182,18 +185,30 @@ fn hier_reward_matches_the_formula_on_the_env_state() {
     let force = vec![[[0.0, 0.0, -20.0], [0.0; 3]], [[0.0; 3], [10.0, 0.0, 0.0]]];
     h.set_force_override(Some(force.clone())).unwrap();
     let nominal: Vec<_> = (0..2).map(|e| h.g1.nominal_command(e).hand_pos).collect();
-    let a = vec![0.3f32, -0.2, -1.0, 0.0, 0.5, 0.1, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0];
+    let a = vec![
+        0.3f32, -0.2, -1.0, 0.0, 0.5, 0.1, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0,
+    ];
     h.step(&a).unwrap();
     let ex = h.expert.clone();
     let dt = h.policy_dt();
     for e in 0..2 {
         let x = h.hand_pos_heading(e);
         let xs: [[f64; 3]; 2] = std::array::from_fn(|k| {
-            compliance_target(nominal[e][k], force[e][k], ex.stiffness_n_per_m, ex.max_offset_m)
+            compliance_target(
+                nominal[e][k],
+                force[e][k],
+                ex.stiffness_n_per_m,
+                ex.max_offset_m,
+            )
         });
         let track = 5.0 * tracking_reward(ee_tracking_error(x, xs), 0.1);
         let pen = 2.0
-            * force_limit_penalty(h.last_offsets(e), force[e], ex.stiffness_n_per_m, ex.force_limit_n);
+            * force_limit_penalty(
+                h.last_offsets(e),
+                force[e],
+                ex.stiffness_n_per_m,
+                ex.force_limit_n,
+            );
         let ae: Vec<f64> = a[e * 6..e * 6 + 6].iter().map(|v| *v as f64).collect();
         let sq: f64 = ae.iter().map(|v| v * v).sum();
         // a_{t−1} = a_{t−2} = 0: ‖a‖², ‖a − 0‖², ‖a − 0 + 0‖².
@@ -245,7 +260,8 @@ fn force_schedule_one_hand_sphere_directions_and_magnitudes() {
     for _ in 0..3000 {
         for e in 0..2 {
             let f = s.advance(e, x_nom);
-            let m: [f64; 2] = std::array::from_fn(|h| f[h].iter().map(|x| x * x).sum::<f64>().sqrt());
+            let m: [f64; 2] =
+                std::array::from_fn(|h| f[h].iter().map(|x| x * x).sum::<f64>().sqrt());
             assert!(m[0] == 0.0 || m[1] == 0.0, "both hands pushed: {f:?}");
             assert!(m[0] <= 30.0 + 1e-9 && m[1] <= 30.0 + 1e-9);
             pushed += usize::from(m[0] > 0.0 || m[1] > 0.0);
@@ -302,4 +318,51 @@ fn bad_expert_names_are_errors() {
     };
     let err = cfg.validate().unwrap_err().to_string();
     assert!(err.contains("q100") && err.contains("z100"), "{err}");
+}
+
+#[test]
+fn compliance_protocol_runs_through_the_hierarchy() {
+    use ceer_env::hier_eval::{
+        ComplianceProtocol, ZeroHl, compliance_env_config, run_compliance_protocol,
+    };
+    use ceer_env::perturbation::EvalPerturbationConfig;
+    let proto = ComplianceProtocol {
+        perturbation: EvalPerturbationConfig {
+            magnitudes_n: vec![20.0],
+            settle_s: 0.2,
+            ramp_s: 0.1,
+            hold_s: 0.2,
+            measure_s: 0.1,
+        },
+        stiffness_cmd_n_per_m: [600.0, 600.0, 100.0],
+        ..ComplianceProtocol::default()
+    };
+    let cfg = HierConfig::default();
+    let env_cfg = hier_env_config(&compliance_env_config(&train_env(1, 20.0), &proto), &cfg);
+    let g1 = G1Env::new(env_cfg).unwrap();
+    let (od, nj) = (g1.obs_dim(), g1.action_dim());
+    let mut h = HierEnv::new(cfg, g1, logging_ll(od, nj, Log::default())).unwrap();
+    let r = run_compliance_protocol(&mut h, &mut ZeroHl, &proto).unwrap();
+    assert_eq!(r.n_trials, 12);
+    assert_eq!(r.ee_comp_err_m.n, 24);
+    assert!(r.force_head_rmse_n.is_none());
+    for t in &r.trials {
+        let hand = t.trial.hand as usize;
+        let c = [0.17, if hand == 0 { 0.25 } else { -0.25 }, 0.08];
+        // x* = x_nom + F/K on the pushed hand, x_nom on the other.
+        for d in 0..3 {
+            let want = c[d] + t.force_heading_n[d] / proto.stiffness_cmd_n_per_m[d];
+            assert!((t.x_star_m[hand][d] - want).abs() < 1e-12);
+        }
+        assert_eq!(
+            t.k_cmd_n_per_m,
+            proto.stiffness_cmd_n_per_m[t.trial.axis as usize]
+        );
+        let dp = t.displacement_m;
+        let along: f64 = (0..3).map(|d| dp[d] * t.trial.dir_root()[d]).sum();
+        assert!((along - t.displacement_along_force_m).abs() < 1e-12);
+        assert_eq!(t.reversed, along < 0.0);
+    }
+    // The protocol holds the frozen command at the EE centre in every env.
+    assert_eq!(h.g1.nominal_command(0).hand_pos[1], [0.17, -0.25, 0.08]);
 }
