@@ -12,8 +12,8 @@ use anyhow::{Context, Result};
 use ceer_env::compliance::ExpertSpec;
 use ceer_env::hier::{HierConfig, HierStep, hier_env_config};
 use ceer_env::hier_eval::{
-    ComplianceProtocol, ComplianceReport, HlAction, HlController, ZeroHl, compliance_env_config,
-    run_compliance_protocol,
+    ComplianceProtocol, ComplianceReport, HandOrientation, HlAction, HlController, ZeroHl,
+    compliance_env_config, run_compliance_protocol,
 };
 use ceer_env::policy::PolicyError;
 use ceer_learn::device::init_threads;
@@ -50,9 +50,25 @@ pub struct ComplianceArgs {
     /// One JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// Left-hand EE centre (m, heading frame; the right hand mirrors it in y).
+    #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], allow_negative_numbers = true)]
+    ee_center: Option<Vec<f64>>,
+    /// Commanded hand orientation at the EE centre: `identity` ([C]) or `nominal` (the default
+    /// pose's, as the backbone was trained around).
+    #[arg(long, value_enum, default_value_t = OrientationArg::Identity)]
+    hand_orientation: OrientationArg,
     /// CPU threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+}
+
+/// `--hand-orientation`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum OrientationArg {
+    /// Identity in the heading frame.
+    Identity,
+    /// The default pose's hand orientation.
+    Nominal,
 }
 
 /// The deployed expert as a protocol controller.
@@ -156,7 +172,14 @@ pub fn run(args: ComplianceArgs) -> Result<()> {
             ..Default::default()
         },
         stiffness_cmd_n_per_m: stiffness,
-        ..ComplianceProtocol::default()
+        ee_center_m: match &args.ee_center {
+            Some(c) => [c[0], c[1], c[2]],
+            None => ceer_env::hier_eval::EE_CENTER_LEFT_M,
+        },
+        hand_orientation: match args.hand_orientation {
+            OrientationArg::Identity => HandOrientation::Identity,
+            OrientationArg::Nominal => HandOrientation::Nominal,
+        },
     };
     let backbone = load_backbone(&backbone_path(
         args.backbone.as_deref(),

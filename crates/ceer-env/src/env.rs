@@ -589,13 +589,23 @@ impl G1Env {
     /// Recomputes the newest history frame and the critic observation from the current state.
     fn rebuild_newest_frame(&mut self) {
         let (fd, h, cd) = (self.frame_dim, self.cfg.obs.history, self.critic_dim);
-        let mut frame_buf = vec![0.0; fd];
+        let mut frames = vec![0.0f32; self.num_envs() * fd];
         let mut critic = std::mem::take(&mut self.out.critic_obs);
-        for e in 0..self.num_envs() {
-            self.actor_frame(e, &mut frame_buf);
+        {
+            // Per-env work only (noise streams are per env), so threads do not change values.
+            let this = &*self;
+            frames
+                .par_chunks_mut(fd)
+                .zip(critic.par_chunks_mut(cd))
+                .enumerate()
+                .for_each(|(e, (f, c))| {
+                    this.actor_frame(e, f);
+                    this.critic_frame(e, c);
+                });
+        }
+        for (e, frame) in frames.chunks(fd).enumerate() {
             let newest = (e * h + h - 1) * fd;
-            self.history[newest..newest + fd].copy_from_slice(&frame_buf);
-            self.critic_frame(e, &mut critic[e * cd..(e + 1) * cd]);
+            self.history[newest..newest + fd].copy_from_slice(frame);
         }
         self.out.critic_obs = critic;
         self.out.obs.copy_from_slice(&self.history);

@@ -43,6 +43,19 @@ pub struct ComplianceProtocol {
     pub ee_center_m: [f64; 3],
     /// The stiffness the metrics compare against (N/m per axis).
     pub stiffness_cmd_n_per_m: [f64; 3],
+    /// The commanded hand orientation.
+    pub hand_orientation: HandOrientation,
+}
+
+/// The hand orientation the protocol commands.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HandOrientation {
+    /// The identity in the heading frame ([C]'s EE centre).
+    #[default]
+    Identity,
+    /// The hands' orientation at the default pose (the backbone's nominal command).
+    Nominal,
 }
 
 impl Default for ComplianceProtocol {
@@ -51,6 +64,7 @@ impl Default for ComplianceProtocol {
             perturbation: EvalPerturbationConfig::default(),
             ee_center_m: EE_CENTER_LEFT_M,
             stiffness_cmd_n_per_m: [600.0; 3],
+            hand_orientation: HandOrientation::Identity,
         }
     }
 }
@@ -204,6 +218,8 @@ pub struct ComplianceReport {
     pub stiffness_cmd_n_per_m: [f64; 3],
     /// Left-hand EE centre (m).
     pub ee_center_m: [f64; 3],
+    /// The commanded hand orientation.
+    pub hand_orientation: HandOrientation,
     /// EE compliance error.
     pub ee_comp_err_m: PooledError,
     /// Nominal EE error.
@@ -220,14 +236,23 @@ pub struct ComplianceReport {
     pub trials: Vec<ComplianceTrial>,
 }
 
-/// The standing command with both hands at the EE centre (identity orientation).
-pub fn centre_command(nominal: &Command, left_center_m: [f64; 3]) -> Command {
+/// The standing command with both hands at the EE centre (`nominal`'s height; its hand
+/// orientation or the identity).
+pub fn centre_command(
+    nominal: &Command,
+    left_center_m: [f64; 3],
+    orientation: HandOrientation,
+) -> Command {
     let c = left_center_m;
+    let hand_quat = match orientation {
+        HandOrientation::Identity => [[1.0, 0.0, 0.0, 0.0]; 2],
+        HandOrientation::Nominal => nominal.hand_quat,
+    };
     Command {
         lin_vel: [0.0; 2],
         yaw_rate: 0.0,
         hand_pos: [c, [c[0], -c[1], c[2]]],
-        hand_quat: [[1.0, 0.0, 0.0, 0.0]; 2],
+        hand_quat,
         ..*nominal
     }
 }
@@ -251,7 +276,8 @@ pub fn run_compliance_protocol(
     let timing = EvalTiming::new(&proto.perturbation, env.policy_dt())
         .map_err(|e| HierError::Invalid(e.to_string()))?;
     env.set_auto_reset(false);
-    let command = centre_command(env.g1.nominal_command(0), proto.ee_center_m);
+    let nominal = env.g1.commands.nominal.command();
+    let command = centre_command(&nominal, proto.ee_center_m, proto.hand_orientation);
     env.g1.freeze_commands(Some(vec![command; n]))?;
     env.reset();
     let mut fell = vec![false; n];
@@ -419,6 +445,7 @@ fn summarise(
         reversed_trials: trials.iter().filter(|t| t.reversed).count(),
         stiffness_cmd_n_per_m: proto.stiffness_cmd_n_per_m,
         ee_center_m: proto.ee_center_m,
+        hand_orientation: proto.hand_orientation,
         ee_comp_err_m: pooled(&trials, |t| t.ee_comp_err_m),
         nominal_ee_err_m: pooled(&trials, |t| t.nominal_ee_err_m),
         apparent_stiffness_n_per_m: ApparentStiffness {
