@@ -3,9 +3,11 @@
 pub mod backbone;
 pub mod backend;
 pub mod cartpole;
+pub mod compliance;
 pub mod config;
 pub mod eval;
 pub mod plot;
 pub mod sim;
 pub mod stage1;
+pub mod stage2;
 pub mod train;

@@ -542,6 +542,50 @@ impl G1Env {
         &self.perturbed_bodies
     }
 
+    /// The outputs of the last `step`, `reset` or `set_command_residuals`.
+    pub fn last_step(&self) -> &EnvStep {
+        &self.out
+    }
+
+    /// Frame indices of the hands' EE points `[left, right]`.
+    pub fn hand_frames(&self) -> [usize; 2] {
+        self.hand_frames
+    }
+
+    /// Resets the environments flagged in `done` (one flag per environment) after a step taken
+    /// with automatic resets off, and rebuilds their observations (history filled with the new
+    /// first frame, critic observation of the new state); the others keep theirs. This is the
+    /// reset `step` itself does with automatic resets on, so a caller that first reads the
+    /// terminal state (a Stage-2 wrapper computing its own rewards) gets the same observations.
+    pub fn reset_ended(&mut self, done: &[bool]) -> Result<&EnvStep, EnvError> {
+        if done.len() != self.num_envs() {
+            return Err(EnvError::Invalid(format!(
+                "{} reset flags for {} environments",
+                done.len(),
+                self.num_envs()
+            )));
+        }
+        let ended: Vec<usize> = (0..done.len()).filter(|&e| done[e]).collect();
+        if ended.is_empty() {
+            return Ok(&self.out);
+        }
+        for &e in &ended {
+            self.reset_env(e);
+        }
+        self.perturbations.reset_envs(&ended, &mut self.data);
+        batch::kinematics(&self.model, &self.state, &mut self.data);
+        self.init_feet_and_history(Some(done));
+        let (fd, h, cd) = (self.frame_dim, self.cfg.obs.history, self.critic_dim);
+        let mut critic = std::mem::take(&mut self.out.critic_obs);
+        for &e in &ended {
+            self.critic_frame(e, &mut critic[e * cd..(e + 1) * cd]);
+            let rows = e * h * fd..(e + 1) * h * fd;
+            self.out.obs[rows.clone()].copy_from_slice(&self.history[rows]);
+        }
+        self.out.critic_obs = critic;
+        Ok(&self.out)
+    }
+
     /// The generator's (nominal) command of env `e`.
     pub fn nominal_command(&self, e: usize) -> &Command {
         self.commands.command(e)
@@ -619,20 +663,30 @@ impl G1Env {
     /// Recomputes the newest history frame and the critic observation from the current state.
     fn rebuild_newest_frame(&mut self) {
         let (fd, h, cd) = (self.frame_dim, self.cfg.obs.history, self.critic_dim);
-        let mut frame_buf = vec![0.0; fd];
+        let mut frames = vec![0.0f32; self.num_envs() * fd];
         let mut critic = std::mem::take(&mut self.out.critic_obs);
-        for e in 0..self.num_envs() {
-            self.actor_frame(e, &mut frame_buf);
+        {
+            // Per-env work only (noise streams are per env), so threads do not change values.
+            let this = &*self;
+            frames
+                .par_chunks_mut(fd)
+                .zip(critic.par_chunks_mut(cd))
+                .enumerate()
+                .for_each(|(e, (f, c))| {
+                    this.actor_frame(e, f);
+                    this.critic_frame(e, c);
+                });
+        }
+        for (e, frame) in frames.chunks(fd).enumerate() {
             let newest = (e * h + h - 1) * fd;
-            self.history[newest..newest + fd].copy_from_slice(&frame_buf);
-            self.critic_frame(e, &mut critic[e * cd..(e + 1) * cd]);
+            self.history[newest..newest + fd].copy_from_slice(frame);
         }
         self.out.critic_obs = critic;
         self.out.obs.copy_from_slice(&self.history);
     }
 
     /// A read-only view of env `e` for the observation, reward and termination terms.
-    fn view(&self, e: usize) -> EnvView<'_> {
+    pub fn view(&self, e: usize) -> EnvView<'_> {
         EnvView {
             model: &self.model,
             state: &self.state,
