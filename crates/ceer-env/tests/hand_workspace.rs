@@ -7,6 +7,8 @@
 //! are checked end to end: the environment's commanded hand pose is the pose the robot's own
 //! kinematics gives when its arms are put at the command's arm reference.
 
+#![allow(clippy::needless_range_loop)]
+
 use ceer_env::commands::{CommandConfig, HandTargets};
 use ceer_env::env::{EnvConfig, G1Env};
 use ceer_env::randomize::RandomizeConfig;
@@ -340,15 +342,15 @@ fn the_arm_feedforward_targets_the_commanded_hand_pose() {
         if step < 5 {
             continue; // the IK converging from the default pose after the first goal
         }
-        for (e, p) in fk.poses(&arm_targets).iter().enumerate() {
+        for (p, command) in fk.poses(&arm_targets).iter().zip(&commands) {
             for h in 0..2 {
-                let c = commands[e].hand_pos[h];
+                let c = command.hand_pos[h];
                 let err = (0..3)
                     .map(|k| (p[h].pos[k] - c[k]).powi(2))
                     .sum::<f64>()
                     .sqrt();
                 worst = worst.max(err);
-                let d = commands[e].hand_pos[h];
+                let d = command.hand_pos[h];
                 let nominal = env.commands.nominal.hand_pos[h];
                 moved = moved.max(
                     (0..3)

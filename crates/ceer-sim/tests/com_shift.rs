@@ -3,6 +3,8 @@
 //! itself (the URDF path, `BodyInertia::com`, rebuilt parameters). Stepping the batch with the
 //! shift in `Data` must follow the moved model, and a zero shift must change nothing.
 
+#![allow(clippy::needless_range_loop)]
+
 use ceer_sim::batch::{self, Data, MAX_COM_SHIFTS, State};
 use ceer_sim::step::StepConfig;
 use ceer_sim::{BaseKind, Model, g1};
