@@ -292,6 +292,8 @@ pub struct G1Env {
     hand_fk: Option<HandFk>,
     /// Arm feed-forward: the IK and each env's current solution.
     arm_ff: Option<ArmFeedforward>,
+    /// Model indices of the waist joints (the `waist_joint_pos` reward).
+    waist_joints: Vec<usize>,
 }
 
 /// The arm feed-forward state ([`EnvConfig::arm_feedforward`]).
@@ -354,6 +356,10 @@ impl G1Env {
             .iter()
             .zip(&actuation.kd)
             .map(|(p, d)| (p * cfg.gain_scale, d * cfg.gain_scale))
+            .collect();
+        let waist_joints: Vec<usize> = ["waist_yaw_joint", "waist_roll_joint", "waist_pitch_joint"]
+            .iter()
+            .filter_map(|name| model.joint_index(name))
             .collect();
         let arm_joints: Vec<usize> = ARM_JOINTS
             .iter()
@@ -481,6 +487,7 @@ impl G1Env {
             critic_dim,
             hand_fk,
             arm_ff,
+            waist_joints,
             model,
             backend: Box::new(CpuBackend),
         })
@@ -857,6 +864,7 @@ impl G1Env {
             payload: p.payload,
             foot_speed_sq,
             foot_candidates: [&self.foot_candidates[0], &self.foot_candidates[1]],
+            waist_joints: &self.waist_joints,
             arm_reference: self.commands.workspace.as_ref().map(|w| ArmReference {
                 joints: &w.joints,
                 q: self.commands.arm_reference(e),

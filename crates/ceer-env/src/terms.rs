@@ -247,6 +247,8 @@ pub struct TermInputs<'a> {
     pub foot_candidates: [&'a [usize]; 2],
     /// The arm reference (reachable hand targets only).
     pub arm_reference: Option<ArmReference<'a>>,
+    /// Model indices of the waist joints.
+    pub waist_joints: &'a [usize],
 }
 
 /// The gait clock of one environment.
@@ -457,6 +459,12 @@ pub struct RewardConfig {
     pub arm_joint_pos: f64,
     /// σ of the arm joint kernel (rad).
     pub arm_joint_pos_sigma: f64,
+    /// mean_j exp(−(q_j − q_default,j)² / σ²) over the waist joints (yaw, roll, pitch): the hand
+    /// targets live in the pelvis heading frame with the torso upright on it, so a bent waist
+    /// moves every hand away from its target.
+    pub waist_joint_pos: f64,
+    /// σ of the waist joint kernel (rad).
+    pub waist_joint_pos_sigma: f64,
 }
 
 impl Default for RewardConfig {
@@ -490,6 +498,8 @@ impl Default for RewardConfig {
             termination: -10.0,
             arm_joint_pos: 0.0,
             arm_joint_pos_sigma: 0.3,
+            waist_joint_pos: 0.0,
+            waist_joint_pos_sigma: 0.2,
         }
     }
 }
@@ -515,10 +525,11 @@ pub const REWARD_NAMES: [&str; N_REWARD_TERMS] = [
     "orientation",
     "joint_vel",
     "arm_joint_pos",
+    "waist_joint_pos",
 ];
 
 /// Number of reward terms.
-pub const N_REWARD_TERMS: usize = 19;
+pub const N_REWARD_TERMS: usize = 20;
 
 /// The per-episode reward sums an ended [`crate::env::Episode`] reports: the terms of
 /// [`REWARD_NAMES`] (each × the policy dt, as in the reward), then `termination` (the termination
@@ -632,6 +643,12 @@ pub fn reward_terms(
     let ang_body = v.base_ang_vel_body();
     let g = v.projected_gravity();
     let joint_vel_sq: f64 = (0..v.model.n_joints()).map(|j| v.qd(j).powi(2)).sum();
+    let waist = t
+        .waist_joints
+        .iter()
+        .map(|&j| kernel((v.q(j) - t.default_q[j]).powi(2), cfg.waist_joint_pos_sigma))
+        .sum::<f64>()
+        / t.waist_joints.len().max(1) as f64;
     // One kernel per joint, averaged: a kernel of the summed error is flat (no gradient) as soon
     // as a few joints are far from the reference, which is where an untrained arm starts.
     let arm_joint_pos = t.arm_reference.as_ref().map_or(0.0, |r| {
@@ -666,6 +683,7 @@ pub fn reward_terms(
         cfg.orientation * (g[0].powi(2) + g[1].powi(2)),
         cfg.joint_vel * joint_vel_sq,
         cfg.arm_joint_pos * arm_joint_pos,
+        cfg.waist_joint_pos * waist,
     ]
 }
 

@@ -246,6 +246,7 @@ impl RewardConfig {
             ("height_sigma", self.height_sigma),
             ("foot_pos_sigma", self.foot_pos_sigma),
             ("arm_joint_pos_sigma", self.arm_joint_pos_sigma),
+            ("waist_joint_pos_sigma", self.waist_joint_pos_sigma),
         ] {
             positive(key, sigma)?;
         }
@@ -270,6 +271,7 @@ impl RewardConfig {
             ("joint_vel", self.joint_vel),
             ("termination", self.termination),
             ("arm_joint_pos", self.arm_joint_pos),
+            ("waist_joint_pos", self.waist_joint_pos),
         ] {
             finite(key, weight)?;
         }

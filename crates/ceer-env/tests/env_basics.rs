@@ -226,6 +226,7 @@ fn tracking_rewards_follow_their_kernels() {
         foot_speed_sq: [0.0; 2],
         foot_candidates: [&[], &[]],
         arm_reference: None,
+        waist_joints: &[],
         gait: Default::default(),
         gait_cfg: &Default::default(),
         foot_z_stand: 0.0,
