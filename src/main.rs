@@ -30,6 +30,9 @@ enum Command {
     Eval(cli::eval::EvalArgs),
     /// Configs: `config show stage1` prints the effective TOML a run would use.
     Config(cli::config::ConfigArgs),
+    /// Deployable bundles: `export bundle` writes every network as safetensors + ONNX with the
+    /// whole observation/action contract; `export verify` checks one.
+    Export(cli::export::ExportArgs),
     /// Charts re-rendered from a run's metrics CSV or a stiffness report JSON.
     Plot(cli::plot::PlotArgs),
 }
@@ -42,6 +45,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(args) => cli::eval::run(args),
         Command::Config(args) => cli::config::run(args),
         Command::Plot(args) => cli::plot::run(args),
+        Command::Export(args) => cli::export::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

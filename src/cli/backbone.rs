@@ -109,7 +109,7 @@ fn load_policy(checkpoint: &Path, cfg: &Stage1Config, kind: PolicyKind) -> Resul
 
 /// Loads a student as a deterministic policy: a fine-tuning checkpoint (`*.ckpt`, with its
 /// normaliser) or a distilled student's parameters (`student.policy`, raw observations).
-fn load_student(checkpoint: &Path, cfg: &Stage1Config) -> Result<DeterministicPolicy> {
+pub(crate) fn load_student(checkpoint: &Path, cfg: &Stage1Config) -> Result<DeterministicPolicy> {
     let mut small = cfg.clone();
     small.env.num_envs = cfg.finetune.runner.num_envs;
     let env = student_env(&small)?;
@@ -126,7 +126,7 @@ fn load_student(checkpoint: &Path, cfg: &Stage1Config) -> Result<DeterministicPo
 
 /// The evaluated policy's environment settings (its proprioceptive history) from the Stage-1
 /// config.
-fn policy_env_config(cfg: &Stage1Config, history: usize) -> EnvConfig {
+pub(crate) fn policy_env_config(cfg: &Stage1Config, history: usize) -> EnvConfig {
     let mut env = cfg.env.clone();
     env.obs.history = history;
     env

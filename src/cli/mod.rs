@@ -5,6 +5,7 @@ pub mod backend;
 pub mod cartpole;
 pub mod config;
 pub mod eval;
+pub mod export;
 pub mod plot;
 pub mod sim;
 pub mod stage1;

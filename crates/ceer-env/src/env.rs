@@ -465,6 +465,23 @@ impl G1Env {
     pub fn default_pose(&self) -> &[f64] {
         &self.default_q
     }
+    /// The robot model (joint names, limits, frames).
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+    /// The configuration the batch was built from.
+    pub fn config(&self) -> &EnvConfig {
+        &self.cfg
+    }
+    /// Nominal PD gains `(kp, kd)` per joint (N·m/rad, N·m·s/rad, model order), after
+    /// `gain_scale` and before per-episode randomisation.
+    pub fn gains(&self) -> &[(f64, f64)] {
+        &self.gains
+    }
+    /// Joint-target offset per unit (filtered) action (rad, model order), after `action_scale`.
+    pub fn action_scales(&self) -> &[f64] {
+        &self.action_scale
+    }
     /// Action width.
     pub fn action_dim(&self) -> usize {
         self.model.n_joints()

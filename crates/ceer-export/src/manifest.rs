@@ -1,0 +1,372 @@
+//! `manifest.json`: the contract between a bundle's networks and the robot-side program, built
+//! from the environment the networks were trained in (its model, actuation, config and
+//! observation terms), never copied by hand.
+
+use std::collections::BTreeMap;
+
+use ceer_env::env::G1Env;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::vocab::{CommandField, command_fields, term_info};
+
+/// The manifest's format tag.
+pub const FORMAT: &str = "ceer-bundle/1";
+
+/// Unitree's G1 29-DoF motor order 0–28 (`unitree_sdk2` `G1JointIndex`).
+pub const UNITREE_G1_29DOF_MOTOR_ORDER: [&str; 29] = [
+    "left_hip_pitch_joint",
+    "left_hip_roll_joint",
+    "left_hip_yaw_joint",
+    "left_knee_joint",
+    "left_ankle_pitch_joint",
+    "left_ankle_roll_joint",
+    "right_hip_pitch_joint",
+    "right_hip_roll_joint",
+    "right_hip_yaw_joint",
+    "right_knee_joint",
+    "right_ankle_pitch_joint",
+    "right_ankle_roll_joint",
+    "waist_yaw_joint",
+    "waist_roll_joint",
+    "waist_pitch_joint",
+    "left_shoulder_pitch_joint",
+    "left_shoulder_roll_joint",
+    "left_shoulder_yaw_joint",
+    "left_elbow_joint",
+    "left_wrist_roll_joint",
+    "left_wrist_pitch_joint",
+    "left_wrist_yaw_joint",
+    "right_shoulder_pitch_joint",
+    "right_shoulder_roll_joint",
+    "right_shoulder_yaw_joint",
+    "right_elbow_joint",
+    "right_wrist_roll_joint",
+    "right_wrist_pitch_joint",
+    "right_wrist_yaw_joint",
+];
+
+/// The joint-target rule of `control`.
+pub const Q_TARGET_RULE: &str = "a_f = action_filter_alpha * action + (1 - action_filter_alpha) * a_f_prev (a_f_prev = 0 after a reset; non-finite action entries are 0); \
+     q_target = clamp(default_joint_pos + action_scale * a_f, joint_lower, joint_upper)";
+
+/// The PD rule of `control`.
+pub const TORQUE_RULE: &str = "tau = clamp(kp * (q_target - q) - kd * qd, -effort_limit, effort_limit), at every physics step";
+
+/// The whole manifest.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// [`FORMAT`].
+    pub format: String,
+    /// The producer (`ceer <version>`).
+    pub producer: String,
+    /// The robot.
+    pub robot: Robot,
+    /// The action map and actuation.
+    pub control: Control,
+    /// The command term's layout.
+    pub command: CommandLayout,
+    /// The ranges the networks were trained on.
+    pub trained_ranges: serde_json::Value,
+    /// Networks by name (`backbone`; later `ee/iso600` …, `root/resist` …).
+    pub networks: BTreeMap<String, Network>,
+    /// Policies of the paper this bundle does not hold yet, and why.
+    pub not_included: BTreeMap<String, String>,
+    /// The reference inputs/outputs and closed-loop trace (`reference_io.json`).
+    pub reference_io: String,
+    /// SHA-256 and size of every other file of the bundle.
+    pub files: BTreeMap<String, FileDigest>,
+}
+
+/// The robot's identity and joints.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Robot {
+    /// Robot name.
+    pub name: String,
+    /// SHA-256 of `assets/g1/g1_29dof.urdf` (the model the networks were trained on).
+    pub urdf_sha256: String,
+    /// Joints in action order (Unitree's motor order 0–28).
+    pub joint_names: Vec<String>,
+    /// Lower joint limits (rad).
+    pub joint_lower: Vec<f64>,
+    /// Upper joint limits (rad).
+    pub joint_upper: Vec<f64>,
+    /// Joint velocity limits (rad/s).
+    pub velocity_limit: Vec<f64>,
+}
+
+/// The action map and the PD actuation, per joint in `robot.joint_names` order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Control {
+    /// Policy period (s).
+    pub policy_dt: f64,
+    /// Physics (PD) period (s).
+    pub physics_dt: f64,
+    /// Physics steps per policy step.
+    pub decimation: usize,
+    /// Which gains the networks were trained with (`deployed`: `assets/g1/g1_29dof.pd.toml`;
+    /// `stand`: the project's stand gains).
+    pub actuation: String,
+    /// Default joint positions (rad): the zero action's target.
+    pub default_joint_pos: Vec<f64>,
+    /// Proportional gains (N·m/rad).
+    pub kp: Vec<f64>,
+    /// Derivative gains (N·m·s/rad).
+    pub kd: Vec<f64>,
+    /// Torque limits (N·m).
+    pub effort_limit: Vec<f64>,
+    /// Joint-target offset per unit action (rad).
+    pub action_scale: Vec<f64>,
+    /// Nominal action filter factor α (1 = no filter).
+    pub action_filter_alpha: f64,
+    /// [`Q_TARGET_RULE`].
+    pub q_target_rule: String,
+    /// [`TORQUE_RULE`].
+    pub torque_rule: String,
+}
+
+/// The command term's layout.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CommandLayout {
+    /// `3kp` or `5kp`.
+    pub interface: String,
+    /// Width of the command term.
+    pub dim: usize,
+    /// Frames used by the fields.
+    pub frames: BTreeMap<String, String>,
+    /// Fields in order.
+    pub fields: Vec<CommandField>,
+}
+
+/// One network of the bundle.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Network {
+    /// The ONNX file (normaliser folded in).
+    pub onnx: String,
+    /// The safetensors file (layers and the normaliser's exact state).
+    pub safetensors: String,
+    /// Input width `D`.
+    pub input_dim: usize,
+    /// Output width `A`.
+    pub output_dim: usize,
+    /// Layer widths `[D, hidden…, A]`.
+    pub dims: Vec<usize>,
+    /// Activation.
+    pub activation: String,
+    /// Whether the network has an observation normaliser (folded into the ONNX, stored exactly
+    /// in the safetensors file).
+    pub normalizer: bool,
+    /// How to build the input.
+    pub observation: Observation,
+    /// What the output is.
+    pub output: String,
+    /// The checkpoint it was exported from.
+    pub source: String,
+}
+
+/// How a network's input is built.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Observation {
+    /// Frames stacked (policy steps).
+    pub history: usize,
+    /// Order of the stacked frames.
+    pub history_order: String,
+    /// Width of one frame.
+    pub frame_dim: usize,
+    /// How frames and terms are laid out in the input.
+    pub layout: String,
+    /// Terms of one frame, in order.
+    pub terms: Vec<ObsTermSpec>,
+}
+
+/// One observation term of a frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObsTermSpec {
+    /// Vocabulary name (`docs/bundle.md`).
+    pub name: String,
+    /// The env config's name.
+    pub env_term: String,
+    /// Width.
+    pub dim: usize,
+    /// First index within a frame.
+    pub offset: usize,
+    /// Frames stacked (same for every term).
+    pub history: usize,
+    /// Frame of its vectors.
+    pub frame: String,
+    /// Units.
+    pub units: String,
+    /// Multiplier applied before the network (1: none).
+    pub scale: f64,
+    /// Half-width of the uniform noise added in training (0: none); a deployment adds none.
+    pub train_noise: f64,
+    /// Definition.
+    pub definition: String,
+}
+
+/// Digest of one file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FileDigest {
+    /// SHA-256 (hex).
+    pub sha256: String,
+    /// Size (bytes).
+    pub bytes: u64,
+}
+
+/// SHA-256 of `bytes` as hex.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// Interface name as the config spells it.
+fn name_of<T: Serialize>(v: &T) -> String {
+    serde_json::to_value(v)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
+}
+
+/// The robot section of `env`'s model.
+pub fn robot(env: &G1Env) -> Robot {
+    let joints = &env.model().joints;
+    Robot {
+        name: "unitree_g1_29dof".into(),
+        urdf_sha256: sha256_hex(ceer_sim::g1::G1_URDF.as_bytes()),
+        joint_names: joints.iter().map(|j| j.name.clone()).collect(),
+        joint_lower: joints.iter().map(|j| j.lower).collect(),
+        joint_upper: joints.iter().map(|j| j.upper).collect(),
+        velocity_limit: joints.iter().map(|j| j.velocity).collect(),
+    }
+}
+
+/// The control section of `env` (its nominal gains, scales and filter).
+pub fn control(env: &G1Env) -> Control {
+    let cfg = env.config();
+    Control {
+        policy_dt: env.policy_dt(),
+        physics_dt: cfg.physics.dt,
+        decimation: cfg.decimation,
+        actuation: name_of(&cfg.actuation),
+        default_joint_pos: env.default_pose().to_vec(),
+        kp: env.gains().iter().map(|g| g.0).collect(),
+        kd: env.gains().iter().map(|g| g.1).collect(),
+        effort_limit: env.model().joints.iter().map(|j| j.effort).collect(),
+        action_scale: env.action_scales().to_vec(),
+        action_filter_alpha: cfg.action_filter,
+        q_target_rule: Q_TARGET_RULE.into(),
+        torque_rule: TORQUE_RULE.into(),
+    }
+}
+
+/// The command layout of `env`'s interface.
+pub fn command(env: &G1Env) -> CommandLayout {
+    let iface = env.config().commands.interface;
+    let frames = [
+        (
+            "heading",
+            "origin at the pelvis, z up (world), x along the pelvis x axis projected on the ground \
+             (yaw of the pelvis only)",
+        ),
+        ("world z", "gravity-aligned vertical"),
+    ];
+    CommandLayout {
+        interface: name_of(&iface),
+        dim: ceer_env::commands::Command::obs_len(iface),
+        frames: frames
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect(),
+        fields: command_fields(iface),
+    }
+}
+
+/// The ranges `env` trains on: commands, hand box, forces, randomisation, gait.
+pub fn trained_ranges(env: &G1Env) -> serde_json::Value {
+    let c = env.config();
+    let cmd = &c.commands;
+    let right_lo = [
+        cmd.left_hand_box.lo[0],
+        -cmd.left_hand_box.hi[1],
+        cmd.left_hand_box.lo[2],
+    ];
+    let right_hi = [
+        cmd.left_hand_box.hi[0],
+        -cmd.left_hand_box.lo[1],
+        cmd.left_hand_box.hi[2],
+    ];
+    serde_json::json!({
+        "lin_vel_max_mps": cmd.max_lin_vel,
+        "yaw_rate_max_radps": cmd.max_yaw_rate,
+        "root_height_m": cmd.height,
+        "left_hand_box_heading_m": cmd.left_hand_box,
+        "right_hand_box_heading_m": {"lo": right_lo, "hi": right_hi},
+        "hand_targets": cmd.hand_targets,
+        "max_hand_rotation_rad": cmd.max_hand_rotation,
+        "hand_speed_mps_radps": cmd.hand_speed,
+        "left_foot_box_heading_m": cmd.left_foot_box,
+        "walk_probability": cmd.walk_probability,
+        "external_force": {
+            "max_force_n": c.perturbation.max_force_n,
+            "links": c.perturbation.links,
+            "active_links_per_env": c.perturbation.active_links_per_env,
+            "applied_in_training": c.perturb,
+        },
+        "randomization": c.randomize,
+        "gait": c.gait,
+    })
+}
+
+/// The observation of `env`'s actor, read off its config and term widths.
+pub fn observation(env: &G1Env) -> Observation {
+    let cfg = env.config();
+    let (model, iface, n_pert) = (
+        env.model(),
+        cfg.commands.interface,
+        env.perturbed_bodies().len(),
+    );
+    let history = cfg.obs.history;
+    let mut offset = 0;
+    let terms: Vec<ObsTermSpec> = cfg
+        .obs
+        .actor
+        .iter()
+        .map(|&t| {
+            let dim = t.dim(model, iface, n_pert);
+            let i = term_info(t);
+            let noise = cfg
+                .obs
+                .noise
+                .iter()
+                .find(|(n, _)| *n == t)
+                .map_or(0.0, |n| n.1);
+            let spec = ObsTermSpec {
+                name: i.name,
+                env_term: i.env_term,
+                dim,
+                offset,
+                history,
+                frame: i.frame,
+                units: i.units,
+                scale: 1.0,
+                train_noise: noise,
+                definition: i.definition,
+            };
+            offset += dim;
+            spec
+        })
+        .collect();
+    Observation {
+        history,
+        history_order: "oldest_first".into(),
+        frame_dim: offset,
+        layout: format!(
+            "obs = [frame(t-{}), …, frame(t-1), frame(t)]: {history} frames of frame_dim values, oldest \
+             first, each frame the terms in order at offset; after a reset every slot holds the first frame",
+            history.saturating_sub(1)
+        ),
+        terms,
+    }
+}

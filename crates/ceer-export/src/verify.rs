@@ -1,0 +1,224 @@
+//! `export verify`: loads every network of a bundle from its files and checks it against the
+//! training model's recorded outputs, re-runs the closed-loop trace with the bundle's weights,
+//! checks the joint order, the URDF and every file's digest.
+
+use std::path::{Path, PathBuf};
+
+use ceer_learn::DeterministicPolicy;
+use serde::Serialize;
+
+use crate::error::{ExportError, Result};
+use crate::manifest::{self, Manifest, UNITREE_G1_29DOF_MOTOR_ORDER};
+use crate::onnx::OnnxNet;
+use crate::reference::{self, ReferenceIo, Samples};
+use crate::safetensors::{SafeTensors, policy_from_tensors};
+
+/// Largest accepted |bundle forward − training model| on the reference inputs.
+pub const MAX_ABS_ERR: f32 = 1e-5;
+/// Largest accepted |ONNX − training model|.
+pub const ONNX_MAX_ABS_ERR: f32 = 1e-4;
+/// Largest accepted closed-loop action difference (the replay is expected to be exact).
+pub const CLOSED_LOOP_MAX_ERR: f32 = 1e-5;
+
+/// The figures of `export verify --json` (field names kept stable).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct VerifyReport {
+    /// Networks loaded and compared.
+    pub networks_checked: usize,
+    /// Largest |safetensors + project forward − training model| over every network's samples.
+    pub max_abs_err: f32,
+    /// Largest |ONNX − training model| over every network's samples.
+    pub onnx_max_abs_err: f32,
+    /// The runtime that produced `onnx_max_abs_err`.
+    pub onnx_runtime: String,
+    /// Largest action difference over the replayed closed-loop trace.
+    pub closed_loop_max_err: f32,
+    /// Largest observation difference over the replayed trace.
+    pub closed_loop_obs_max_err: f32,
+    /// Steps replayed.
+    pub closed_loop_steps: usize,
+    /// Whether `robot.joint_names` is Unitree's G1 29-DoF motor order and the model's.
+    pub joint_order_matches_unitree: bool,
+    /// Whether `robot.urdf_sha256` is this build's G1 URDF.
+    pub urdf_matches: bool,
+    /// Whether every file has the size and SHA-256 the manifest lists.
+    pub files_match: bool,
+    /// Every check within its bound.
+    pub passed: bool,
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let bytes = crate::error::read(path)?;
+    serde_json::from_slice(&bytes).map_err(|source| ExportError::Json {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// The manifest of the bundle in `dir`, checked for its format tag.
+pub fn read_manifest(dir: &Path) -> Result<Manifest> {
+    let path = dir.join("manifest.json");
+    let m: Manifest = read_json(&path)?;
+    if m.format != manifest::FORMAT {
+        return Err(ExportError::invalid(
+            &path,
+            format!(
+                "format is '{}', this ceer reads '{}'",
+                m.format,
+                manifest::FORMAT
+            ),
+        ));
+    }
+    Ok(m)
+}
+
+/// The network `name` of a bundle, from its safetensors file, checked against the manifest's
+/// widths.
+pub fn load_network(dir: &Path, m: &Manifest, name: &str) -> Result<DeterministicPolicy> {
+    let net = m.networks.get(name).ok_or_else(|| {
+        ExportError::invalid(dir.join("manifest.json"), format!("no network '{name}'"))
+    })?;
+    let path = dir.join(&net.safetensors);
+    let policy = policy_from_tensors(&SafeTensors::read(&path)?, &path)?;
+    check_widths(&path, policy.obs_dim(), policy.action_dim(), net)?;
+    Ok(policy)
+}
+
+fn check_widths(path: &Path, d: usize, a: usize, net: &manifest::Network) -> Result<()> {
+    if (d, a) != (net.input_dim, net.output_dim) {
+        return Err(ExportError::invalid(
+            path,
+            format!(
+                "maps {d} → {a}, the manifest says {} → {}",
+                net.input_dim, net.output_dim
+            ),
+        ));
+    }
+    let frame = net.observation.frame_dim * net.observation.history;
+    if frame != d {
+        return Err(ExportError::invalid(
+            path,
+            format!("input width {d}, the manifest's observation has {frame} values"),
+        ));
+    }
+    Ok(())
+}
+
+/// Largest |a − b| over two equally long sequences of rows (∞ when the shapes differ).
+fn max_err(a: &[Vec<f32>], b: &[Vec<f32>]) -> f32 {
+    if a.len() != b.len() || a.iter().zip(b).any(|(x, y)| x.len() != y.len()) {
+        return f32::INFINITY;
+    }
+    a.iter()
+        .flatten()
+        .zip(b.iter().flatten())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+fn rows(flat: &[f32], width: usize) -> Vec<Vec<f32>> {
+    flat.chunks(width.max(1)).map(<[f32]>::to_vec).collect()
+}
+
+/// (project forward error, ONNX error) of one network on its samples.
+fn check_network(
+    dir: &Path,
+    m: &Manifest,
+    name: &str,
+    s: &Samples,
+) -> Result<(f32, f32, DeterministicPolicy)> {
+    let mut policy = load_network(dir, m, name)?;
+    let net = &m.networks[name];
+    let flat = s.inputs.concat();
+    let ours = rows(&policy.act(&flat)?, policy.action_dim());
+    let onnx_path = dir.join(&net.onnx);
+    let onnx = OnnxNet::read(&onnx_path)?;
+    check_widths(&onnx_path, onnx.input_dim, onnx.output_dim, net)?;
+    let theirs = rows(&onnx.run(&flat, &onnx_path)?, onnx.output_dim);
+    Ok((
+        max_err(&ours, &s.outputs),
+        max_err(&theirs, &s.outputs),
+        policy,
+    ))
+}
+
+/// Whether every listed file has its recorded size and digest (missing files are errors).
+fn files_match(dir: &Path, m: &Manifest) -> Result<bool> {
+    let mut all = true;
+    for (rel, d) in &m.files {
+        let bytes = crate::error::read(&dir.join(rel))?;
+        all &= bytes.len() as u64 == d.bytes && manifest::sha256_hex(&bytes) == d.sha256;
+    }
+    Ok(all)
+}
+
+fn joint_order_ok(m: &Manifest) -> Result<bool> {
+    let model = ceer_sim::g1::load(ceer_sim::model::BaseKind::Floating)
+        .map_err(|e| ExportError::Spec(format!("loading the G1 model: {e}")))?;
+    let unitree = m
+        .robot
+        .joint_names
+        .iter()
+        .map(String::as_str)
+        .eq(UNITREE_G1_29DOF_MOTOR_ORDER);
+    let model_order = m
+        .robot
+        .joint_names
+        .iter()
+        .eq(model.joints.iter().map(|j| &j.name));
+    Ok(unitree && model_order)
+}
+
+/// Verifies the bundle in `dir`.
+pub fn verify_bundle(dir: &Path) -> Result<VerifyReport> {
+    let m = read_manifest(dir)?;
+    let ref_path: PathBuf = dir.join(&m.reference_io);
+    let refs: ReferenceIo = read_json(&ref_path)?;
+    let (mut err, mut onnx_err) = (0.0f32, 0.0f32);
+    let mut trace_policy = None;
+    for name in m.networks.keys() {
+        let s = refs.networks.get(name).ok_or_else(|| {
+            ExportError::invalid(&ref_path, format!("no samples for network '{name}'"))
+        })?;
+        let (e, o, policy) = check_network(dir, &m, name, s)?;
+        err = err.max(e);
+        onnx_err = onnx_err.max(o);
+        if *name == refs.closed_loop.network {
+            trace_policy = Some(policy);
+        }
+    }
+    let t = &refs.closed_loop;
+    let mut policy = trace_policy.ok_or_else(|| {
+        ExportError::invalid(
+            &ref_path,
+            format!("the trace's network '{}' is not in the manifest", t.network),
+        )
+    })?;
+    let replay = reference::closed_loop(&t.network, &mut policy, &t.env_config, t.steps)?;
+    let closed = max_err(&replay.action, &t.action);
+    let closed_obs = max_err(&replay.obs, &t.obs);
+    let joints = joint_order_ok(&m)?;
+    let urdf = m.robot.urdf_sha256 == manifest::sha256_hex(ceer_sim::g1::G1_URDF.as_bytes());
+    let files = files_match(dir, &m)?;
+    let passed = err <= MAX_ABS_ERR
+        && onnx_err <= ONNX_MAX_ABS_ERR
+        && closed <= CLOSED_LOOP_MAX_ERR
+        && joints
+        && urdf
+        && files;
+    Ok(VerifyReport {
+        networks_checked: m.networks.len(),
+        max_abs_err: err,
+        onnx_max_abs_err: onnx_err,
+        onnx_runtime: "ceer-export minimal interpreter (Gemm/Elu/Clip); independent runtimes: \
+                       tract test, scripts/check_bundle_onnxruntime.py"
+            .into(),
+        closed_loop_max_err: closed,
+        closed_loop_obs_max_err: closed_obs,
+        closed_loop_steps: t.steps,
+        joint_order_matches_unitree: joints,
+        urdf_matches: urdf,
+        files_match: files,
+        passed,
+    })
+}

@@ -1,0 +1,254 @@
+//! The bundle's observation vocabulary: one entry per `ceer_env::terms::ObsTerm` (an exhaustive
+//! match, so a new term cannot reach a bundle undocumented), and the layout of the command term
+//! read off `Command::write_obs` (a test writes a command and checks every field's slice).
+//! `docs/bundle.md` defines each name in words.
+
+use ceer_env::commands::{Command, Interface};
+use ceer_env::terms::ObsTerm;
+use serde::{Deserialize, Serialize};
+
+/// What a deployer needs to build one observation term.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TermInfo {
+    /// The bundle's name of the term (see `docs/bundle.md`).
+    pub name: String,
+    /// The environment config's name of the term (`env.obs.actor`).
+    pub env_term: String,
+    /// The frame its vectors are expressed in.
+    pub frame: String,
+    /// Units of its values.
+    pub units: String,
+    /// One-line definition.
+    pub definition: String,
+}
+
+fn info(name: &str, env_term: ObsTerm, frame: &str, units: &str, definition: &str) -> TermInfo {
+    let env_term = serde_json::to_value(env_term)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default();
+    TermInfo {
+        name: name.into(),
+        env_term,
+        frame: frame.into(),
+        units: units.into(),
+        definition: definition.into(),
+    }
+}
+
+/// The vocabulary entry of `term`.
+pub fn term_info(term: ObsTerm) -> TermInfo {
+    use ObsTerm::*;
+    match term {
+        BaseAngVel => info(
+            "base_ang_vel",
+            term,
+            "pelvis (base link, body-fixed)",
+            "rad/s",
+            "angular velocity of the pelvis relative to the world, in pelvis axes (x forward, y left, z up)",
+        ),
+        ProjectedGravity => info(
+            "projected_gravity",
+            term,
+            "pelvis (base link, body-fixed)",
+            "1 (unit vector)",
+            "R_pelvis^T · (0, 0, −1): the gravity direction in pelvis axes; (0, 0, −1) when upright",
+        ),
+        JointPos => info(
+            "joint_pos_rel",
+            term,
+            "joint space, robot.joint_names order",
+            "rad",
+            "q − control.default_joint_pos",
+        ),
+        JointVel => info(
+            "joint_vel",
+            term,
+            "joint space, robot.joint_names order",
+            "rad/s",
+            "joint velocities q̇ (not relative to anything)",
+        ),
+        PrevActions => info(
+            "prev_actions",
+            term,
+            "action space, robot.joint_names order",
+            "1 (network output units)",
+            "the raw network output sent at the previous policy step (before the action filter and \
+             the joint-limit clamp; non-finite entries replaced by 0); zeros after a reset",
+        ),
+        Command => info(
+            "command",
+            term,
+            "heading frame (see command.frames)",
+            "see command.fields",
+            "the EE–root command; layout in the manifest's `command`",
+        ),
+        GaitPhase => info(
+            "gait_phase",
+            term,
+            "none",
+            "1",
+            "[sin 2πφ, cos 2πφ, 1] while walking is commanded, [0, 0, 0] while standing; φ advances \
+             by policy_dt / gait period per step and restarts at 0 when standing",
+        ),
+        BaseLinVel => info(
+            "base_lin_vel",
+            term,
+            "pelvis (base link, body-fixed)",
+            "m/s",
+            "privileged: pelvis linear velocity in pelvis axes",
+        ),
+        ExternalForces => info(
+            "external_forces",
+            term,
+            "heading frame",
+            "N",
+            "privileged: the external force on each perturbed link",
+        ),
+        Friction => info(
+            "friction",
+            term,
+            "none",
+            "1",
+            "privileged: friction coefficient",
+        ),
+        Payload => info(
+            "payload",
+            term,
+            "torso link",
+            "kg, m",
+            "privileged: payload mass and its offset",
+        ),
+        FootContacts => info(
+            "foot_contacts",
+            term,
+            "none",
+            "1 (0 or 1)",
+            "privileged: whether each foot carries a normal force > 1 N",
+        ),
+        HandPos => info(
+            "hand_pos",
+            term,
+            "heading frame, origin at the pelvis",
+            "m",
+            "privileged: hand positions (left, right)",
+        ),
+        ArmReference => info(
+            "arm_reference",
+            term,
+            "joint space (left arm, right arm)",
+            "rad",
+            "privileged: arm reference joint positions minus the default pose",
+        ),
+    }
+}
+
+/// One field of the command term.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CommandField {
+    /// Field name.
+    pub name: String,
+    /// First index within the command term.
+    pub offset: usize,
+    /// Number of values.
+    pub dim: usize,
+    /// Frame.
+    pub frame: String,
+    /// Units.
+    pub units: String,
+    /// Definition.
+    pub definition: String,
+}
+
+fn field(
+    name: &str,
+    offset: usize,
+    dim: usize,
+    frame: &str,
+    units: &str,
+    def: &str,
+) -> CommandField {
+    CommandField {
+        name: name.into(),
+        offset,
+        dim,
+        frame: frame.into(),
+        units: units.into(),
+        definition: def.into(),
+    }
+}
+
+/// The fields of the command term for `interface`, in the order `Command::write_obs` writes
+/// them.
+pub fn command_fields(interface: Interface) -> Vec<CommandField> {
+    const H: &str =
+        "heading frame: origin at the pelvis, z up, x along the pelvis heading (yaw only)";
+    let rot = "first two columns of the rotation matrix heading ← hand (column-major: r00, r10, r20, r01, r11, r21)";
+    let mut f = vec![
+        field(
+            "root_lin_vel_xy",
+            0,
+            2,
+            H,
+            "m/s",
+            "commanded planar pelvis velocity (vx, vy)",
+        ),
+        field(
+            "root_yaw_rate",
+            2,
+            1,
+            "world z",
+            "rad/s",
+            "commanded yaw rate",
+        ),
+        field(
+            "root_height",
+            3,
+            1,
+            "world z above the ground",
+            "m",
+            "commanded pelvis height",
+        ),
+        field(
+            "left_hand_pos",
+            4,
+            3,
+            H,
+            "m",
+            "left hand EE point relative to the pelvis",
+        ),
+        field(
+            "right_hand_pos",
+            7,
+            3,
+            H,
+            "m",
+            "right hand EE point relative to the pelvis",
+        ),
+        field("left_hand_rot6d", 10, 6, H, "1", rot),
+        field("right_hand_rot6d", 16, 6, H, "1", rot),
+    ];
+    if interface == Interface::Kp5 {
+        f.push(field(
+            "left_foot_pos",
+            22,
+            3,
+            H,
+            "m",
+            "left foot EE point relative to the pelvis",
+        ));
+        f.push(field(
+            "right_foot_pos",
+            25,
+            3,
+            H,
+            "m",
+            "right foot EE point relative to the pelvis",
+        ));
+    }
+    debug_assert_eq!(
+        f.last().map(|x| x.offset + x.dim),
+        Some(Command::obs_len(interface))
+    );
+    f
+}

@@ -1,0 +1,96 @@
+//! `ceer export` through the built binary (issue 16): the committed student exports from any
+//! working directory and its bundle verifies (exact forward and replay, ONNX within bounds,
+//! Unitree joint order); Stage-2 folders that do not exist fail with "not trained yet".
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// `ceer args` run in `cwd`.
+fn ceer_in(cwd: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ceer"))
+        .current_dir(cwd)
+        .args(args)
+        .output()
+        .expect("ceer runs")
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// The committed student, exported from a folder outside the repository, verifies.
+#[test]
+fn committed_student_bundle_verifies() {
+    let tmp = tempfile_dir();
+    let out = tmp.join("bundle");
+    let out_s = out.to_str().unwrap();
+    let exported = ceer_in(&tmp, &["export", "bundle", "--out", out_s, "--json"]);
+    assert!(
+        exported.status.success(),
+        "export failed:\n{}",
+        stderr(&exported)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&exported.stdout).unwrap();
+    eprintln!("bundle: {summary}");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["format"], "ceer-bundle/1");
+    assert_eq!(
+        m["networks"]["backbone"]["source"],
+        "experiments/stage1/run/student.policy"
+    );
+    assert_eq!(m["networks"]["backbone"]["input_dim"], 575);
+    assert_eq!(m["networks"]["backbone"]["observation"]["history"], 5);
+    let verified = ceer_in(&tmp, &["export", "verify", "--bundle", out_s, "--json"]);
+    assert!(
+        verified.status.success(),
+        "verify failed:\n{}",
+        stderr(&verified)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&verified.stdout).unwrap();
+    eprintln!("verify: {r}");
+    assert_eq!(r["networks_checked"], 1);
+    assert_eq!(r["max_abs_err"].as_f64(), Some(0.0));
+    assert!(r["onnx_max_abs_err"].as_f64().unwrap() <= 1e-4);
+    assert_eq!(r["closed_loop_max_err"].as_f64(), Some(0.0));
+    assert_eq!(r["joint_order_matches_unitree"], true);
+    std::fs::remove_dir_all(&tmp).ok();
+}
+
+/// `--experts` / `--root` naming a missing folder: exit 1, "not trained yet", nothing written.
+#[test]
+fn missing_stage2_folders_are_not_trained_yet() {
+    let tmp = tempfile_dir();
+    let out = tmp.join("bundle");
+    for flag in ["--experts", "--root"] {
+        let r = ceer_in(
+            &tmp,
+            &[
+                "export",
+                "bundle",
+                "--out",
+                out.to_str().unwrap(),
+                flag,
+                "no/such/dir",
+            ],
+        );
+        assert_eq!(r.status.code(), Some(1));
+        let e = stderr(&r);
+        assert!(e.contains(flag) && e.contains("not trained yet"), "{e}");
+        assert!(!out.exists());
+    }
+    std::fs::remove_dir_all(&tmp).ok();
+}
+
+/// A fresh folder under the system temp dir.
+fn tempfile_dir() -> std::path::PathBuf {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static N: AtomicUsize = AtomicUsize::new(0);
+    let dir = std::env::temp_dir().join(format!(
+        "ceer-export-test-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
