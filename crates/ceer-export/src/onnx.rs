@@ -216,18 +216,20 @@ pub fn fold_normalizer(mlp: &DenseMlp, norm: Option<&RunningNorm>) -> DenseMlp {
     let Some(norm) = norm.filter(|n| n.count > 0.0) else {
         return out;
     };
-    let (d_in, d_out) = (mlp.dims[0], mlp.dims[1]);
-    let scale: Vec<f64> = norm
+    let d_out = mlp.dims[1];
+    let scale = norm
         .variance()
-        .iter()
-        .map(|v| 1.0 / (v.sqrt() + norm.eps))
-        .collect();
+        .into_iter()
+        .map(|v| 1.0 / (v.sqrt() + norm.eps));
     let mut bias: Vec<f64> = mlp.biases[0].iter().map(|&b| b as f64).collect();
-    for i in 0..d_in {
-        for o in 0..d_out {
-            let w = mlp.weights[0][i * d_out + o] as f64 * scale[i];
-            out.weights[0][i * d_out + o] = w as f32;
-            bias[o] -= w * norm.mean[i];
+    let rows = out.weights[0]
+        .chunks_mut(d_out)
+        .zip(mlp.weights[0].chunks(d_out));
+    for ((row_out, row), (s, mu)) in rows.zip(scale.zip(&norm.mean)) {
+        for ((w_out, &w), b) in row_out.iter_mut().zip(row).zip(bias.iter_mut()) {
+            let folded = w as f64 * s;
+            *w_out = folded as f32;
+            *b -= folded * mu;
         }
     }
     out.biases[0] = bias.iter().map(|&b| b as f32).collect();
