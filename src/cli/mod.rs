@@ -6,6 +6,7 @@ pub mod cartpole;
 pub mod compliance;
 pub mod config;
 pub mod eval;
+pub mod export;
 pub mod plot;
 pub mod sim;
 pub mod stage1;
