@@ -126,6 +126,13 @@ fn bundle(args: BundleArgs) -> Result<()> {
             .join("config.toml")
     });
     let cfg = load_stage1_config(&config, &[])?;
+    // The bundle's q_target rule is `default + scale · a`; the IK arm feed-forward is not in the
+    // format yet, and a bundle without it would drive the arms wrongly.
+    anyhow::ensure!(
+        !cfg.env.arm_feedforward,
+        "{}: env.arm_feedforward = true (IK arm feed-forward) is not representable in ceer-bundle/1 yet",
+        config.display()
+    );
     let policy = load_student(&checkpoint, &cfg)?;
     let not_included = BTreeMap::from([
         (
