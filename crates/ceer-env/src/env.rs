@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 use crate::commands::{Command, CommandConfig, CommandGenerator, HandTargets, Nominal};
 use crate::perturbation::{PerturbationScheduler, TrainingPerturbationConfig};
 use crate::randomize::{EnvParams, RandomizeConfig, randomize_env};
-use crate::reach::{ARM_DOF, ARM_JOINTS, ArmIk, ArmQ, ArmWorkspace, HandFk, ReachError};
+use crate::reach::{ARM_DOF, ArmIk, ArmQ, ArmWorkspace, HandFk, ReachError, arm_joint_indices};
 use crate::residual::CommandResidual;
 use crate::terms::{
     ArmReference, EnvView, GaitClock, GaitConfig, ObsTerm, RewardConfig, TermInputs,
@@ -361,17 +361,13 @@ impl G1Env {
             .iter()
             .filter_map(|name| model.joint_index(name))
             .collect();
-        let arm_joints: Vec<usize> = ARM_JOINTS
-            .iter()
-            .flatten()
-            .filter_map(|name| model.joint_index(name))
-            .collect();
+        let arm_joints = arm_joint_indices(&model)?;
         let action_scale = actuation
             .action_scale
             .iter()
             .enumerate()
             .map(|(j, s)| {
-                let arm = if arm_joints.contains(&j) {
+                let arm = if arm_joints.iter().flatten().any(|&a| a == j) {
                     cfg.arm_action_scale
                 } else {
                     1.0
@@ -394,14 +390,7 @@ impl G1Env {
         };
         let sent_commands = (0..cfg.num_envs).map(|e| *commands.command(e)).collect();
         let arm_ff = if cfg.arm_feedforward {
-            let mut joints = [[0; ARM_DOF]; 2];
-            for (h, names) in ARM_JOINTS.iter().enumerate() {
-                for (k, name) in names.iter().enumerate() {
-                    joints[h][k] = model
-                        .joint_index(name)
-                        .ok_or_else(|| EnvError::UnknownLink(name.to_string()))?;
-                }
-            }
+            let joints = arm_joints;
             let default: ArmQ = joints.map(|arm| arm.map(|j| default_q[j]));
             Some(ArmFeedforward {
                 ik: ArmIk::new(&model, &default_q, hand_frames, joints),

@@ -102,6 +102,19 @@ pub const WORKSPACE_CANDIDATES: usize = 16_384;
 /// Fewest accepted goals per hand for a usable workspace.
 pub const MIN_REACHABLE_POSES: usize = 256;
 
+/// Model indices of [`ARM_JOINTS`], left arm then right.
+pub fn arm_joint_indices(model: &Model) -> Result<[[usize; ARM_DOF]; 2], ReachError> {
+    let mut joints = [[0; ARM_DOF]; 2];
+    for (h, names) in ARM_JOINTS.iter().enumerate() {
+        for (k, name) in names.iter().enumerate() {
+            joints[h][k] = model
+                .joint_index(name)
+                .ok_or_else(|| ReachError::MissingJoint(name.to_string()))?;
+        }
+    }
+    Ok(joints)
+}
+
 /// The box of hand `h` (0 left, 1 right: the left box mirrored in y).
 pub fn hand_box(cfg: &CommandConfig, h: usize) -> Range3 {
     let b = cfg.left_hand_box;
@@ -129,14 +142,7 @@ impl ArmWorkspace {
         cfg: &CommandConfig,
         seed: u64,
     ) -> Result<Self, ReachError> {
-        let mut joints = [[0; ARM_DOF]; 2];
-        for (h, names) in ARM_JOINTS.iter().enumerate() {
-            for (k, name) in names.iter().enumerate() {
-                joints[h][k] = model
-                    .joint_index(name)
-                    .ok_or_else(|| ReachError::MissingJoint(name.to_string()))?;
-            }
-        }
+        let joints = arm_joint_indices(model)?;
         let default: ArmQ = joints.map(|arm| arm.map(|j| default_q[j]));
         let mut rng = SplitMix64::new(seed ^ 0xA2F1_9C3B_5D7E_4081);
         let candidates: Vec<ArmQ> = (0..WORKSPACE_CANDIDATES)
