@@ -294,6 +294,8 @@ pub struct G1Env {
     arm_ff: Option<ArmFeedforward>,
     /// Model indices of the waist joints (the `waist_joint_pos` reward).
     waist_joints: Vec<usize>,
+    /// Hip pitch, knee and ankle pitch of each leg (left, right).
+    leg_pitch_joints: [[usize; 3]; 2],
 }
 
 /// The arm feed-forward state ([`EnvConfig::arm_feedforward`]).
@@ -303,6 +305,22 @@ struct ArmFeedforward {
     default: ArmQ,
     /// Each env's IK solution for its sent hand command.
     q: Vec<ArmQ>,
+}
+
+/// Hip pitch, knee and ankle pitch of each leg (left, right): the joints of the gait reference.
+fn leg_pitch_joint_indices(model: &Model) -> Result<[[usize; 3]; 2], EnvError> {
+    let joint = |name: String| {
+        model.joint_index(&name).ok_or(EnvError::Invalid(format!(
+            "the model has no joint '{name}'"
+        )))
+    };
+    let mut out = [[0; 3]; 2];
+    for (f, side) in ["left", "right"].into_iter().enumerate() {
+        for (k, part) in ["hip_pitch", "knee", "ankle_pitch"].into_iter().enumerate() {
+            out[f][k] = joint(format!("{side}_{part}_joint"))?;
+        }
+    }
+    Ok(out)
 }
 
 fn frame(model: &Model, name: &str) -> Result<usize, EnvError> {
@@ -362,6 +380,7 @@ impl G1Env {
             .filter_map(|name| model.joint_index(name))
             .collect();
         let arm_joints = arm_joint_indices(&model)?;
+        let leg_pitch_joints = leg_pitch_joint_indices(&model)?;
         let action_scale = actuation
             .action_scale
             .iter()
@@ -477,6 +496,7 @@ impl G1Env {
             hand_fk,
             arm_ff,
             waist_joints,
+            leg_pitch_joints,
             model,
             backend: Box::new(CpuBackend),
         })
@@ -871,6 +891,10 @@ impl G1Env {
             foot_speed_sq,
             foot_candidates: [&self.foot_candidates[0], &self.foot_candidates[1]],
             waist_joints: &self.waist_joints,
+            leg_pitch_joints: &self.leg_pitch_joints,
+            arm_feedforward_offset: self.arm_ff.as_ref().map(|ff| {
+                std::array::from_fn(|h| std::array::from_fn(|k| ff.q[e][h][k] - ff.default[h][k]))
+            }),
             arm_reference: self.commands.workspace.as_ref().map(|w| ArmReference {
                 joints: &w.joints,
                 q: self.commands.arm_reference(e),

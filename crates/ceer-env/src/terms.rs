@@ -201,6 +201,11 @@ pub enum ObsTerm {
     /// Privileged: the arm reference of reachable hand targets minus the default pose (14,
     /// left arm then right, [`crate::reach::ARM_JOINTS`]); zeros without one.
     ArmReference,
+    /// The arm feed-forward (`env.arm_feedforward`: the IK solution of the sent hand command)
+    /// minus the default pose (14, left arm then right); zeros without feed-forward. Deployable:
+    /// the robot runs the same IK on its command. With it the policy sees each arm joint's
+    /// deflection from its feed-forward target, which an external force causes.
+    ArmFeedforward,
 }
 
 /// The arm reference of an environment with reachable hand targets.
@@ -249,6 +254,10 @@ pub struct TermInputs<'a> {
     pub arm_reference: Option<ArmReference<'a>>,
     /// Model indices of the waist joints.
     pub waist_joints: &'a [usize],
+    /// The arm feed-forward minus the default arm pose (arm feed-forward only).
+    pub arm_feedforward_offset: Option<ArmQ>,
+    /// Model indices of each leg's sagittal joints (hip pitch, knee, ankle pitch; left, right).
+    pub leg_pitch_joints: &'a [[usize; 3]; 2],
 }
 
 /// The gait clock of one environment.
@@ -273,6 +282,9 @@ pub struct GaitConfig {
     pub swing_height_m: f64,
     /// A command is "walking" when |v_xy| (m/s) or |ω_z| (rad/s) exceeds this.
     pub command_threshold: f64,
+    /// Peak hip-pitch flexion A (rad) of the swing-leg reference of [`RewardConfig::leg_gait_ref`]:
+    /// hip −A, knee +2A, ankle −A at mid-swing, which lifts the foot with its sole level.
+    pub swing_joint_amplitude: f64,
 }
 
 impl Default for GaitConfig {
@@ -282,6 +294,7 @@ impl Default for GaitConfig {
             stance_fraction: 0.55,
             swing_height_m: 0.08,
             command_threshold: 0.05,
+            swing_joint_amplitude: 0.3,
         }
     }
 }
@@ -303,6 +316,25 @@ impl GaitClock {
     pub fn stance(&self, cfg: &GaitConfig, f: usize) -> bool {
         !self.walking || (self.phase + 0.5 * f as f64).fract() < cfg.stance_fraction
     }
+
+    /// Swing bump of foot `f`: sin(π s) over its swing progress s ∈ [0, 1), 0 in stance and
+    /// while standing.
+    pub fn swing_bump(&self, cfg: &GaitConfig, f: usize) -> f64 {
+        if self.stance(cfg, f) {
+            return 0.0;
+        }
+        let phase = (self.phase + 0.5 * f as f64).fract();
+        let s = (phase - cfg.stance_fraction) / (1.0 - cfg.stance_fraction);
+        (std::f64::consts::PI * s).sin()
+    }
+
+    /// Reference offsets from the default pose of foot `f`'s hip pitch, knee and ankle pitch
+    /// (rad): a flexion of the swing leg that keeps the sole parallel to the pelvis
+    /// (−A, +2A, −A sum to 0), zero in stance.
+    pub fn leg_reference_offsets(&self, cfg: &GaitConfig, f: usize) -> [f64; 3] {
+        let a = cfg.swing_joint_amplitude * self.swing_bump(cfg, f);
+        [-a, 2.0 * a, -a]
+    }
 }
 
 impl ObsTerm {
@@ -319,7 +351,7 @@ impl ObsTerm {
             ObsTerm::Payload => 4,
             ObsTerm::FootContacts => 2,
             ObsTerm::HandPos => 6,
-            ObsTerm::ArmReference => 2 * ARM_DOF,
+            ObsTerm::ArmReference | ObsTerm::ArmFeedforward => 2 * ARM_DOF,
         }
     }
 
@@ -381,6 +413,16 @@ impl ObsTerm {
                         for k in 0..ARM_DOF {
                             let j = r.joints[h][k];
                             out[h * ARM_DOF + k] = (r.q[h][k] - t.default_q[j]) as f32;
+                        }
+                    }
+                }
+            }
+            ObsTerm::ArmFeedforward => {
+                out[..2 * ARM_DOF].fill(0.0);
+                if let Some(offset) = &t.arm_feedforward_offset {
+                    for h in 0..2 {
+                        for k in 0..ARM_DOF {
+                            out[h * ARM_DOF + k] = offset[h][k] as f32;
                         }
                     }
                 }
@@ -465,6 +507,13 @@ pub struct RewardConfig {
     pub waist_joint_pos: f64,
     /// σ of the waist joint kernel (rad).
     pub waist_joint_pos_sigma: f64,
+    /// mean_j exp(−(q_j − q_ref,j)² / σ²) over the six sagittal leg joints, towards the default
+    /// pose plus the gait clock's swing flexion ([`GaitClock::leg_reference_offsets`]): a
+    /// stepping prior in joint space, as Humanoid-Gym's reference-joint reward, that gives
+    /// walking commands a gradient before any step has succeeded.
+    pub leg_gait_ref: f64,
+    /// σ of the leg reference kernel (rad).
+    pub leg_gait_ref_sigma: f64,
 }
 
 impl Default for RewardConfig {
@@ -500,6 +549,8 @@ impl Default for RewardConfig {
             arm_joint_pos_sigma: 0.3,
             waist_joint_pos: 0.0,
             waist_joint_pos_sigma: 0.2,
+            leg_gait_ref: 0.0,
+            leg_gait_ref_sigma: 0.3,
         }
     }
 }
@@ -526,10 +577,11 @@ pub const REWARD_NAMES: [&str; N_REWARD_TERMS] = [
     "joint_vel",
     "arm_joint_pos",
     "waist_joint_pos",
+    "leg_gait_ref",
 ];
 
 /// Number of reward terms.
-pub const N_REWARD_TERMS: usize = 20;
+pub const N_REWARD_TERMS: usize = 21;
 
 /// The per-episode reward sums an ended [`crate::env::Episode`] reports: the terms of
 /// [`REWARD_NAMES`] (each × the policy dt, as in the reward), then `termination` (the termination
@@ -663,6 +715,19 @@ pub fn reward_terms(
             .sum::<f64>()
             / (2 * ARM_DOF) as f64
     });
+    let leg_gait_ref = (0..2)
+        .flat_map(|f| {
+            let offsets = t.gait.leg_reference_offsets(t.gait_cfg, f);
+            (0..3).map(move |k| (t.leg_pitch_joints[f][k], offsets[k]))
+        })
+        .map(|(j, offset)| {
+            kernel(
+                (v.q(j) - t.default_q[j] - offset).powi(2),
+                cfg.leg_gait_ref_sigma,
+            )
+        })
+        .sum::<f64>()
+        / 6.0;
     [
         cfg.hand_pos * hand_pos,
         cfg.hand_pos_fine * hand_pos_fine,
@@ -684,6 +749,7 @@ pub fn reward_terms(
         cfg.joint_vel * joint_vel_sq,
         cfg.arm_joint_pos * arm_joint_pos,
         cfg.waist_joint_pos * waist,
+        cfg.leg_gait_ref * leg_gait_ref,
     ]
 }
 

@@ -178,6 +178,17 @@ impl EnvConfig {
             "obs.actor",
             "arm_reference is privileged (a real G1 does not measure it): it belongs in obs.critic",
         )?;
+        require(
+            self.arm_feedforward
+                || !self
+                    .obs
+                    .actor
+                    .iter()
+                    .chain(&self.obs.critic)
+                    .any(|t| *t == ObsTerm::ArmFeedforward),
+            "obs",
+            "the arm_feedforward term needs env.arm_feedforward = true",
+        )?;
         self.obs.validate().map_err(|e| e.under("obs"))?;
         self.rewards.validate().map_err(|e| e.under("rewards"))?;
         self.terminations
@@ -247,6 +258,7 @@ impl RewardConfig {
             ("foot_pos_sigma", self.foot_pos_sigma),
             ("arm_joint_pos_sigma", self.arm_joint_pos_sigma),
             ("waist_joint_pos_sigma", self.waist_joint_pos_sigma),
+            ("leg_gait_ref_sigma", self.leg_gait_ref_sigma),
         ] {
             positive(key, sigma)?;
         }
@@ -272,6 +284,7 @@ impl RewardConfig {
             ("termination", self.termination),
             ("arm_joint_pos", self.arm_joint_pos),
             ("waist_joint_pos", self.waist_joint_pos),
+            ("leg_gait_ref", self.leg_gait_ref),
         ] {
             finite(key, weight)?;
         }
@@ -341,6 +354,7 @@ impl GaitConfig {
             format!("must be in (0, 1), got {}", self.stance_fraction),
         )?;
         non_negative("swing_height_m", self.swing_height_m)?;
+        non_negative("swing_joint_amplitude", self.swing_joint_amplitude)?;
         non_negative("command_threshold", self.command_threshold)
     }
 }

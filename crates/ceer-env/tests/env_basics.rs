@@ -227,6 +227,8 @@ fn tracking_rewards_follow_their_kernels() {
         foot_candidates: [&[], &[]],
         arm_reference: None,
         waist_joints: &[],
+        leg_pitch_joints: &[[0; 3]; 2],
+        arm_feedforward_offset: None,
         gait: Default::default(),
         gait_cfg: &Default::default(),
         foot_z_stand: 0.0,

@@ -140,6 +140,13 @@ pub fn term_info(term: ObsTerm) -> TermInfo {
             "rad",
             "privileged: arm reference joint positions minus the default pose",
         ),
+        ArmFeedforward => info(
+            "arm_feedforward",
+            term,
+            "joint space (left arm, right arm)",
+            "rad",
+            "IK arm feed-forward of the hand command minus the default pose",
+        ),
     }
 }
 
