@@ -7,6 +7,7 @@ pub mod compliance;
 pub mod config;
 pub mod eval;
 pub mod export;
+pub mod interrupt;
 pub mod plot;
 pub mod sim;
 pub mod stage1;

@@ -364,6 +364,7 @@ fn make_env(cfg: &Stage1Config, view: ActorView, seed_offset: u64) -> Result<G1V
 pub fn run(args: Stage1Args) -> Result<()> {
     init_threads(args.threads);
     tune_allocator();
+    super::interrupt::install();
     let cfg = load_config(&args)?;
     let phases: &[Phase] = match args.phase {
         Phase::All => &[Phase::Teacher, Phase::Student, Phase::Finetune],
@@ -491,13 +492,22 @@ fn ppo_phase(
                 m.action_std
             );
         }
-        if runner.iteration.is_multiple_of(save_every) {
+        let interrupted = super::interrupt::requested();
+        if interrupted || runner.iteration.is_multiple_of(save_every) {
             runner.save_checkpoint(&ckpt)?;
             write_metrics(
                 &out.join(format!("{name}_metrics.csv")),
                 &out.join("tensorboard").join(name),
                 &runner.history,
             )?;
+        }
+        if interrupted {
+            progress.finish();
+            return Err(super::interrupt::stopped(
+                &format!("stage1 {name}"),
+                runner.iteration,
+                &ckpt,
+            ));
         }
     }
     progress.finish();
@@ -650,9 +660,13 @@ fn student(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {
             m.teacher_share,
             steps_per_iteration as f64 / secs
         ));
-        if (it + 1) % 10 == 0 {
+        let interrupted = super::interrupt::requested();
+        if interrupted || (it + 1) % 10 == 0 {
             save_policy(&distiller.student.policy, &path)?;
             write_atomic(&args.out.join("student_metrics.csv"), csv.as_bytes())?;
+        }
+        if interrupted {
+            return Err(super::interrupt::stopped("stage1 student", it + 1, &path));
         }
     }
     save_policy(&distiller.student.policy, &path)?;

@@ -527,6 +527,7 @@ fn flag_overrides(args: &Stage2Args) -> Vec<String> {
 pub fn run(args: Stage2Args) -> Result<()> {
     init_threads(args.threads);
     tune_allocator();
+    super::interrupt::install();
     ceer_env::compliance::ExpertSpec::named(&args.expert)
         .map_err(|e| anyhow::anyhow!("--expert: {e}"))?;
     let cfg: Stage2Config = load(args.config.as_deref(), &flag_overrides(&args))?;
@@ -626,9 +627,18 @@ impl Stage2Run<'_> {
                 m.action_std,
                 100.0 * stats.hand_targets_outside_box as f64 / stats.hand_targets.max(1) as f64
             );
-            if runner.iteration.is_multiple_of(every) {
+            let interrupted = super::interrupt::requested();
+            if interrupted || runner.iteration.is_multiple_of(every) {
                 runner.save_checkpoint(&ckpt)?;
                 write_metrics(&metrics, &tb, &runner.history)?;
+            }
+            if interrupted {
+                progress.finish();
+                return Err(super::interrupt::stopped(
+                    "stage2 teacher",
+                    runner.iteration,
+                    &ckpt,
+                ));
             }
         }
         progress.finish();

@@ -36,8 +36,8 @@ use crate::randomize::{EnvParams, RandomizeConfig, randomize_env};
 use crate::reach::{ARM_DOF, ArmIk, ArmQ, ArmWorkspace, HandFk, ReachError, arm_joint_indices};
 use crate::residual::CommandResidual;
 use crate::terms::{
-    ArmReference, EnvView, GaitClock, GaitConfig, ObsTerm, RewardConfig, TermInputs,
-    TerminationConfig, reward_terms, terminated,
+    ArmReference, EnvView, GaitClock, GaitConfig, LEG_REFERENCE_JOINTS, ObsTerm, RewardConfig,
+    TermInputs, TerminationConfig, reward_terms, terminated,
 };
 
 /// Which PD gains and action scales drive the joints.
@@ -131,6 +131,12 @@ pub struct EnvConfig {
     /// kinematics; `q_ik` is a function of the command alone, so a deployed controller computes
     /// it the same way.
     pub arm_feedforward: bool,
+    /// Leg feed-forward from the gait clock: while a velocity command is active, each leg's hip
+    /// pitch, knee and ankle pitch targets get the swing flexion of
+    /// [`GaitClock::leg_reference_offsets`] (zero in stance and while standing), so the open-loop
+    /// stepping rhythm comes with the action map and the policy learns to balance and steer it.
+    /// A function of the command and time alone (the gait clock), so deployable.
+    pub leg_feedforward: bool,
     /// Extra multiplier on the arm joints' action scales (with the feed-forward the policy's arm
     /// output is a correction, which needs less range than a whole arm posture).
     pub arm_action_scale: f64,
@@ -163,6 +169,7 @@ impl Default for EnvConfig {
             action_scale: 1.0,
             action_filter: 0.9,
             arm_feedforward: false,
+            leg_feedforward: false,
             arm_action_scale: 1.0,
             gain_scale: 1.0,
             gait: GaitConfig::default(),
@@ -294,8 +301,10 @@ pub struct G1Env {
     arm_ff: Option<ArmFeedforward>,
     /// Model indices of the waist joints (the `waist_joint_pos` reward).
     waist_joints: Vec<usize>,
-    /// Hip pitch, knee and ankle pitch of each leg (left, right).
-    leg_pitch_joints: [[usize; 3]; 2],
+    /// The gait reference joints of each leg ([`LEG_REFERENCE_JOINTS`]; left, right).
+    leg_joints: [[usize; 6]; 2],
+    /// Hip-to-ankle distance at the default pose (m).
+    leg_length_m: f64,
 }
 
 /// The arm feed-forward state ([`EnvConfig::arm_feedforward`]).
@@ -307,17 +316,17 @@ struct ArmFeedforward {
     q: Vec<ArmQ>,
 }
 
-/// Hip pitch, knee and ankle pitch of each leg (left, right): the joints of the gait reference.
-fn leg_pitch_joint_indices(model: &Model) -> Result<[[usize; 3]; 2], EnvError> {
+/// The gait reference joints of each leg (left, right; [`LEG_REFERENCE_JOINTS`]).
+fn leg_joint_indices(model: &Model) -> Result<[[usize; 6]; 2], EnvError> {
     let joint = |name: String| {
         model.joint_index(&name).ok_or(EnvError::Invalid(format!(
             "the model has no joint '{name}'"
         )))
     };
-    let mut out = [[0; 3]; 2];
+    let mut out = [[0; 6]; 2];
     for (f, side) in ["left", "right"].into_iter().enumerate() {
-        for (k, part) in ["hip_pitch", "knee", "ankle_pitch"].into_iter().enumerate() {
-            out[f][k] = joint(format!("{side}_{part}_joint"))?;
+        for (k, part) in LEG_REFERENCE_JOINTS.into_iter().enumerate() {
+            out[f][k] = joint(format!("{side}_{part}"))?;
         }
     }
     Ok(out)
@@ -380,7 +389,8 @@ impl G1Env {
             .filter_map(|name| model.joint_index(name))
             .collect();
         let arm_joints = arm_joint_indices(&model)?;
-        let leg_pitch_joints = leg_pitch_joint_indices(&model)?;
+        let leg_joints = leg_joint_indices(&model)?;
+        let leg_length_m = hip_to_ankle_m(&model, &default_q)?;
         let action_scale = actuation
             .action_scale
             .iter()
@@ -496,7 +506,8 @@ impl G1Env {
             hand_fk,
             arm_ff,
             waist_joints,
-            leg_pitch_joints,
+            leg_joints,
+            leg_length_m,
             model,
             backend: Box::new(CpuBackend),
         })
@@ -891,7 +902,8 @@ impl G1Env {
             foot_speed_sq,
             foot_candidates: [&self.foot_candidates[0], &self.foot_candidates[1]],
             waist_joints: &self.waist_joints,
-            leg_pitch_joints: &self.leg_pitch_joints,
+            leg_joints: &self.leg_joints,
+            leg_length_m: self.leg_length_m,
             arm_feedforward_offset: self.arm_ff.as_ref().map(|ff| {
                 std::array::from_fn(|h| std::array::from_fn(|k| ff.q[e][h][k] - ff.default[h][k]))
             }),
@@ -1027,6 +1039,20 @@ impl G1Env {
                     }
                 }
             }
+            if self.cfg.leg_feedforward {
+                // The clock the policy observed when it chose this action.
+                for (f, joints) in self.leg_joints.iter().enumerate() {
+                    let offsets = slot.gait.leg_reference(
+                        &self.cfg.gait,
+                        f,
+                        &self.sent_commands[e],
+                        self.leg_length_m,
+                    );
+                    for (&j, d) in joints.iter().zip(offsets) {
+                        base[j] += d;
+                    }
+                }
+            }
             for j in 0..nj {
                 let i = e * nj + j;
                 let a = actions[i];
@@ -1155,6 +1181,26 @@ impl G1Env {
 }
 
 /// The default-pose EE targets in the heading frame, from forward kinematics at `q`.
+/// Distance from the left hip pitch joint to the left ankle pitch joint at pose `q` (m).
+fn hip_to_ankle_m(model: &Model, q: &[f64]) -> Result<f64, EnvError> {
+    let hip = frame(model, "left_hip_pitch_link")?;
+    let ankle = frame(model, "left_ankle_pitch_link")?;
+    let mut state = State::new(model, 1);
+    let mut data = Data::new(model, &state);
+    for (j, v) in q.iter().enumerate() {
+        state.q[j * state.stride] = *v as f32;
+    }
+    batch::kinematics(model, &state, &mut data);
+    let v = EnvView {
+        model,
+        state: &state,
+        data: &data,
+        env: 0,
+    };
+    let (a, b) = (v.frame_pos_world(hip), v.frame_pos_world(ankle));
+    Ok((0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt())
+}
+
 fn nominal_targets(model: &Model, q: &[f64], hands: [usize; 2], feet: [usize; 2]) -> Nominal {
     let mut state = State::new(model, 1);
     let mut data = Data::new(model, &state);

@@ -256,8 +256,10 @@ pub struct TermInputs<'a> {
     pub waist_joints: &'a [usize],
     /// The arm feed-forward minus the default arm pose (arm feed-forward only).
     pub arm_feedforward_offset: Option<ArmQ>,
-    /// Model indices of each leg's sagittal joints (hip pitch, knee, ankle pitch; left, right).
-    pub leg_pitch_joints: &'a [[usize; 3]; 2],
+    /// Model indices of each leg's reference joints ([`LEG_REFERENCE_JOINTS`]; left, right).
+    pub leg_joints: &'a [[usize; 6]; 2],
+    /// Hip-to-ankle distance at the default pose (m): the lever of the stride sweep.
+    pub leg_length_m: f64,
 }
 
 /// The gait clock of one environment.
@@ -285,7 +287,22 @@ pub struct GaitConfig {
     /// Peak hip-pitch flexion A (rad) of the swing-leg reference of [`RewardConfig::leg_gait_ref`]:
     /// hip −A, knee +2A, ankle −A at mid-swing, which lifts the foot with its sole level.
     pub swing_joint_amplitude: f64,
+    /// Whether the leg reference also sweeps the feet with the commanded velocity
+    /// ([`GaitClock::leg_reference`]): forward/back (hip and ankle pitch), sideways (hip and
+    /// ankle roll) and about z (hip yaw), by the distance the pelvis covers during a stance.
+    pub velocity_sweep: bool,
 }
+
+/// The joints of a leg's gait reference, in the order of [`GaitClock::leg_reference`]: the
+/// names after `left_` / `right_`.
+pub const LEG_REFERENCE_JOINTS: [&str; 6] = [
+    "hip_pitch_joint",
+    "knee_joint",
+    "ankle_pitch_joint",
+    "hip_roll_joint",
+    "ankle_roll_joint",
+    "hip_yaw_joint",
+];
 
 impl Default for GaitConfig {
     fn default() -> Self {
@@ -295,6 +312,7 @@ impl Default for GaitConfig {
             swing_height_m: 0.08,
             command_threshold: 0.05,
             swing_joint_amplitude: 0.3,
+            velocity_sweep: false,
         }
     }
 }
@@ -334,6 +352,54 @@ impl GaitClock {
     pub fn leg_reference_offsets(&self, cfg: &GaitConfig, f: usize) -> [f64; 3] {
         let a = cfg.swing_joint_amplitude * self.swing_bump(cfg, f);
         [-a, 2.0 * a, -a]
+    }
+
+    /// Sweep shape of foot `f` ∈ [−1, 1]: +1 → −1 linearly over the stance (the planted foot
+    /// moves back under a pelvis that moves forward), −1 → +1 over the swing along
+    /// (1 − cos πw)/2, so it is continuous; 0 while standing.
+    pub fn sweep(&self, cfg: &GaitConfig, f: usize) -> f64 {
+        if !self.walking {
+            return 0.0;
+        }
+        let phase = (self.phase + 0.5 * f as f64).fract();
+        if phase < cfg.stance_fraction {
+            1.0 - 2.0 * phase / cfg.stance_fraction
+        } else {
+            let w = (phase - cfg.stance_fraction) / (1.0 - cfg.stance_fraction);
+            -1.0 + (1.0 - (std::f64::consts::PI * w).cos())
+        }
+    }
+
+    /// Reference offsets from the default pose of foot `f`'s [`LEG_REFERENCE_JOINTS`] (rad):
+    /// the swing flexion of [`Self::leg_reference_offsets`], plus with `velocity_sweep` the
+    /// feet placed by the command: during a stance of `stance_fraction · period_s` the pelvis
+    /// covers `v · stance_fraction · period_s`, so each foot sweeps ±half of that relative to
+    /// its hip (`D · sweep`), set by the hip (pitch −asin(x/ℓ), roll asin(y/ℓ), as a rotation
+    /// of a vertical leg of length ℓ) with the ankle turning back by as much so the sole stays
+    /// level, and the hip yaw sweeping ±ω · stance_fraction · period_s / 2.
+    pub fn leg_reference(
+        &self,
+        cfg: &GaitConfig,
+        f: usize,
+        command: &Command,
+        leg_length_m: f64,
+    ) -> [f64; 6] {
+        let [hip, knee, ankle] = self.leg_reference_offsets(cfg, f);
+        let mut out = [hip, knee, ankle, 0.0, 0.0, 0.0];
+        if !cfg.velocity_sweep || !self.walking {
+            return out;
+        }
+        let stance_s = cfg.stance_fraction * cfg.period_s;
+        let s = self.sweep(cfg, f);
+        let lever = |d: f64| (d / leg_length_m).clamp(-0.9, 0.9).asin();
+        let pitch = -lever(0.5 * command.lin_vel[0] * stance_s * s);
+        let roll = lever(0.5 * command.lin_vel[1] * stance_s * s);
+        out[0] += pitch;
+        out[2] -= pitch;
+        out[3] += roll;
+        out[4] -= roll;
+        out[5] = 0.5 * command.yaw_rate * stance_s * s;
+        out
     }
 }
 
@@ -507,8 +573,9 @@ pub struct RewardConfig {
     pub waist_joint_pos: f64,
     /// σ of the waist joint kernel (rad).
     pub waist_joint_pos_sigma: f64,
-    /// mean_j exp(−(q_j − q_ref,j)² / σ²) over the six sagittal leg joints, towards the default
-    /// pose plus the gait clock's swing flexion ([`GaitClock::leg_reference_offsets`]): a
+    /// mean_j exp(−(q_j − q_ref,j)² / σ²) over the six sagittal leg joints (all twelve
+    /// [`LEG_REFERENCE_JOINTS`] with `gait.velocity_sweep`), towards the default pose plus the
+    /// gait clock's reference ([`GaitClock::leg_reference`]): a
     /// stepping prior in joint space, as Humanoid-Gym's reference-joint reward, that gives
     /// walking commands a gradient before any step has succeeded.
     pub leg_gait_ref: f64,
@@ -715,10 +782,11 @@ pub fn reward_terms(
             .sum::<f64>()
             / (2 * ARM_DOF) as f64
     });
+    let n_ref = if t.gait_cfg.velocity_sweep { 6 } else { 3 };
     let leg_gait_ref = (0..2)
         .flat_map(|f| {
-            let offsets = t.gait.leg_reference_offsets(t.gait_cfg, f);
-            (0..3).map(move |k| (t.leg_pitch_joints[f][k], offsets[k]))
+            let offsets = t.gait.leg_reference(t.gait_cfg, f, c, t.leg_length_m);
+            (0..n_ref).map(move |k| (t.leg_joints[f][k], offsets[k]))
         })
         .map(|(j, offset)| {
             kernel(
@@ -727,7 +795,7 @@ pub fn reward_terms(
             )
         })
         .sum::<f64>()
-        / 6.0;
+        / (2 * n_ref) as f64;
     [
         cfg.hand_pos * hand_pos,
         cfg.hand_pos_fine * hand_pos_fine,

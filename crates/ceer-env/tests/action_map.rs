@@ -199,3 +199,70 @@ fn protocol_observations_equal_a_plain_env_run_with_the_same_forces() {
         actions = policy.actions(&out.obs);
     }
 }
+
+/// The gait leg feed-forward adds exactly the gait clock's swing flexion to the hip pitch, knee
+/// and ankle pitch targets (the clock the policy observed when choosing the action), and nothing
+/// to any other joint: two identical batches, with and without it, fed zero actions under a
+/// walking command, differ in their joint targets by those offsets alone.
+#[test]
+fn leg_feedforward_adds_the_swing_flexion_to_the_targets() {
+    use ceer_env::commands::Command;
+    use ceer_env::terms::GaitClock;
+    let make = |leg_feedforward: bool| {
+        let mut cfg = EnvConfig {
+            num_envs: 1,
+            seed: 9,
+            leg_feedforward,
+            perturb: false,
+            ..EnvConfig::default()
+        };
+        cfg.randomize = ceer_env::randomize::RandomizeConfig::none();
+        let mut env = G1Env::new(cfg).unwrap();
+        env.set_auto_reset(false);
+        let walk = Command {
+            lin_vel: [0.3, 0.0],
+            ..env.commands.nominal.command()
+        };
+        env.freeze_commands(Some(vec![walk])).unwrap();
+        env.reset();
+        (env, walk)
+    };
+    let (mut plain, walk) = make(false);
+    let (mut ff, _) = make(true);
+    let joint = |n: &str| plain.model.joint_index(n).unwrap();
+    let legs = ["left", "right"]
+        .map(|side| ceer_env::terms::LEG_REFERENCE_JOINTS.map(|j| joint(&format!("{side}_{j}"))));
+    let gait_cfg = plain.cfg.gait.clone();
+    let mut clock = GaitClock::default();
+    clock.advance(&gait_cfg, &walk, 0.0);
+    let zeros = vec![0.0f32; plain.action_dim()];
+    let mut max_offset = 0.0f64;
+    for _ in 0..60 {
+        plain.step(&zeros);
+        ff.step(&zeros);
+        let mut expected = vec![0.0; plain.action_dim()];
+        for (f, joints) in legs.iter().enumerate() {
+            for (&j, d) in joints
+                .iter()
+                .zip(clock.leg_reference(&gait_cfg, f, &walk, 0.6))
+            {
+                expected[j] = d;
+                max_offset = max_offset.max(d.abs());
+            }
+        }
+        for (j, want) in expected.iter().enumerate() {
+            let i = j * plain.data.stride;
+            let got = (ff.data.q_target[i] - plain.data.q_target[i]) as f64;
+            assert!(
+                (got - want).abs() < 1e-5,
+                "joint {j}: target difference {got}, expected {want}"
+            );
+        }
+        clock.advance(&gait_cfg, &walk, plain.policy_dt());
+    }
+    // 60 steps (1.2 s) span both feet's swings, so the test saw the full flexion.
+    assert!(
+        max_offset > 1.9 * gait_cfg.swing_joint_amplitude,
+        "{max_offset}"
+    );
+}

@@ -102,3 +102,68 @@ fn swing_reference_lifts_the_foot_with_its_sole_level() {
         "foot rise {rise} m, planar prediction {predicted_rise} m"
     );
 }
+
+/// With `velocity_sweep`, a planted foot at the start of its stance sits half a stance's travel
+/// ahead of (and to the commanded side of) its default place, with its sole still level, and
+/// turned by half a stance's yaw: measured on the G1's forward kinematics. (The hip yaw axis
+/// does not pass through the ankle, so a yaw sweep also moves the ankle a little: translation
+/// and yaw are checked with separate commands.)
+#[test]
+fn velocity_sweep_places_the_foot_by_the_commanded_travel() {
+    use ceer_env::commands::Command;
+    let model = g1::load(BaseKind::Floating).unwrap();
+    let q0 = g1::stand_pose(&model);
+    let frame = |n: &str| model.frame_index(n).unwrap();
+    let frames = [frame("left_hip_pitch_link"), frame("left_ankle_roll_link")];
+    let cfg = GaitConfig {
+        velocity_sweep: true,
+        ..GaitConfig::default()
+    };
+    let (p0, r0) = fk(&model, &q0, &frames);
+    let leg_length = (0..3)
+        .map(|k| (p0[0][k] - p0[1][k]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    // Phase 0: the left foot's stance begins (sweep +1, no lift).
+    let clock = walking_at(0.0);
+    assert_eq!(clock.sweep(&cfg, 0), 1.0);
+    // Ankle displacement relative to the hip, and sole yaw change, under `command`.
+    let placed = |lin_vel: [f64; 2], yaw_rate: f64| {
+        let command = Command {
+            lin_vel,
+            yaw_rate,
+            height: 0.75,
+            hand_pos: [[0.0; 3]; 2],
+            hand_quat: [[1.0, 0.0, 0.0, 0.0]; 2],
+            foot_pos: [[0.0; 3]; 2],
+        };
+        let offsets = clock.leg_reference(&cfg, 0, &command, leg_length);
+        let mut q = q0.clone();
+        for (name, delta) in ceer_env::terms::LEG_REFERENCE_JOINTS.iter().zip(offsets) {
+            q[model.joint_index(&format!("left_{name}")).unwrap()] += delta;
+        }
+        let (p1, r1) = fk(&model, &q, &frames);
+        let moved: [f64; 2] =
+            std::array::from_fn(|k| (p1[1][k] - p1[0][k]) - (p0[1][k] - p0[0][k]));
+        let yaw = |r: [[f64; 3]; 3]| r[1][0].atan2(r[0][0]);
+        (moved, yaw(r1) - yaw(r0), r1[2][2])
+    };
+    let stance_s = cfg.stance_fraction * cfg.period_s;
+    let (moved, _, z_axis_z) = placed([0.4, 0.2], 0.0);
+    for (k, v) in [0.4, 0.2].into_iter().enumerate() {
+        let want = 0.5 * v * stance_s;
+        assert!(
+            (moved[k] - want).abs() < 0.15 * want,
+            "axis {k}: the ankle moved {} m, expected {want} m",
+            moved[k]
+        );
+    }
+    // Roll and pitch of the sole unchanged: its z axis stays vertical.
+    assert!((z_axis_z - r0[2][2]).abs() < 1e-3, "sole tilted");
+    let (_, yaw, _) = placed([0.0, 0.0], 0.5);
+    let want_yaw = 0.5 * 0.5 * stance_s;
+    assert!(
+        (yaw - want_yaw).abs() < 0.1 * want_yaw,
+        "sole yaw {yaw} rad, expected {want_yaw}"
+    );
+}

@@ -1,0 +1,33 @@
+//! Graceful interrupts for long runs: Ctrl-C (SIGINT) or SIGTERM sets a flag that the training
+//! loops check after each iteration; the loop then writes its checkpoint and metrics (atomically,
+//! as at every save interval) and stops, so nothing trained is lost and `--resume` continues
+//! from the iteration reached. A second signal while the first is being handled exits at once.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+static REQUESTED: AtomicBool = AtomicBool::new(false);
+
+/// Installs the handler (once per process; later calls are no-ops).
+pub fn install() {
+    // An error means a handler is already installed (tests call `run` more than once).
+    let _ = ctrlc::set_handler(|| {
+        if REQUESTED.swap(true, Ordering::SeqCst) {
+            eprintln!("second interrupt: exiting without a checkpoint");
+            std::process::exit(130);
+        }
+        eprintln!("interrupt: finishing this iteration, then writing the checkpoint");
+    });
+}
+
+/// Whether an interrupt has been requested.
+pub fn requested() -> bool {
+    REQUESTED.load(Ordering::SeqCst)
+}
+
+/// The error a loop returns after checkpointing on an interrupt.
+pub fn stopped(what: &str, iteration: usize, checkpoint: &std::path::Path) -> anyhow::Error {
+    anyhow::anyhow!(
+        "interrupted: {what} stopped at iteration {iteration}; checkpoint {} written, continue with --resume",
+        checkpoint.display()
+    )
+}
