@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::commands::Range3;
 use crate::compliance::margin_force_cap;
-use crate::perturbation::{Phase, StepRange, phase_scale, unit_sphere};
+use crate::perturbation::{Phase, StepRange, advance_phase, phase_scale, unit_sphere};
 
 /// Settings of the EE force schedule (durations in policy steps, forces in N).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -230,16 +230,8 @@ impl EeForceSchedule {
     pub fn advance(&mut self, e: usize, x_nom_heading: [[f64; 3]; 2]) -> [[f64; 3]; 2] {
         let force = self.cycles[e].force_heading();
         let c = &mut self.cycles[e];
-        c.step_in_phase += 1;
-        while self.cycles[e].step_in_phase >= self.cycles[e].lengths[self.cycles[e].phase as usize]
-        {
-            let next = self.cycles[e].phase.next();
-            if next == Phase::RampUp {
-                self.cycles[e] = self.new_cycle(e, x_nom_heading);
-            } else {
-                self.cycles[e].phase = next;
-                self.cycles[e].step_in_phase = 0;
-            }
+        if advance_phase(&mut c.phase, &mut c.step_in_phase, &c.lengths) {
+            self.cycles[e] = self.new_cycle(e, x_nom_heading);
         }
         force
     }
@@ -303,6 +295,7 @@ impl EeForceSchedule {
     }
 }
 
-fn draw(rng: &mut ChaCha8Rng, r: StepRange) -> u32 {
+/// A duration uniform in the inclusive range `r` (policy steps).
+pub fn draw(rng: &mut ChaCha8Rng, r: StepRange) -> u32 {
     rng.random_range(r.min..=r.max)
 }

@@ -31,6 +31,14 @@
 //!   [`HierConfig::privileged`] (base linear velocity, foot contacts, friction, payload, hand
 //!   positions, joint velocities by default).
 //! - `force`: the true EE forces of the last step `[F_L, F_R] / 30 N`, heading frame.
+//!
+//! # Root policies
+//! When `hier.expert` names a root policy ([`crate::root::ROOT_POLICY_NAMES`]), a
+//! [`RootTask`] replaces the EE parts: the action is 2-D (3-D with yaw) and decoded into a root
+//! velocity (and yaw-rate) residual, the forces push one of the 7 root bodies, the rewards are
+//! the root terms plus the wrapped `G1Env`'s locomotion reward ([`ROOT_REWARD_NAMES`]), the
+//! force input is the 10-D force-head target and `prev_hl_actions` is 2-D (3-D) per frame. The
+//! hands keep their nominal command. See [`crate::root`].
 
 use ceer_sim::rng::SplitMix64;
 use serde::{Deserialize, Serialize};
@@ -47,6 +55,9 @@ use crate::env::{EnvConfig, EnvError, Episode, G1Env};
 use crate::perturbation::LinkTarget;
 use crate::policy::{EnvPolicy, PolicyError};
 use crate::residual::CommandResidual;
+use crate::root::{
+    ROOT_FORCE_OBS_DIM, ROOT_REWARD_NAMES, RootConfig, RootError, RootSpec, RootTask,
+};
 use crate::terms::{ObsTerm, mat_vec};
 
 /// HL action width: a position offset per hand.
@@ -80,6 +91,9 @@ pub enum HierError {
     /// Bad force-schedule settings.
     #[error(transparent)]
     Forces(#[from] EeForceError),
+    /// Bad root-policy settings.
+    #[error(transparent)]
+    Root(#[from] RootError),
     /// Anything else out of range (shapes, settings).
     #[error("{0}")]
     Invalid(String),
@@ -129,7 +143,8 @@ impl HlObsConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HierConfig {
-    /// EE expert name ([`crate::compliance::EE_EXPERT_NAMES`]).
+    /// EE expert ([`crate::compliance::EE_EXPERT_NAMES`]) or root policy
+    /// ([`crate::root::ROOT_POLICY_NAMES`]) name.
     pub expert: String,
     /// Weight of the EE tracking reward.
     pub tracking_weight: f64,
@@ -149,6 +164,8 @@ pub struct HierConfig {
     pub obs: HlObsConfig,
     /// Terms of the privileged observation (the `G1Env` critic observation).
     pub privileged: Vec<ObsTerm>,
+    /// Root-policy settings (used when `expert` is a root policy).
+    pub root: RootConfig,
 }
 
 impl Default for HierConfig {
@@ -172,6 +189,7 @@ impl Default for HierConfig {
                 HandPos,
                 JointVel,
             ],
+            root: RootConfig::default(),
         }
     }
 }
@@ -179,8 +197,11 @@ impl Default for HierConfig {
 impl HierConfig {
     /// Checks the expert name and every range.
     pub fn validate(&self) -> Result<(), HierError> {
-        ExpertSpec::named(&self.expert)?;
+        if self.root_spec().is_none() {
+            ExpertSpec::named(&self.expert)?;
+        }
         self.forces.validate()?;
+        self.root.validate()?;
         let ok = self.tracking_sigma_m > 0.0
             && self.tracking_sigma_m.is_finite()
             && self.obs.joint_pos_history >= 1
@@ -192,6 +213,11 @@ impl HierConfig {
             )));
         }
         Ok(())
+    }
+
+    /// The root policy `expert` names, if it names one.
+    pub fn root_spec(&self) -> Option<RootSpec> {
+        RootSpec::named(&self.expert).ok()
     }
 
     /// Whether margin-aware force sampling is on for `expert`.
@@ -207,10 +233,18 @@ impl HierConfig {
 /// The `G1Env` settings of a hierarchy from the backbone's training env (`train`, with the
 /// student's history): the training pushes off (the hierarchy applies its own EE forces), the
 /// critic observation = the privileged terms. Everything the LL observes stays as trained.
+/// For a root policy the `G1Env` reward becomes the locomotion terms
+/// ([`crate::root::LocomotionWeights`]) and resist draws standing commands only (spec §2).
 pub fn hier_env_config(train: &EnvConfig, hier: &HierConfig) -> EnvConfig {
     let mut env = train.clone();
     env.perturb = false;
     env.obs.critic = hier.privileged.clone();
+    if let Some(spec) = hier.root_spec() {
+        env.rewards = hier.root.rewards.locomotion.reward_config(&train.rewards);
+        if spec.damping_ns_per_m().is_none() {
+            env.commands.walk_probability = 0.0;
+        }
+    }
     env
 }
 
@@ -221,7 +255,8 @@ pub struct HierStep {
     pub obs: Vec<f32>,
     /// Privileged observations.
     pub privileged: Vec<f32>,
-    /// True EE forces of the last step / 30 N, heading frame (`[F_L, F_R]`).
+    /// True EE forces of the last step / 30 N, heading frame (`[F_L, F_R]`); for a root policy
+    /// the 10-D force-head target ([`crate::root::force_head_target`]).
     pub force: Vec<f32>,
     /// Rewards.
     pub rewards: Vec<f32>,
@@ -229,7 +264,7 @@ pub struct HierStep {
     pub terminated: Vec<bool>,
     /// Time-outs.
     pub truncated: Vec<bool>,
-    /// Episodes that ended in this step (terms ordered as [`HIER_REWARD_NAMES`]).
+    /// Episodes that ended in this step (terms ordered as [`HierEnv::reward_names`]).
     pub episodes: Vec<Episode>,
 }
 
@@ -247,7 +282,7 @@ pub struct HierStats {
 struct HlSlot {
     ret: f64,
     steps: usize,
-    term_sums: [f64; 4],
+    term_sums: Vec<f64>,
     /// Raw (clamped) HL actions a_{t−1}, a_{t−2}.
     prev: [[f32; HL_ACTION_DIM]; 2],
     /// Decoded offsets of the last step (m, heading frame).
@@ -259,11 +294,11 @@ struct HlSlot {
 }
 
 impl HlSlot {
-    fn fresh(nominal: &Command) -> Self {
+    fn fresh(nominal: &Command, n_terms: usize) -> Self {
         Self {
             ret: 0.0,
             steps: 0,
-            term_sums: [0.0; 4],
+            term_sums: vec![0.0; n_terms],
             prev: [[0.0; HL_ACTION_DIM]; 2],
             offset_m: [[0.0; 3]; 2],
             force_heading_n: [[0.0; 3]; 2],
@@ -300,8 +335,11 @@ pub struct HierEnv {
     pub g1: G1Env,
     /// Settings.
     pub cfg: HierConfig,
-    /// The expert being trained or evaluated.
+    /// The EE expert being trained or evaluated (for a root policy, whose hands keep their
+    /// nominal command, iso600's spec; unused).
     pub expert: ExpertSpec,
+    /// The root policy's state, when `cfg.expert` is one.
+    root: Option<RootTask>,
     ll: Box<dyn EnvPolicy + Send>,
     forces: EeForceSchedule,
     force_override: Option<Vec<[[f64; 3]; 2]>>,
@@ -324,9 +362,26 @@ impl HierEnv {
         ll: Box<dyn EnvPolicy + Send>,
     ) -> Result<Self, HierError> {
         cfg.validate()?;
-        let expert = ExpertSpec::named(&cfg.expert)?;
+        let root_spec = cfg.root_spec();
+        let expert = match &root_spec {
+            Some(_) => ExpertSpec::named("iso600")?,
+            None => ExpertSpec::named(&cfg.expert)?,
+        };
         g1.set_auto_reset(false);
         g1.cfg.perturb = false;
+        let root = match root_spec {
+            Some(spec) => {
+                g1.cfg.rewards = cfg.root.rewards.locomotion.reward_config(&g1.cfg.rewards);
+                Some(RootTask::new(spec, cfg.root.clone(), &g1)?)
+            }
+            None => None,
+        };
+        let hl_dim = root.as_ref().map_or(HL_ACTION_DIM, |r| r.spec.action_dim());
+        let n_terms = if root.is_some() {
+            ROOT_REWARD_NAMES.len()
+        } else {
+            HIER_REWARD_NAMES.len()
+        };
         let n = g1.num_envs();
         let hand_box = mirrored_hand_boxes(g1.cfg.commands.left_hand_box);
         let margin = cfg.margin_on(&expert).then_some(MarginSampling {
@@ -346,15 +401,16 @@ impl HierEnv {
             joint_pos: vec![0.0; n * o.joint_pos_history * nj],
             ll_prev: vec![0.0; n * o.prev_history * nj],
             ee_cmd: vec![0.0; n * o.prev_history * 6],
-            hl_prev: vec![0.0; n * o.prev_history * HL_ACTION_DIM],
+            hl_prev: vec![0.0; n * o.prev_history * hl_dim],
         };
         let slots = (0..n)
-            .map(|e| HlSlot::fresh(g1.nominal_command(e)))
+            .map(|e| HlSlot::fresh(g1.nominal_command(e), n_terms))
             .collect();
         let cmd_dim = Command::obs_len(g1.cfg.commands.interface);
         let mut s = Self {
             cfg,
             expert,
+            root,
             ll,
             forces,
             force_override: None,
@@ -371,7 +427,7 @@ impl HierEnv {
         s.out = HierStep {
             obs: vec![0.0; n * s.obs_dim()],
             privileged: vec![0.0; n * s.privileged_dim()],
-            force: vec![0.0; n * FORCE_OBS_DIM],
+            force: vec![0.0; n * s.force_dim()],
             rewards: vec![0.0; n],
             terminated: vec![false; n],
             truncated: vec![false; n],
@@ -389,7 +445,42 @@ impl HierEnv {
     pub fn obs_dim(&self) -> usize {
         let nj = self.g1.action_dim();
         let o = &self.cfg.obs;
-        self.cmd_dim + 6 + o.joint_pos_history * nj + o.prev_history * (nj + 6 + HL_ACTION_DIM)
+        self.cmd_dim + 6 + o.joint_pos_history * nj + o.prev_history * (nj + 6 + self.action_dim())
+    }
+
+    /// Width of the raw HL action: 6 for an EE expert, 2 (3 with yaw) for a root policy.
+    pub fn action_dim(&self) -> usize {
+        self.root
+            .as_ref()
+            .map_or(HL_ACTION_DIM, |r| r.spec.action_dim())
+    }
+
+    /// Width of the force input: 6 (`[F_L, F_R]/30 N`) or 10 (root force-head target).
+    pub fn force_dim(&self) -> usize {
+        if self.root.is_some() {
+            ROOT_FORCE_OBS_DIM
+        } else {
+            FORCE_OBS_DIM
+        }
+    }
+
+    /// Names of the per-episode reward sums ([`HIER_REWARD_NAMES`] or [`ROOT_REWARD_NAMES`]).
+    pub fn reward_names(&self) -> &'static [&'static str] {
+        if self.root.is_some() {
+            &ROOT_REWARD_NAMES
+        } else {
+            &HIER_REWARD_NAMES
+        }
+    }
+
+    /// The root policy's state (`None` for an EE expert).
+    pub fn root(&self) -> Option<&RootTask> {
+        self.root.as_ref()
+    }
+
+    /// The root policy's state, mutable (force overrides for evaluation).
+    pub fn root_mut(&mut self) -> Option<&mut RootTask> {
+        self.root.as_mut()
     }
 
     /// Width of the privileged observation.
@@ -462,8 +553,7 @@ impl HierEnv {
     pub fn reset(&mut self) -> &HierStep {
         self.g1.reset();
         for e in 0..self.num_envs() {
-            self.forces.reset_env(e);
-            self.slots[e] = HlSlot::fresh(self.g1.nominal_command(e));
+            self.reset_slot(e);
         }
         self.out.rewards.fill(0.0);
         self.out.terminated.fill(false);
@@ -474,12 +564,23 @@ impl HierEnv {
         &self.out
     }
 
-    /// One HL step: `actions` `[num_envs, 6]` raw HL actions (see the module docs).
+    /// Env `e`'s HL bookkeeping, forces and root origin after its reset.
+    fn reset_slot(&mut self, e: usize) {
+        self.forces.reset_env(e);
+        if let Some(r) = self.root.as_mut() {
+            r.reset_env(e, &self.g1);
+        }
+        let n_terms = self.reward_names().len();
+        self.slots[e] = HlSlot::fresh(self.g1.nominal_command(e), n_terms);
+    }
+
+    /// One HL step: `actions` `[num_envs, action_dim]` raw HL actions (see the module docs).
     pub fn step(&mut self, actions: &[f32]) -> Result<&HierStep, HierError> {
         let n = self.num_envs();
-        if actions.len() != n * HL_ACTION_DIM {
+        let k = self.action_dim();
+        if actions.len() != n * k {
             return Err(HierError::Invalid(format!(
-                "{} HL action values for {n} environments × {HL_ACTION_DIM}",
+                "{} HL action values for {n} environments × {k}",
                 actions.len()
             )));
         }
@@ -487,7 +588,15 @@ impl HierEnv {
         let nominal: Vec<[[f64; 3]; 2]> = (0..n)
             .map(|e| self.g1.nominal_command(e).hand_pos)
             .collect();
-        let residuals = self.residuals(&raw, &nominal);
+        let residuals = match &self.root {
+            Some(r) => {
+                for (slot, nom) in self.slots.iter_mut().zip(&nominal) {
+                    slot.sent_hand_pos = *nom;
+                }
+                r.residuals(&raw)
+            }
+            None => self.residuals(&raw, &nominal),
+        };
         let out = self.g1.set_command_residuals(&residuals)?;
         let ll_actions = self.ll.act(out, n)?;
         let want = n * self.g1.action_dim();
@@ -497,7 +606,10 @@ impl HierEnv {
                 ll_actions.len()
             )));
         }
-        self.apply_forces(&nominal);
+        match self.root.as_mut() {
+            Some(r) => r.apply_forces(&mut self.g1),
+            None => self.apply_forces(&nominal),
+        }
         self.g1.try_step(&ll_actions)?;
         self.rewards(&raw, &nominal);
         let done: Vec<bool> = (0..n)
@@ -506,8 +618,7 @@ impl HierEnv {
         let fresh = if self.auto_reset && done.iter().any(|d| *d) {
             self.g1.reset_ended(&done)?;
             for e in (0..n).filter(|&e| done[e]) {
-                self.forces.reset_env(e);
-                self.slots[e] = HlSlot::fresh(self.g1.nominal_command(e));
+                self.reset_slot(e);
             }
             done
         } else {
@@ -569,30 +680,29 @@ impl HierEnv {
         let dt = self.policy_dt();
         let scale = if self.cfg.scale_by_dt { dt } else { 1.0 };
         let g1_out_terminated = self.g1_flags();
+        let k = self.action_dim();
         self.out.episodes.clear();
         for e in 0..n {
             let (fell, timeout) = g1_out_terminated[e];
-            let terms = self.step_terms(
-                e,
-                &raw[e * HL_ACTION_DIM..(e + 1) * HL_ACTION_DIM],
-                nominal[e],
-            );
-            let dense: f64 = terms.iter().sum::<f64>() * scale;
+            let terms = self.dense_terms(e, &raw[e * k..(e + 1) * k], nominal[e], scale);
+            let dense: f64 = terms.iter().sum::<f64>();
             let mut r = dense + if fell { self.cfg.termination } else { 0.0 };
             let finite = r.is_finite();
             if !finite {
                 r = self.cfg.termination;
             }
             let slot = &mut self.slots[e];
-            for k in 0..3 {
-                slot.term_sums[k] += if finite { terms[k] * scale } else { 0.0 };
+            let last = slot.term_sums.len() - 1;
+            for (sum, t) in slot.term_sums[..last].iter_mut().zip(&terms) {
+                *sum += if finite { *t } else { 0.0 };
             }
             if fell || !finite {
-                slot.term_sums[3] += self.cfg.termination;
+                slot.term_sums[last] += self.cfg.termination;
             }
             slot.ret += r;
             slot.steps += 1;
-            let a: [f32; HL_ACTION_DIM] = std::array::from_fn(|i| raw[e * HL_ACTION_DIM + i]);
+            let a: [f32; HL_ACTION_DIM] =
+                std::array::from_fn(|i| if i < k { raw[e * k + i] } else { 0.0 });
             slot.prev = [a, slot.prev[0]];
             self.out.rewards[e] = r as f32;
             self.out.terminated[e] = fell || !finite;
@@ -603,7 +713,7 @@ impl HierEnv {
                     ret: slot.ret,
                     length: slot.steps,
                     fell: self.out.terminated[e],
-                    reward_terms: slot.term_sums.to_vec(),
+                    reward_terms: slot.term_sums.clone(),
                 });
             }
         }
@@ -617,6 +727,27 @@ impl HierEnv {
             .zip(&out.truncated)
             .map(|(t, u)| (*t, *u))
             .collect()
+    }
+
+    /// The weighted dense terms of env `e`, times `scale` (the policy dt): EE `[tracking, force
+    /// limit, smoothness]`, root `[main, height, smoothness, locomotion]` (the locomotion term is
+    /// the `G1Env` reward, already scaled by dt).
+    fn dense_terms(&self, e: usize, a: &[f32], x_nom: [[f64; 3]; 2], scale: f64) -> Vec<f64> {
+        let Some(root) = &self.root else {
+            return self.step_terms(e, a, x_nom).map(|t| t * scale).to_vec();
+        };
+        let k = a.len();
+        let to64 = |v: &[f32]| v[..k].iter().map(|x| *x as f64).collect::<Vec<_>>();
+        let slot = &self.slots[e];
+        let t = root.step_terms(
+            e,
+            &self.g1,
+            &to64(a),
+            &to64(&slot.prev[0]),
+            &to64(&slot.prev[1]),
+        );
+        let locomotion = self.g1.last_step().rewards[e] as f64;
+        vec![t[0] * scale, t[1] * scale, t[2] * scale, locomotion]
     }
 
     /// The weighted dense terms `[tracking, force limit, smoothness]` of env `e` (before dt).
@@ -656,6 +787,7 @@ impl HierEnv {
         let interface = self.g1.cfg.commands.interface;
         let default_q = self.g1.default_pose().to_vec();
         let mut jp = vec![0.0f32; nj];
+        let (k_hl, fd) = (self.action_dim(), self.force_dim());
         for e in 0..n {
             let v = self.g1.view(e);
             let slot = &self.slots[e];
@@ -686,6 +818,7 @@ impl HierEnv {
             let ll_prev = &self.g1.last_sent_actions()[e * nj..(e + 1) * nj];
             let ee: [f32; 6] = std::array::from_fn(|i| slot.sent_hand_pos[i / 3][i % 3] as f32);
             let hl = slot.prev[0];
+            let hl = &hl[..k_hl];
             let fill = fresh[e];
             let h = &mut self.hist;
             let (jh, ph) = (o.joint_pos_history, o.prev_history);
@@ -693,10 +826,7 @@ impl HierEnv {
                 (&mut h.joint_pos[e * jh * nj..(e + 1) * jh * nj], &jp),
                 (&mut h.ll_prev[e * ph * nj..(e + 1) * ph * nj], ll_prev),
                 (&mut h.ee_cmd[e * ph * 6..(e + 1) * ph * 6], &ee),
-                (
-                    &mut h.hl_prev[e * ph * HL_ACTION_DIM..(e + 1) * ph * HL_ACTION_DIM],
-                    &hl,
-                ),
+                (&mut h.hl_prev[e * ph * k_hl..(e + 1) * ph * k_hl], hl),
             ];
             for (hist, frame) in parts {
                 push_frame(hist, frame, fill);
@@ -704,14 +834,16 @@ impl HierEnv {
                 k += hist.len();
             }
             debug_assert_eq!(k, od);
-            let f = if fill {
-                [[0.0; 3]; 2]
+            let force = &mut self.out.force[e * fd..(e + 1) * fd];
+            if fill {
+                force.fill(0.0);
+            } else if let Some(r) = &self.root {
+                force.copy_from_slice(&r.force_obs(e, &self.g1));
             } else {
-                slot.force_heading_n
-            };
-            for i in 0..FORCE_OBS_DIM {
-                self.out.force[e * FORCE_OBS_DIM + i] =
-                    (f[i / 3][i % 3] / FORCE_OBS_SCALE_N) as f32;
+                let f = slot.force_heading_n;
+                for (i, x) in force.iter_mut().enumerate() {
+                    *x = (f[i / 3][i % 3] / FORCE_OBS_SCALE_N) as f32;
+                }
             }
         }
         debug_assert_eq!(self.out.privileged.len(), n * pd);

@@ -29,6 +29,7 @@ pub mod randomize;
 pub mod reach;
 pub mod record;
 pub mod residual;
+pub mod root;
 pub mod terms;
 pub mod tracking;
 pub mod validate;

@@ -200,6 +200,23 @@ pub fn phase_scale(phase: Phase, k: u32, len: u32) -> f64 {
     }
 }
 
+/// Moves a cycle's clock one policy step on: `step_in_phase` grows, and finished phases give way
+/// to the next (zero-length phases are skipped). Returns `true` when the rest has ended and the
+/// caller must draw a new cycle (which starts in the ramp-up at step 0); the shared phase logic
+/// of every force schedule (this module's, [`crate::ee_force`], [`crate::root`]).
+pub fn advance_phase(phase: &mut Phase, step_in_phase: &mut u32, lengths: &[u32; 4]) -> bool {
+    *step_in_phase += 1;
+    while *step_in_phase >= lengths[*phase as usize] {
+        let next = phase.next();
+        if next == Phase::RampUp {
+            return true;
+        }
+        *phase = next;
+        *step_in_phase = 0;
+    }
+    false
+}
+
 /// Profile value in step `k` of a cycle with phase lengths `[ramp_up, hold, ramp_down, rest]`
 /// (zero past the cycle's end): the pure-function form of the scheduler's profile.
 pub fn cycle_scale(lengths: [u32; 4], k: u32) -> f64 {
@@ -408,15 +425,9 @@ impl PerturbationScheduler {
 
     /// Moves slot `s` of `env` one step on, drawing a new cycle when it re-enters the ramp-up.
     fn step_slot(&mut self, env: usize, s: usize) {
-        self.slots[s].step_in_phase += 1;
-        while self.slots[s].step_in_phase >= self.slots[s].phase_len() {
-            let next = self.slots[s].phase.next();
-            if next == Phase::RampUp {
-                self.slots[s] = self.new_cycle(env, s);
-            } else {
-                self.slots[s].phase = next;
-                self.slots[s].step_in_phase = 0;
-            }
+        let slot = &mut self.slots[s];
+        if advance_phase(&mut slot.phase, &mut slot.step_in_phase, &slot.lengths) {
+            self.slots[s] = self.new_cycle(env, s);
         }
     }
 
