@@ -30,6 +30,9 @@ enum EvalCommand {
     /// The EE compliance protocol of a Stage-2 expert (60 trials at the EE centre, through the
     /// training hierarchy).
     Compliance(super::compliance::ComplianceArgs),
+    /// The root-compliance evaluation of a root mode (112 cases: 7 bodies × ±x/±y world × 4
+    /// magnitudes, plus the walking cases), through the training hierarchy.
+    Root(super::root::RootArgs),
 }
 
 /// Which controller to evaluate.
@@ -76,6 +79,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         EvalCommand::Stiffness(a) => stiffness(a),
         EvalCommand::Backbone(a) => super::backbone::run(a),
         EvalCommand::Compliance(a) => super::compliance::run(a),
+        EvalCommand::Root(a) => super::root::run(a),
     }
 }
 

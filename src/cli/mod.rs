@@ -8,6 +8,7 @@ pub mod config;
 pub mod eval;
 pub mod export;
 pub mod plot;
+pub mod root;
 pub mod sim;
 pub mod stage1;
 pub mod stage2;

@@ -1,9 +1,10 @@
-//! `ceer train stage2`: one EE compliance expert on the frozen Stage-1 backbone (paper III-D;
-//! `shared/design/stage2-spec.md` §1), in two resumable phases:
+//! `ceer train stage2`: one EE compliance expert or root policy on the frozen Stage-1 backbone
+//! (paper III-D; `shared/design/stage2-spec.md` §1–2), in two resumable phases:
 //!
 //! 1. **teacher** — PPO (the existing [`Runner`], fused update engine) on [`HierEnv`]; actor and
-//!    critic see the deployable HL observation, the privileged observation and the true EE force
-//!    `[F_L, F_R]/30 N`;
+//!    critic see the deployable HL observation, the privileged observation and the true force
+//!    input (EE experts: `[F_L, F_R]/30 N`; root policies: the 10-D net force / 30 N + body
+//!    label, [`ceer_env::root::force_head_target`]);
 //! 2. **student** — the spec's documented fallback for the latent student (§1.7): first a force
 //!    head F̂ trained supervised on the deployable HL observation (the auxiliary head of a DAgger
 //!    [`Distiller`] run whose student sees the HL observation alone), then DAgger distillation of
@@ -27,9 +28,7 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
 use ceer_env::env::G1Env;
-use ceer_env::hier::{
-    FORCE_OBS_DIM, HIER_REWARD_NAMES, HierConfig, HierEnv, HierStep, hier_env_config,
-};
+use ceer_env::hier::{HierConfig, HierEnv, HierStep, hier_env_config};
 use ceer_env::policy::{FnPolicy, PolicyInput};
 use ceer_learn::checkpoint::write_atomic;
 use ceer_learn::config::PolicyConfig;
@@ -63,8 +62,9 @@ pub enum Phase {
 /// Arguments of `ceer train stage2`.
 #[derive(Args, Debug)]
 pub struct Stage2Args {
-    /// EE expert: iso600, x100 x200 x400 y100 y200 y400 z100 z200 z400, fixed200
-    /// (shorthand for `--set hier.expert=NAME`).
+    /// EE expert (iso600, x100 x200 x400 y100 y200 y400 z100 z200 z400, fixed200) or root
+    /// policy (resist, b60, b200, resist-yaw, b60-yaw, b200-yaw); shorthand for
+    /// `--set hier.expert=NAME`.
     #[arg(long)]
     expert: String,
     /// Phase to run.
@@ -283,12 +283,16 @@ pub(crate) struct HierVecEnv {
 
 /// Per row: the HL observation, the privileged observation and the force input.
 pub(crate) fn teacher_obs(out: &HierStep, n: usize) -> Vec<f32> {
-    let (o, p) = (out.obs.len() / n, out.privileged.len() / n);
-    let mut v = Vec::with_capacity(n * (o + p + FORCE_OBS_DIM));
+    let (o, p, f) = (
+        out.obs.len() / n,
+        out.privileged.len() / n,
+        out.force.len() / n,
+    );
+    let mut v = Vec::with_capacity(n * (o + p + f));
     for e in 0..n {
         v.extend_from_slice(&out.obs[e * o..(e + 1) * o]);
         v.extend_from_slice(&out.privileged[e * p..(e + 1) * p]);
-        v.extend_from_slice(&out.force[e * FORCE_OBS_DIM..(e + 1) * FORCE_OBS_DIM]);
+        v.extend_from_slice(&out.force[e * f..(e + 1) * f]);
     }
     v
 }
@@ -333,7 +337,7 @@ impl HierVecEnv {
     /// Index range of the true force inside the teacher (critic) observation.
     pub(crate) fn force_indices(&self) -> Vec<usize> {
         let start = self.env.obs_dim() + self.env.privileged_dim();
-        (start..start + FORCE_OBS_DIM).collect()
+        (start..start + self.env.force_dim()).collect()
     }
 }
 
@@ -345,14 +349,14 @@ impl VecEnv for HierVecEnv {
         match &self.view {
             HlView::Teacher => self.critic_obs_dim(),
             HlView::Student(None) => self.env.obs_dim(),
-            HlView::Student(Some(_)) => self.env.obs_dim() + FORCE_OBS_DIM,
+            HlView::Student(Some(_)) => self.env.obs_dim() + self.env.force_dim(),
         }
     }
     fn critic_obs_dim(&self) -> usize {
-        self.env.obs_dim() + self.env.privileged_dim() + FORCE_OBS_DIM
+        self.env.obs_dim() + self.env.privileged_dim() + self.env.force_dim()
     }
     fn action_dim(&self) -> usize {
-        ceer_env::hier::HL_ACTION_DIM
+        self.env.action_dim()
     }
     fn reset(&mut self) -> Observations {
         self.env.reset();
@@ -382,7 +386,11 @@ impl VecEnv for HierVecEnv {
         }
     }
     fn reward_term_names(&self) -> Vec<String> {
-        HIER_REWARD_NAMES.iter().map(|n| n.to_string()).collect()
+        self.env
+            .reward_names()
+            .iter()
+            .map(|n| n.to_string())
+            .collect()
     }
 }
 
@@ -426,21 +434,21 @@ fn load_module<M: Module>(template: M, path: &Path, what: &str) -> Result<M> {
         .map_err(|e| anyhow::anyhow!("{} does not fit the {what}: {e}", path.display()))
 }
 
-/// The force head of `cfg` (HL obs → 6) with the parameters in `path`.
+/// The force head of `cfg` (HL obs → 6, or 10 for a root policy) with the parameters in `path`.
 pub(crate) fn load_force_head(cfg: &Stage2Config, obs_dim: usize, path: &Path) -> Result<Mlp> {
     let device = train_device(&cfg.force_head.device)?;
     let mut rng = rng_from_seed(0, 0);
     let template = Mlp::new(
         obs_dim,
         &cfg.force_head.aux_hidden,
-        FORCE_OBS_DIM,
+        cfg.hier.force_dim(),
         &mut rng,
         &device,
     );
     load_module(template, path, "force head")
 }
 
-/// The student of `cfg` (HL obs + estimate → 6, critic on the teacher view) from `path`.
+/// The student of `cfg` (HL obs + estimate → HL action, critic on the teacher view) from `path`.
 pub(crate) fn load_student_policy(
     cfg: &Stage2Config,
     obs_dim: usize,
@@ -451,9 +459,9 @@ pub(crate) fn load_student_policy(
     let mut rng = rng_from_seed(0, 0);
     let template = ActorCritic::new(
         &cfg.student,
-        obs_dim + FORCE_OBS_DIM,
+        obs_dim + cfg.hier.force_dim(),
         critic_dim,
-        ceer_env::hier::HL_ACTION_DIM,
+        cfg.hier.action_dim(),
         &mut rng,
         &device,
     );
@@ -527,8 +535,14 @@ fn flag_overrides(args: &Stage2Args) -> Vec<String> {
 pub fn run(args: Stage2Args) -> Result<()> {
     init_threads(args.threads);
     tune_allocator();
-    ceer_env::compliance::ExpertSpec::named(&args.expert)
-        .map_err(|e| anyhow::anyhow!("--expert: {e}"))?;
+    if !ceer_env::root::is_root_policy(&args.expert) {
+        ceer_env::compliance::ExpertSpec::named(&args.expert).map_err(|e| {
+            anyhow::anyhow!(
+                "--expert: {e}, or a root policy: {}",
+                ceer_env::root::ROOT_POLICY_NAMES.join(", ")
+            )
+        })?;
+    }
     let cfg: Stage2Config = load(args.config.as_deref(), &flag_overrides(&args))?;
     let out = args
         .out
@@ -603,7 +617,7 @@ impl Stage2Run<'_> {
             runner.env.num_envs(),
             runner.env.env.obs_dim(),
             runner.env.env.privileged_dim(),
-            FORCE_OBS_DIM
+            runner.env.env.force_dim()
         );
         let progress = Progress::new(total as u64, runner.iteration as u64, false);
         let start = Instant::now();

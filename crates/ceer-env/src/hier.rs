@@ -215,6 +215,20 @@ impl HierConfig {
         Ok(())
     }
 
+    /// Width of the raw HL action of `expert`: 6, or 2 (3 with yaw) for a root policy.
+    pub fn action_dim(&self) -> usize {
+        self.root_spec().map_or(HL_ACTION_DIM, |r| r.action_dim())
+    }
+
+    /// Width of the force input of `expert`: 6, or 10 for a root policy.
+    pub fn force_dim(&self) -> usize {
+        if self.root_spec().is_some() {
+            ROOT_FORCE_OBS_DIM
+        } else {
+            FORCE_OBS_DIM
+        }
+    }
+
     /// The root policy `expert` names, if it names one.
     pub fn root_spec(&self) -> Option<RootSpec> {
         RootSpec::named(&self.expert).ok()

@@ -30,6 +30,7 @@ pub mod reach;
 pub mod record;
 pub mod residual;
 pub mod root;
+pub mod root_eval;
 pub mod terms;
 pub mod tracking;
 pub mod validate;
