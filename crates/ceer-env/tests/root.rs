@@ -408,3 +408,29 @@ fn root_episodes_sum_five_reward_terms_and_resist_stands() {
         );
     }
 }
+
+#[test]
+fn the_shared_phase_clock_spends_each_phase_length_and_skips_empty_phases() {
+    use ceer_env::perturbation::advance_phase;
+    for lengths in [[2, 0, 1, 1], [3, 5, 2, 4], [1, 1, 1, 1]] {
+        let (mut phase, mut step) = (Phase::RampUp, 0u32);
+        let mut seen = vec![phase];
+        let mut ticks = 1;
+        while !advance_phase(&mut phase, &mut step, &lengths) {
+            assert!(step < lengths[phase as usize], "inside a non-empty phase");
+            if seen.last() != Some(&phase) {
+                seen.push(phase);
+            }
+            ticks += 1;
+        }
+        // A new cycle is asked for after exactly the cycle's length, every non-empty phase seen.
+        assert_eq!(ticks, lengths.iter().sum::<u32>());
+        let want: Vec<Phase> = [Phase::RampUp, Phase::Hold, Phase::RampDown, Phase::Rest]
+            .into_iter()
+            .zip(lengths)
+            .filter(|(_, l)| *l > 0)
+            .map(|(p, _)| p)
+            .collect();
+        assert_eq!(seen, want);
+    }
+}
