@@ -9,6 +9,7 @@ pub mod eval;
 pub mod export;
 pub mod interrupt;
 pub mod plot;
+pub mod root;
 pub mod sim;
 pub mod stage1;
 pub mod stage2;
