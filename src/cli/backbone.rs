@@ -125,10 +125,11 @@ pub(crate) fn load_student(checkpoint: &Path, cfg: &Stage1Config) -> Result<Dete
 }
 
 /// The evaluated policy's environment settings (its proprioceptive history) from the Stage-1
-/// config.
+/// config, without the training-only tracking termination (evaluations count falls).
 pub(crate) fn policy_env_config(cfg: &Stage1Config, history: usize) -> EnvConfig {
     let mut env = cfg.env.clone();
     env.obs.history = history;
+    env.terminations.hand_error_m = 0.0;
     env
 }
 

@@ -37,7 +37,7 @@ use crate::reach::{ARM_DOF, ArmIk, ArmQ, ArmWorkspace, HandFk, ReachError, arm_j
 use crate::residual::CommandResidual;
 use crate::terms::{
     ArmReference, EnvView, GaitClock, GaitConfig, LEG_REFERENCE_JOINTS, ObsTerm, RewardConfig,
-    TermInputs, TerminationConfig, reward_terms, terminated,
+    TermInputs, TerminationConfig, mean_hand_error_m, reward_terms, terminated,
 };
 
 /// Which PD gains and action scales drive the joints.
@@ -249,6 +249,8 @@ struct EnvSlot {
     rng: SplitMix64,
     foot_prev: [[f64; 3]; 2],
     gait: GaitClock,
+    /// Consecutive policy steps with the mean hand error above `terminations.hand_error_m`.
+    hand_error_steps: usize,
 }
 
 /// N batched G1 environments.
@@ -468,6 +470,7 @@ impl G1Env {
                 ),
                 foot_prev: [[0.0; 3]; 2],
                 gait: GaitClock::default(),
+                hand_error_steps: 0,
             })
             .collect();
         Ok(Self {
@@ -811,6 +814,7 @@ impl G1Env {
         let slot = &mut self.slots[e];
         slot.params = randomize_env(&self.cfg.randomize, &mut slot.rng, &mut self.data, e, nj);
         slot.steps = 0;
+        slot.hand_error_steps = 0;
         slot.ret = 0.0;
         slot.term_sums = [0.0; crate::terms::EPISODE_REWARD_NAMES.len()];
         let z0 = standing_base_height(model, &self.default_q);
@@ -1130,17 +1134,24 @@ impl G1Env {
             });
             let torques = self.pd_torques(e);
             let fell = terminated(&self.cfg.terminations, &v);
+            let lost = hand_tracking_lost(
+                &mut self.slots[e],
+                &self.cfg.terminations,
+                mean_hand_error_m(&v, self.hand_frames, &self.sent_commands[e]),
+                dt,
+            );
             let t = self.term_inputs(e, speed_sq);
             let terms = reward_terms(&self.cfg.rewards, &v, &t, &torques);
             let mut r = terms.iter().sum::<f64>() * dt;
-            if fell {
+            let ended = fell || lost;
+            if ended {
                 r += self.cfg.rewards.termination;
             }
             let finite = r.is_finite();
             let termination = self.cfg.rewards.termination;
             let r = if finite { r } else { termination };
             let slot = &mut self.slots[e];
-            let (step_terms, extra) = match (finite, fell) {
+            let (step_terms, extra) = match (finite, ended) {
                 (true, true) => (Some(&terms), termination),
                 (true, false) => (Some(&terms), 0.0),
                 (false, _) => (None, termination),
@@ -1149,11 +1160,11 @@ impl G1Env {
             slot.foot_prev = feet;
             slot.steps += 1;
             slot.ret += r;
-            let timeout = !fell && slot.steps >= episode_steps;
+            let timeout = !ended && slot.steps >= episode_steps;
             self.out.rewards[e] = r as f32;
-            self.out.terminated[e] = fell;
+            self.out.terminated[e] = ended;
             self.out.truncated[e] = timeout;
-            if fell || timeout {
+            if ended || timeout {
                 self.out.episodes.push(Episode {
                     env: e,
                     ret: slot.ret,
@@ -1180,7 +1191,21 @@ impl G1Env {
     }
 }
 
-/// The default-pose EE targets in the heading frame, from forward kinematics at `q`.
+/// Advances a slot's tracking-termination counter by one policy step of `dt` with mean hand
+/// error `err_m`; whether the hands have now been off their targets for longer than the grace
+/// time (always false with the termination off).
+fn hand_tracking_lost(slot: &mut EnvSlot, cfg: &TerminationConfig, err_m: f64, dt: f64) -> bool {
+    if cfg.hand_error_m <= 0.0 {
+        return false;
+    }
+    slot.hand_error_steps = if err_m > cfg.hand_error_m {
+        slot.hand_error_steps + 1
+    } else {
+        0
+    };
+    slot.hand_error_steps as f64 * dt > cfg.hand_error_grace_s
+}
+
 /// Distance from the left hip pitch joint to the left ankle pitch joint at pose `q` (m).
 fn hip_to_ankle_m(model: &Model, q: &[f64]) -> Result<f64, EnvError> {
     let hip = frame(model, "left_hip_pitch_link")?;
@@ -1201,6 +1226,7 @@ fn hip_to_ankle_m(model: &Model, q: &[f64]) -> Result<f64, EnvError> {
     Ok((0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt())
 }
 
+/// The default-pose EE targets in the heading frame, from forward kinematics at `q`.
 fn nominal_targets(model: &Model, q: &[f64], hands: [usize; 2], feet: [usize; 2]) -> Nominal {
     let mut state = State::new(model, 1);
     let mut data = Data::new(model, &state);

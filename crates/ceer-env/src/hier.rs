@@ -252,6 +252,9 @@ impl HierConfig {
 pub fn hier_env_config(train: &EnvConfig, hier: &HierConfig) -> EnvConfig {
     let mut env = train.clone();
     env.perturb = false;
+    // The backbone's training-only tracking termination: a compliant expert moves the hands
+    // away under a push by design.
+    env.terminations.hand_error_m = 0.0;
     env.obs.critic = hier.privileged.clone();
     if let Some(spec) = hier.root_spec() {
         env.rewards = hier.root.rewards.locomotion.reward_config(&train.rewards);

@@ -831,6 +831,14 @@ pub struct TerminationConfig {
     pub max_tilt: f64,
     /// Episode length (s) before a time-out.
     pub episode_s: f64,
+    /// Tracking termination (0 = off): the episode ends when the mean hand position error
+    /// (heading frame) has stayed above this (m) for longer than `hand_error_grace_s`. The
+    /// official CEER2 backbone terminates on its tracking error the same way: a hand that
+    /// yields to a push loses the rest of the episode, which makes resisting worth learning.
+    /// Training only: evaluations count falls, so they switch it off.
+    pub hand_error_m: f64,
+    /// How long (s) the hand error may stay above `hand_error_m` before the episode ends.
+    pub hand_error_grace_s: f64,
 }
 
 impl Default for TerminationConfig {
@@ -839,8 +847,18 @@ impl Default for TerminationConfig {
             min_height: 0.45,
             max_tilt: 1.0,
             episode_s: 20.0,
+            hand_error_m: 0.0,
+            hand_error_grace_s: 0.5,
         }
     }
+}
+
+/// Mean over both hands of the hand position error to the command (heading frame, m).
+pub fn mean_hand_error_m(v: &EnvView<'_>, hand_frames: [usize; 2], command: &Command) -> f64 {
+    (0..2)
+        .map(|h| dist_sq(v.frame_pos_heading(hand_frames[h]), command.hand_pos[h]).sqrt())
+        .sum::<f64>()
+        / 2.0
 }
 
 /// Whether the environment has fallen (height or tilt) or its state is not finite.

@@ -301,6 +301,8 @@ impl TerminationConfig {
             "max_tilt",
             format!("must be in (0, π] rad, got {}", self.max_tilt),
         )?;
+        non_negative("hand_error_m", self.hand_error_m)?;
+        non_negative("hand_error_grace_s", self.hand_error_grace_s)?;
         positive("episode_s", self.episode_s)
     }
 }

@@ -254,3 +254,41 @@ fn tracking_rewards_follow_their_kernels() {
     assert_eq!(term("action_rate"), 0.0);
     assert_eq!(term("torques"), 0.0);
 }
+
+/// The tracking termination ends an episode exactly when the mean hand error has stayed above
+/// its threshold for longer than the grace time, counts it as a termination (not a time-out),
+/// and is off at threshold 0.
+#[test]
+fn tracking_termination_ends_the_episode_after_the_grace_time() {
+    use ceer_env::commands::Command;
+    let run = |hand_error_m: f64| -> Option<usize> {
+        let mut cfg = EnvConfig {
+            num_envs: 1,
+            seed: 4,
+            perturb: false,
+            ..EnvConfig::default()
+        };
+        cfg.randomize = ceer_env::randomize::RandomizeConfig::none();
+        cfg.terminations.hand_error_m = hand_error_m;
+        cfg.terminations.hand_error_grace_s = 0.1;
+        let mut env = G1Env::new(cfg).unwrap();
+        env.set_auto_reset(false);
+        let nominal = env.commands.nominal.command();
+        // The left hand target 0.3 m ahead of the hand: mean error ≈ 0.15 m over both hands.
+        let mut off = nominal;
+        off.hand_pos[0][0] += 0.3;
+        let commands: Vec<Command> = vec![off];
+        env.freeze_commands(Some(commands)).unwrap();
+        env.reset();
+        let zeros = vec![0.0f32; env.action_dim()];
+        (0..20).find(|_| {
+            let out = env.step(&zeros);
+            assert!(!out.truncated[0]);
+            out.terminated[0]
+        })
+    };
+    // 0.1 s of grace at 50 Hz: the 6th step over the threshold (0.12 s) ends it.
+    assert_eq!(run(0.1), Some(5));
+    assert_eq!(run(0.0), None, "off at threshold 0");
+    assert_eq!(run(0.5), None, "an error below the threshold never ends it");
+}
