@@ -44,6 +44,7 @@ use crate::ee_force::{
     EeForceConfig, EeForceError, EeForceSchedule, MarginMode, MarginSampling, mirrored_hand_boxes,
 };
 use crate::env::{EnvConfig, EnvError, Episode, G1Env};
+use crate::mixture::encode_for_expert;
 use crate::perturbation::LinkTarget;
 use crate::policy::{EnvPolicy, PolicyError};
 use crate::residual::CommandResidual;
@@ -474,6 +475,14 @@ impl HierEnv {
         &self.out
     }
 
+    /// Index range of the previous-HL-action history (`prev_hl_actions`, oldest first) inside
+    /// one row of the HL observation: the last `prev_history × 6` values. A mixture replaces it
+    /// per expert with the expert's own units.
+    pub fn hl_prev_range(&self) -> std::ops::Range<usize> {
+        let od = self.obs_dim();
+        od - self.cfg.obs.prev_history * HL_ACTION_DIM..od
+    }
+
     /// One HL step: `actions` `[num_envs, 6]` raw HL actions (see the module docs).
     pub fn step(&mut self, actions: &[f32]) -> Result<&HierStep, HierError> {
         let n = self.num_envs();
@@ -484,10 +493,54 @@ impl HierEnv {
             )));
         }
         let raw = sanitize_actions(actions);
+        let limit = self.expert.residual_limit_m;
+        let offsets_m: Vec<[[f64; 3]; 2]> = raw
+            .chunks(HL_ACTION_DIM)
+            .map(|a| {
+                std::array::from_fn(|h| {
+                    decode_offset(std::array::from_fn(|d| a[3 * h + d] as f64), limit)
+                })
+            })
+            .collect();
+        self.step_decoded(&raw, &offsets_m)
+    }
+
+    /// One HL step from hand offsets already in metres (`[env][hand][axis]`, heading frame;
+    /// non-finite → 0), as a mixture or an oracle sends them. The offsets go to the LL as they
+    /// are (no tanh, no clip here); the recorded raw action (`prev_hl_actions`, smoothness) is
+    /// the offset in this env's expert units, `atanh(clip(Δx ⊘ s, ±0.999))`.
+    pub fn step_offsets(&mut self, offsets_m: &[[[f64; 3]; 2]]) -> Result<&HierStep, HierError> {
+        let n = self.num_envs();
+        if offsets_m.len() != n {
+            return Err(HierError::Invalid(format!(
+                "{} hand offsets for {n} environments",
+                offsets_m.len()
+            )));
+        }
+        let clean: Vec<[[f64; 3]; 2]> = offsets_m
+            .iter()
+            .map(|o| o.map(|hand| hand.map(|x| if x.is_finite() { x } else { 0.0 })))
+            .collect();
+        let limit = self.expert.residual_limit_m;
+        let raw: Vec<f32> = clean
+            .iter()
+            .flat_map(|o| o.iter().flat_map(|h| encode_for_expert(*h, limit)))
+            .map(|a| a as f32)
+            .collect();
+        self.step_decoded(&raw, &clean)
+    }
+
+    /// The step itself, from sanitised raw actions and their decoded offsets.
+    fn step_decoded(
+        &mut self,
+        raw: &[f32],
+        offsets_m: &[[[f64; 3]; 2]],
+    ) -> Result<&HierStep, HierError> {
+        let n = self.num_envs();
         let nominal: Vec<[[f64; 3]; 2]> = (0..n)
             .map(|e| self.g1.nominal_command(e).hand_pos)
             .collect();
-        let residuals = self.residuals(&raw, &nominal);
+        let residuals = self.residuals(offsets_m, &nominal);
         let out = self.g1.set_command_residuals(&residuals)?;
         let ll_actions = self.ll.act(out, n)?;
         let want = n * self.g1.action_dim();
@@ -499,7 +552,7 @@ impl HierEnv {
         }
         self.apply_forces(&nominal);
         self.g1.try_step(&ll_actions)?;
-        self.rewards(&raw, &nominal);
+        self.rewards(raw, &nominal);
         let done: Vec<bool> = (0..n)
             .map(|e| self.out.terminated[e] || self.out.truncated[e])
             .collect();
@@ -517,14 +570,14 @@ impl HierEnv {
         Ok(&self.out)
     }
 
-    /// Decodes the HL actions into hand residuals, recording offsets and sent targets.
-    fn residuals(&mut self, raw: &[f32], nominal: &[[[f64; 3]; 2]]) -> Vec<CommandResidual> {
-        let limit = self.expert.residual_limit_m;
-        let mut out = Vec::with_capacity(raw.len() / HL_ACTION_DIM);
-        for (e, a) in raw.chunks(HL_ACTION_DIM).enumerate() {
-            let offset_m: [[f64; 3]; 2] = std::array::from_fn(|h| {
-                decode_offset(std::array::from_fn(|d| a[3 * h + d] as f64), limit)
-            });
+    /// The hand residuals of the decoded offsets, recording offsets and sent targets.
+    fn residuals(
+        &mut self,
+        offsets_m: &[[[f64; 3]; 2]],
+        nominal: &[[[f64; 3]; 2]],
+    ) -> Vec<CommandResidual> {
+        let mut out = Vec::with_capacity(offsets_m.len());
+        for (e, &offset_m) in offsets_m.iter().enumerate() {
             let slot = &mut self.slots[e];
             slot.offset_m = offset_m;
             for h in 0..2 {

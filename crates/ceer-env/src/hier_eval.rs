@@ -45,6 +45,9 @@ pub struct ComplianceProtocol {
     pub stiffness_cmd_n_per_m: [f64; 3],
     /// The commanded hand orientation.
     pub hand_orientation: HandOrientation,
+    /// An offset added to both hands' centres (m, heading frame; the workspace poses move both
+    /// hands by the same vector).
+    pub pose_offset_m: [f64; 3],
 }
 
 /// The hand orientation the protocol commands.
@@ -65,6 +68,7 @@ impl Default for ComplianceProtocol {
             ee_center_m: EE_CENTER_LEFT_M,
             stiffness_cmd_n_per_m: [600.0; 3],
             hand_orientation: HandOrientation::Identity,
+            pose_offset_m: [0.0; 3],
         }
     }
 }
@@ -87,12 +91,15 @@ pub fn compliance_env_config(train: &EnvConfig, proto: &ComplianceProtocol) -> E
     env
 }
 
-/// One policy step of a Stage-2 controller: raw HL actions and, if it estimates one, the force
-/// input it believes it sees (`[n, 6]`, `[F_L, F_R] / 30 N`).
+/// One policy step of a Stage-2 controller: raw HL actions (or hand offsets in metres) and, if
+/// it estimates one, the force input it believes it sees (`[n, 6]`, `[F_L, F_R] / 30 N`).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct HlAction {
-    /// Raw HL actions `[n, 6]`.
+    /// Raw HL actions `[n, 6]`, decoded by the env's expert limits (ignored with `offsets_m`).
     pub actions: Vec<f32>,
+    /// Hand offsets in metres (`[env][hand][axis]`, heading frame), sent as they are
+    /// ([`HierEnv::step_offsets`]): a mixture's or an oracle's output.
+    pub offsets_m: Option<Vec<[[f64; 3]; 2]>>,
     /// The force estimate.
     pub force_estimate: Option<Vec<f32>>,
 }
@@ -103,6 +110,26 @@ pub trait HlController {
     fn name(&self) -> String;
     /// The actions for the observations of the last step.
     fn act(&mut self, step: &HierStep) -> Result<HlAction, PolicyError>;
+    /// Every environment was reset ([`HierEnv::reset`]): clear internal histories.
+    fn reset(&mut self, _num_envs: usize) {}
+    /// Commands the stiffness of env `env` (N/m, `[hand][axis]`, heading frame); it may change
+    /// at any step, without a reset. Controllers with a fixed stiffness ignore it.
+    fn command_stiffness(
+        &mut self,
+        _env: usize,
+        _k_n_per_m: [[f64; 3]; 2],
+    ) -> Result<(), PolicyError> {
+        Ok(())
+    }
+}
+
+/// Steps `env` with `action`: its offsets if it has them, else its raw actions.
+pub fn apply_action(env: &mut HierEnv, action: &HlAction) -> Result<(), HierError> {
+    match &action.offsets_m {
+        Some(o) => env.step_offsets(o)?,
+        None => env.step(&action.actions)?,
+    };
+    Ok(())
 }
 
 /// The zero HL action: the backbone alone at the nominal command.
@@ -115,6 +142,7 @@ impl HlController for ZeroHl {
     fn act(&mut self, step: &HierStep) -> Result<HlAction, PolicyError> {
         Ok(HlAction {
             actions: vec![0.0; step.rewards.len() * crate::hier::HL_ACTION_DIM],
+            offsets_m: None,
             force_estimate: None,
         })
     }
@@ -218,6 +246,8 @@ pub struct ComplianceReport {
     pub stiffness_cmd_n_per_m: [f64; 3],
     /// Left-hand EE centre (m).
     pub ee_center_m: [f64; 3],
+    /// Offset of both hands from their centres (m).
+    pub pose_offset_m: [f64; 3],
     /// The commanded hand orientation.
     pub hand_orientation: HandOrientation,
     /// EE compliance error.
@@ -234,6 +264,17 @@ pub struct ComplianceReport {
     pub baseline_x_mean_m: [[f64; 3]; 2],
     /// Per trial.
     pub trials: Vec<ComplianceTrial>,
+}
+
+/// The protocol's command: [`centre_command`] with both hands moved by `proto.pose_offset_m`.
+pub fn protocol_command(nominal: &Command, proto: &ComplianceProtocol) -> Command {
+    let mut c = centre_command(nominal, proto.ee_center_m, proto.hand_orientation);
+    for hand in &mut c.hand_pos {
+        for d in 0..3 {
+            hand[d] += proto.pose_offset_m[d];
+        }
+    }
+    c
 }
 
 /// The standing command with both hands at the EE centre (`nominal`'s height; its hand
@@ -257,8 +298,9 @@ pub fn centre_command(
     }
 }
 
-/// Runs the protocol on `env` (built from [`compliance_env_config`]) driven by `ctrl`. Turns
-/// `env`'s automatic resets off, freezes its commands and overrides its forces.
+/// Runs the protocol on `env` (built from [`compliance_env_config`]) driven by `ctrl`, which is
+/// commanded `proto.stiffness_cmd_n_per_m` on both hands of every env. Turns `env`'s automatic
+/// resets off, freezes its commands and overrides its forces.
 pub fn run_compliance_protocol(
     env: &mut HierEnv,
     ctrl: &mut dyn HlController,
@@ -277,9 +319,13 @@ pub fn run_compliance_protocol(
         .map_err(|e| HierError::Invalid(e.to_string()))?;
     env.set_auto_reset(false);
     let nominal = env.g1.commands.nominal.command();
-    let command = centre_command(&nominal, proto.ee_center_m, proto.hand_orientation);
+    let command = protocol_command(&nominal, proto);
     env.g1.freeze_commands(Some(vec![command; n]))?;
+    for e in 0..n {
+        ctrl.command_stiffness(e, [proto.stiffness_cmd_n_per_m; 2])?;
+    }
     env.reset();
+    ctrl.reset(n);
     let mut fell = vec![false; n];
     let mut x_sum = vec![[[0.0; 3]; 2]; n];
     let mut window = 0usize;
@@ -305,8 +351,8 @@ pub fn run_compliance_protocol(
                 se_n += 1;
             }
         }
-        let out = env.step(&action.actions)?;
-        for (f, t) in fell.iter_mut().zip(&out.terminated) {
+        apply_action(env, &action)?;
+        for (f, t) in fell.iter_mut().zip(&env.last().terminated) {
             *f |= *t;
         }
         if timing.is_measured(k) {
@@ -326,19 +372,43 @@ pub fn run_compliance_protocol(
         .iter()
         .map(|s| s.map(|h| h.map(|v| v / window.max(1) as f64)))
         .collect();
+    let force_rmse = (estimates && se_n > 0).then(|| (se / se_n as f64).sqrt());
+    report_from_means(ctrl.name(), proto, &command, &x_mean, &fell, force_rmse)
+}
+
+/// The report from the window-mean hand positions (m, heading frame) of every env (trials in
+/// [`eval_trials`] order, then the baseline) and their fall flags: the metrics of the module
+/// docs. `command` is the protocol's ([`protocol_command`]). Public so that the metrics can be
+/// checked on synthetic springs.
+pub fn report_from_means(
+    controller: String,
+    proto: &ComplianceProtocol,
+    command: &Command,
+    x_mean_m: &[[[f64; 3]; 2]],
+    fell: &[bool],
+    force_head_rmse_n: Option<f64>,
+) -> Result<ComplianceReport, HierError> {
+    let trials = eval_trials(&proto.perturbation.magnitudes_n);
+    let n = trials.len() + 1;
+    if x_mean_m.len() != n || fell.len() != n {
+        return Err(HierError::Invalid(format!(
+            "{} hand means and {} fall flags for {n} environments",
+            x_mean_m.len(),
+            fell.len()
+        )));
+    }
     let results: Vec<ComplianceTrial> = trials
         .iter()
         .enumerate()
-        .map(|(e, t)| trial_result(e, t, &command, &x_mean, fell[e], proto))
+        .map(|(e, t)| trial_result(e, t, command, x_mean_m, fell[e], proto))
         .collect();
-    let force_rmse = (estimates && se_n > 0).then(|| (se / se_n as f64).sqrt());
     Ok(summarise(
-        ctrl.name(),
+        controller,
         results,
         fell.iter().filter(|f| **f).count(),
-        x_mean[n - 1],
+        x_mean_m[n - 1],
         proto,
-        force_rmse,
+        force_head_rmse_n,
     ))
 }
 
@@ -445,6 +515,7 @@ fn summarise(
         reversed_trials: trials.iter().filter(|t| t.reversed).count(),
         stiffness_cmd_n_per_m: proto.stiffness_cmd_n_per_m,
         ee_center_m: proto.ee_center_m,
+        pose_offset_m: proto.pose_offset_m,
         hand_orientation: proto.hand_orientation,
         ee_comp_err_m: pooled(&trials, |t| t.ee_comp_err_m),
         nominal_ee_err_m: pooled(&trials, |t| t.nominal_ee_err_m),

@@ -8,7 +8,10 @@
 //! profile), [`protocol`] (apparent-stiffness evaluation of any controller, and of a policy
 //! through a `G1Env`), [`policy`] (the policy interface evaluation drives), [`tracking`]
 //! (command-tracking and survival evaluation through a `G1Env`), [`record`] (mcap with Foxglove
-//! schemas).
+//! schemas); Stage 2: [`hier`] (the frozen backbone with an HL residual on the hand command),
+//! [`hier_eval`] (the EE compliance protocol), [`moe`] (the analytical mixture and the
+//! oracle-force baseline), [`ee_metrics`] (compliance matrix, MAPE, trend, workspace errors),
+//! [`ee_suite`] (compliance range, workspace, stiffness schedule).
 
 // Index loops mirror the equations they implement.
 #![allow(clippy::needless_range_loop)]
@@ -18,10 +21,13 @@ pub mod cartpole;
 pub mod commands;
 pub mod compliance;
 pub mod ee_force;
+pub mod ee_metrics;
+pub mod ee_suite;
 pub mod env;
 pub mod hier;
 pub mod hier_eval;
 pub mod mixture;
+pub mod moe;
 pub mod perturbation;
 pub mod policy;
 pub mod protocol;
