@@ -1,4 +1,5 @@
-//! `ceer eval …`: evaluation protocols. `ceer eval stiffness` runs the paper's apparent-stiffness
+//! `ceer eval …`: evaluation protocols (the Stage-2 EE suite is in [`super::compliance`] and
+//! [`super::ee_suite`]). `ceer eval stiffness` runs the paper's apparent-stiffness
 //! protocol (60 hand-force trials + 1 baseline as one batch) for a controller and writes
 //! `report.json`, `trials.csv`, `per_axis.csv` and `stiffness.png`.
 
@@ -27,9 +28,15 @@ enum EvalCommand {
     Stiffness(StiffnessArgs),
     /// The Stage-1 backbone characterisation: the protocol on the trained student, PD beside it.
     Backbone(super::backbone::BackboneArgs),
-    /// The EE compliance protocol of a Stage-2 expert (60 trials at the EE centre, through the
-    /// training hierarchy).
+    /// The EE compliance protocol of a Stage-2 controller (60 trials at the EE centre, through
+    /// the training hierarchy).
     Compliance(super::compliance::ComplianceArgs),
+    /// Table IV / Fig. 4: the EE protocol over stiffness configurations (default the paper's 16).
+    ComplianceRange(super::ee_suite::RangeArgs),
+    /// The workspace study: the configurations at 7 poses, per-component errors (mm).
+    Workspace(super::ee_suite::WorkspaceArgs),
+    /// A constant push while K changes on a schedule (online stiffness change, no reset).
+    StiffnessSchedule(super::ee_suite::ScheduleArgs),
 }
 
 /// Which controller to evaluate.
@@ -76,6 +83,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
         EvalCommand::Stiffness(a) => stiffness(a),
         EvalCommand::Backbone(a) => super::backbone::run(a),
         EvalCommand::Compliance(a) => super::compliance::run(a),
+        EvalCommand::ComplianceRange(a) => super::ee_suite::range(a),
+        EvalCommand::Workspace(a) => super::ee_suite::workspace(a),
+        EvalCommand::StiffnessSchedule(a) => super::ee_suite::schedule(a),
     }
 }
 

@@ -44,6 +44,8 @@ pub struct LineChart {
     pub series: Vec<Series>,
     /// Dashed horizontal reference lines (dark grey).
     pub references: Vec<ReferenceLine>,
+    /// Dashed dark-grey curves (an ideal or target line such as y = x), drawn under the series.
+    pub dashed: Vec<Series>,
     /// Image size in pixels `(width, height)`.
     pub size: (u32, u32),
 }
@@ -62,6 +64,7 @@ impl LineChart {
             y_label: y_label.into(),
             series: Vec::new(),
             references: Vec::new(),
+            dashed: Vec::new(),
             size: (900, 560),
         }
     }
@@ -96,6 +99,7 @@ impl LineChart {
         let finite = self
             .series
             .iter()
+            .chain(&self.dashed)
             .flat_map(|s| s.points.iter())
             .filter(|(x, y)| x.is_finite() && y.is_finite());
         for &(x, y) in finite {
@@ -136,10 +140,15 @@ impl LineChart {
             glyph: Glyph::Line(PALETTE[i % PALETTE.len()], 3),
             label: s.label.clone(),
         });
-        let refs = self.references.iter().map(|r| LegendEntry {
-            glyph: Glyph::Dashed(REFERENCE_COLOR),
-            label: r.label.clone(),
-        });
+        let refs = self
+            .references
+            .iter()
+            .map(|r| &r.label)
+            .chain(self.dashed.iter().map(|s| &s.label))
+            .map(|label| LegendEntry {
+                glyph: Glyph::Dashed(REFERENCE_COLOR),
+                label: label.clone(),
+            });
         series.chain(refs).collect()
     }
 
@@ -176,6 +185,20 @@ impl LineChart {
         for r in self.references.iter().filter(|r| r.value.is_finite()) {
             chart.draw_series(DashedLineSeries::new(
                 [(x0, r.value), (x1, r.value)],
+                8,
+                6,
+                REFERENCE_COLOR.stroke_width(2),
+            ))?;
+        }
+        for s in &self.dashed {
+            let pts: Vec<(f64, f64)> = s
+                .points
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect();
+            chart.draw_series(DashedLineSeries::new(
+                pts,
                 8,
                 6,
                 REFERENCE_COLOR.stroke_width(2),
