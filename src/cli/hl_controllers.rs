@@ -237,9 +237,11 @@ pub(crate) fn plan(args: &ControllerArgs) -> Result<Plan> {
                     c.hier.expert
                 );
                 anyhow::ensure!(
-                    c.hier.obs == cfgs[0].hier.obs && c.backbone == cfgs[0].backbone,
-                    "the mixture's experts must share the HL observation settings and the \
-                     backbone: {} differs from {}",
+                    c.hier.obs == cfgs[0].hier.obs
+                        && c.hier.privileged == cfgs[0].hier.privileged
+                        && c.backbone == cfgs[0].backbone,
+                    "the mixture's experts must share the HL observation settings, the \
+                     privileged terms and the backbone: {} differs from {}",
                     dir.display(),
                     dirs[0].1.display()
                 );

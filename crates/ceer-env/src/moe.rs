@@ -15,6 +15,9 @@
 //!    `K[hand][axis]` (the d-component from the d-axis experts, iso600 as the 600 anchor on every
 //!    axis) and clips to ±[`crate::mixture::OUTPUT_LIMIT_M`].
 //!
+//! The mixture's force estimate (`HlAction::force_estimate`, hence the protocol's
+//! `force_head_rmse_n`) is the iso600 expert's force head.
+//!
 //! `K` is per env, hand and axis ([`HlController::command_stiffness`]) and may change at any
 //! step; the gate is recomputed every step with no reset. Histories are reset by
 //! [`HlController::reset`] (all environments) or [`MoeController::reset_envs`]; evaluation runs

@@ -1,6 +1,9 @@
 //! The EE metrics (spec §4.2) on synthetic springs and hand-computed numbers: the compliance-matrix
 //! fit and its error, MAPE, the global trend fit and the workspace per-component errors.
 
+// Index loops mirror the equations they check.
+#![allow(clippy::needless_range_loop)]
+
 use ceer_env::ee_metrics::{
     ForceDisplacement, MetricError, StiffnessPair, WorkspaceSample, compliance_matrix_error,
     fit_compliance_matrix, stiffness_mape, trend_fit, workspace_errors,
