@@ -79,6 +79,7 @@ impl HlController for PolicyController {
         })?;
         Ok(HlAction {
             actions,
+            offsets_m: None,
             force_estimate: Some(est),
         })
     }

@@ -472,6 +472,7 @@ impl HlController for ZeroRootHl {
     fn act(&mut self, step: &HierStep) -> Result<HlAction, PolicyError> {
         Ok(HlAction {
             actions: vec![0.0; step.rewards.len() * self.action_dim],
+            offsets_m: None,
             force_estimate: None,
         })
     }
