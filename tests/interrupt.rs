@@ -36,11 +36,9 @@ fn sigterm_checkpoints_the_iteration_reached_and_resume_continues() {
             break;
         }
     }
-    let killed = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(killed.success());
+    // SAFETY: a plain signal to the child we spawned and still own.
+    let killed = unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    assert_eq!(killed, 0, "kill(SIGTERM)");
     let rest: Vec<String> = lines.map(|l| l.unwrap()).collect();
     let status = child.wait().unwrap();
     assert!(!status.success(), "an interrupted run exits non-zero");
