@@ -1206,46 +1206,42 @@ fn hand_tracking_lost(slot: &mut EnvSlot, cfg: &TerminationConfig, err_m: f64, d
     slot.hand_error_steps as f64 * dt > cfg.hand_error_grace_s
 }
 
-/// Distance from the left hip pitch joint to the left ankle pitch joint at pose `q` (m).
-fn hip_to_ankle_m(model: &Model, q: &[f64]) -> Result<f64, EnvError> {
-    let hip = frame(model, "left_hip_pitch_link")?;
-    let ankle = frame(model, "left_ankle_pitch_link")?;
+/// Reads `read` from the kinematics of one G1 at pose `q`, its base upright above the origin at
+/// height `base_z_m`.
+fn at_pose<R>(model: &Model, q: &[f64], base_z_m: f64, read: impl FnOnce(&EnvView<'_>) -> R) -> R {
     let mut state = State::new(model, 1);
     let mut data = Data::new(model, &state);
+    state.base_pos[2 * state.stride] = base_z_m as f32;
     for (j, v) in q.iter().enumerate() {
         state.q[j * state.stride] = *v as f32;
     }
     batch::kinematics(model, &state, &mut data);
-    let v = EnvView {
+    read(&EnvView {
         model,
         state: &state,
         data: &data,
         env: 0,
-    };
-    let (a, b) = (v.frame_pos_world(hip), v.frame_pos_world(ankle));
+    })
+}
+
+/// Distance from the left hip pitch joint to the left ankle pitch joint at pose `q` (m).
+fn hip_to_ankle_m(model: &Model, q: &[f64]) -> Result<f64, EnvError> {
+    let hip = frame(model, "left_hip_pitch_link")?;
+    let ankle = frame(model, "left_ankle_pitch_link")?;
+    // A distance within the leg: the base height does not matter.
+    let (a, b) = at_pose(model, q, 0.0, |v| {
+        (v.frame_pos_world(hip), v.frame_pos_world(ankle))
+    });
     Ok((0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt())
 }
 
 /// The default-pose EE targets in the heading frame, from forward kinematics at `q`.
 fn nominal_targets(model: &Model, q: &[f64], hands: [usize; 2], feet: [usize; 2]) -> Nominal {
-    let mut state = State::new(model, 1);
-    let mut data = Data::new(model, &state);
     let z0 = standing_base_height(model, q);
-    state.base_pos[2 * state.stride] = z0 as f32;
-    for (j, v) in q.iter().enumerate() {
-        state.q[j * state.stride] = *v as f32;
-    }
-    batch::kinematics(model, &state, &mut data);
-    let v = EnvView {
-        model,
-        state: &state,
-        data: &data,
-        env: 0,
-    };
-    Nominal {
+    at_pose(model, q, z0, |v| Nominal {
         hand_quat: hands.map(|f| v.frame_quat_heading(f)),
         hand_pos: hands.map(|f| v.frame_pos_heading(f)),
         foot_pos: feet.map(|f| v.frame_pos_heading(f)),
         height: z0,
-    }
+    })
 }
