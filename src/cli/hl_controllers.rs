@@ -322,20 +322,28 @@ impl Plan {
             Choice::OracleForce => Box::new(OracleForce::new(n)),
             Choice::Expert(name) => {
                 let (_, dir) = &self.dirs[0];
-                Box::new(ExpertController {
-                    name: format!("expert:{name} ({})", dir.display()),
-                    expert: load_deployed(dir, env.obs_dim(), critic)?,
-                })
+                Box::new(ExpertController::new(
+                    format!("expert:{name} ({})", dir.display()),
+                    load_deployed(dir, env.obs_dim(), critic)?,
+                ))
             }
             Choice::Backbone(_) => Box::new(ZeroHl),
         })
     }
 }
 
-/// A deployed expert as a protocol controller (its raw actions, its force estimate).
+/// A deployed expert (EE or root) as a protocol controller (its raw actions, its force
+/// estimate).
 pub(crate) struct ExpertController {
     name: String,
     expert: DeployedExpert,
+}
+
+impl ExpertController {
+    /// `expert` under `name` in reports.
+    pub(crate) fn new(name: String, expert: DeployedExpert) -> Self {
+        Self { name, expert }
+    }
 }
 
 impl HlController for ExpertController {

@@ -15,9 +15,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use ceer_env::hier::{HierConfig, HierStep, hier_env_config};
-use ceer_env::hier_eval::{HlAction, HlController};
-use ceer_env::policy::PolicyError;
+use ceer_env::hier::{HierConfig, hier_env_config};
 use ceer_env::root_eval::{
     RootCaseResult, RootEvalMode, RootProtocol, RootReport, ZeroRootHl, root_env_config,
     run_root_protocol,
@@ -27,9 +25,8 @@ use ceer_plot::{LineChart, Series};
 use clap::Args;
 
 use super::config::{committed_file, load};
-use super::stage2::{
-    DeployedExpert, Stage2Config, backbone_path, build_hier_from, load_backbone, load_deployed,
-};
+use super::hl_controllers::ExpertController;
+use super::stage2::{Stage2Config, backbone_path, build_hier_from, load_backbone, load_deployed};
 
 /// Arguments of `ceer eval root`.
 #[derive(Args, Debug)]
@@ -60,29 +57,6 @@ pub struct RootArgs {
     /// CPU threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
-}
-
-/// A deployed root policy as a protocol controller.
-struct PolicyController {
-    name: String,
-    policy: DeployedExpert,
-}
-
-impl HlController for PolicyController {
-    fn name(&self) -> String {
-        self.name.clone()
-    }
-    fn act(&mut self, step: &HierStep) -> Result<HlAction, PolicyError> {
-        let (actions, est) = self.policy.act(&step.obs).map_err(|e| PolicyError {
-            policy: self.name.clone(),
-            message: e.to_string(),
-        })?;
-        Ok(HlAction {
-            actions,
-            offsets_m: None,
-            force_estimate: Some(est),
-        })
-    }
 }
 
 /// The trained policy's folder: `--checkpoint` (a folder or a file in one) or the committed one.
@@ -174,10 +148,8 @@ pub fn run(args: RootArgs) -> Result<()> {
         Some(dir) => {
             let critic = env.obs_dim() + env.privileged_dim() + env.force_dim();
             let policy = load_deployed(dir, env.obs_dim(), critic)?;
-            let mut ctrl = PolicyController {
-                name: format!("root:{name} ({})", dir.display()),
-                policy,
-            };
+            let mut ctrl =
+                ExpertController::new(format!("root:{name} ({})", dir.display()), policy);
             run_root_protocol(&mut env, &mut ctrl, &proto, &mode)?
         }
         None => {
