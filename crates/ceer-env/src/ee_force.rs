@@ -110,11 +110,8 @@ impl EeForceConfig {
             ("ramp_down_steps", self.ramp_down_steps, 1),
             ("rest_steps", self.rest_steps, 1),
         ] {
-            if r.min > r.max || r.min < min {
-                return bad(format!(
-                    "{name} = [{}, {}] (need {min} ≤ min ≤ max)",
-                    r.min, r.max
-                ));
+            if let Err(m) = r.check(name, min) {
+                return bad(m);
             }
         }
         Ok(())

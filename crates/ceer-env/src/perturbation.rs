@@ -68,6 +68,17 @@ impl StepRange {
     pub const fn new(min: u32, max: u32) -> Self {
         Self { min, max }
     }
+
+    /// Checks `least ≤ min ≤ max`; the error names the setting `key`.
+    pub fn check(self, key: &str, least: u32) -> Result<(), String> {
+        if self.min > self.max || self.min < least {
+            return Err(format!(
+                "{key} = [{}, {}] (need {least} ≤ min ≤ max)",
+                self.min, self.max
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Configuration of the training perturbation scheduler (all durations in policy steps).
@@ -152,11 +163,8 @@ impl TrainingPerturbationConfig {
             ("ramp_down_steps", self.ramp_down_steps, 1),
             ("rest_steps", self.rest_steps, 0),
         ] {
-            if r.min > r.max || r.min < min {
-                return bad(format!(
-                    "{name} = [{}, {}] (need {min} ≤ min ≤ max)",
-                    r.min, r.max
-                ));
+            if let Err(m) = r.check(name, min) {
+                return bad(m);
             }
         }
         Ok(())

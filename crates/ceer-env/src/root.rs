@@ -369,11 +369,8 @@ impl RootForceConfig {
             ("ramp_down_steps", self.ramp_down_steps, 1),
             ("rest_steps", self.rest_steps, 1),
         ] {
-            if r.min > r.max || r.min < min {
-                return bad(format!(
-                    "forces.{name} = [{}, {}] (need {min} ≤ min ≤ max)",
-                    r.min, r.max
-                ));
+            if let Err(m) = r.check(&format!("forces.{name}"), min) {
+                return bad(m);
             }
         }
         Ok(())
