@@ -356,3 +356,63 @@ fn version_names_the_commit() {
         format!("ceer {} ({expected})", env!("CARGO_PKG_VERSION"))
     );
 }
+
+/// A run never silently writes over an earlier run's outputs: a second fresh run into the same
+/// folder is refused (naming the file and both flags) with nothing touched, `--overwrite`
+/// replaces, and `--resume` with a changed config keeps the old config beside the new one. The
+/// newest `keep_checkpoints` numbered checkpoints are kept and `teacher.ckpt` is the newest.
+#[test]
+fn runs_refuse_to_overwrite_and_keep_numbered_checkpoints() {
+    let dir = scratch("overwrite");
+    let out = dir.to_str().unwrap();
+    let tiny = &TINY[..];
+    ceer_ok(Path::new("/"), &[tiny, &["--out", out]].concat());
+    let ckpt = std::fs::read(dir.join("teacher.ckpt")).unwrap();
+    let config = std::fs::read(dir.join("config.toml")).unwrap();
+    assert_fails(
+        Path::new("/"),
+        &[tiny, &["--out", out]].concat(),
+        &["teacher.ckpt", "--resume", "--overwrite"],
+    );
+    assert_eq!(std::fs::read(dir.join("teacher.ckpt")).unwrap(), ckpt);
+    ceer_ok(
+        Path::new("/"),
+        &[tiny, &["--out", out, "--overwrite"]].concat(),
+    );
+
+    // Resume to 4 iterations, a checkpoint every iteration, two numbered copies kept.
+    let more = [
+        "--set",
+        "iterations.teacher=4",
+        "--set",
+        "teacher.runner.save_interval=1",
+        "--set",
+        "keep_checkpoints=2",
+        "--resume",
+        "--out",
+        out,
+    ];
+    ceer_ok(
+        Path::new("/"),
+        &[&tiny[..4], &tiny[4..6], &tiny[8..], &more].concat(),
+    );
+    assert_eq!(
+        std::fs::read(dir.join("config.before-1.toml")).unwrap(),
+        config,
+        "the old config is kept"
+    );
+    assert_ne!(std::fs::read(dir.join("config.toml")).unwrap(), config);
+    let numbered: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("teacher-"))
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    assert_eq!(numbered, ["teacher-000003.ckpt", "teacher-000004.ckpt"]);
+    assert_eq!(
+        std::fs::read(dir.join("teacher.ckpt")).unwrap(),
+        std::fs::read(dir.join("teacher-000004.ckpt")).unwrap()
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -130,6 +130,7 @@ pub(crate) fn policy_env_config(cfg: &Stage1Config, history: usize) -> EnvConfig
     let mut env = cfg.env.clone();
     env.obs.history = history;
     env.terminations.hand_error_m = 0.0;
+    env.terminations.root_error_m = 0.0;
     env
 }
 

@@ -79,6 +79,10 @@ pub struct Stage1Args {
     /// Continue the phase(s) from the checkpoints in `--out` (an error if there are none).
     #[arg(long)]
     resume: bool,
+    /// Replace an earlier run's outputs in `--out` (without it, a run refuses to write over a
+    /// checkpoint, policy, metrics file or differing `config.toml` that is already there).
+    #[arg(long)]
+    overwrite: bool,
     /// Number of environments (shorthand for `--set env.num_envs=N`).
     #[arg(long)]
     num_envs: Option<usize>,
@@ -142,6 +146,9 @@ pub struct Stage1Config {
     pub finetune_noise_std: f64,
     /// Physics backend of the environments (`cpu` or `wgpu`).
     pub backend: BackendArg,
+    /// Numbered checkpoint copies (`teacher-000350.ckpt`, …) kept beside each PPO phase's
+    /// checkpoint, newest first; 0 keeps only the latest.
+    pub keep_checkpoints: usize,
 }
 
 /// The committed default config, compiled in.
@@ -294,6 +301,25 @@ impl VecEnv for G1VecEnv {
     fn reward_term_names(&self) -> Vec<String> {
         EPISODE_REWARD_NAMES.iter().map(|n| n.to_string()).collect()
     }
+    fn save_state(&self) -> Option<Vec<u8>> {
+        Some(self.env.save_state())
+    }
+    /// A snapshot taken under other env settings (a run resumed with a changed config) is not
+    /// loaded: the environments restart, and the run says so.
+    fn load_state(&mut self, state: &[u8]) -> std::result::Result<(), String> {
+        match self.env.load_state(state) {
+            Ok(true) => Ok(()),
+            Ok(false) => {
+                eprintln!(
+                    "stage1: the env settings differ from the checkpoint's, so the environments \
+                     restart (weights, optimiser and normaliser resume; the run is not an exact \
+                     continuation)"
+                );
+                Ok(())
+            }
+            Err(e) => Err(e.to_string()),
+        }
+    }
 }
 
 /// The shorthand flags as `--set` overrides, before the explicit ones (which win).
@@ -374,11 +400,12 @@ pub fn run(args: Stage1Args) -> Result<()> {
     };
     if args.resume {
         check_resume(&cfg, &args.out, phases)?;
+    } else if !args.overwrite {
+        check_no_outputs(&args.out, phases)?;
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    std::fs::write(args.out.join("config.toml"), to_toml(&cfg)?)
-        .with_context(|| format!("writing {}", args.out.join("config.toml").display()))?;
+    write_run_config(&args.out.join("config.toml"), &to_toml(&cfg)?, &args)?;
     for phase in phases {
         match phase {
             Phase::Teacher => teacher(&cfg, &args)?,
@@ -388,6 +415,68 @@ pub fn run(args: Stage1Args) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The files a phase writes (besides `config.toml` and TensorBoard logs).
+fn phase_outputs(phase: Phase) -> &'static [&'static str] {
+    match phase {
+        Phase::Teacher => &["teacher.ckpt", "teacher_metrics.csv"],
+        Phase::Student => &["student.policy", "student_metrics.csv"],
+        Phase::Finetune | Phase::All => {
+            &["finetune.ckpt", "finetune.policy", "finetune_metrics.csv"]
+        }
+    }
+}
+
+/// Without `--resume` or `--overwrite`: the phases about to run must not find an earlier run's
+/// outputs in `out` (a fresh run would silently replace them).
+fn check_no_outputs(out: &Path, phases: &[Phase]) -> Result<()> {
+    let found: Vec<String> = phases
+        .iter()
+        .flat_map(|p| phase_outputs(*p))
+        .map(|f| out.join(f))
+        .filter(|p| p.exists())
+        .map(|p| p.display().to_string())
+        .collect();
+    anyhow::ensure!(
+        found.is_empty(),
+        "{} already holds an earlier run's output ({}): pass --resume to continue that run, \
+         --overwrite to replace it, or choose another --out",
+        out.display(),
+        found.join(", ")
+    );
+    Ok(())
+}
+
+/// Writes the run's effective config. An existing `config.toml` with the same text is left as it
+/// is; a different one is replaced only under `--overwrite`, or kept as `config.before-N.toml`
+/// under `--resume` (a resumed run may change settings, and its history must survive); anything
+/// else is an error that names the file.
+fn write_run_config(path: &Path, text: &str, args: &Stage1Args) -> Result<()> {
+    match std::fs::read_to_string(path) {
+        Ok(old) if old == text => return Ok(()),
+        Ok(_) if args.overwrite => {}
+        Ok(_) if args.resume => {
+            let archive = (1..)
+                .map(|n| path.with_file_name(format!("config.before-{n}.toml")))
+                .find(|p| !p.exists())
+                .expect("an unused name");
+            std::fs::rename(path, &archive)
+                .with_context(|| format!("keeping {} as {}", path.display(), archive.display()))?;
+            eprintln!(
+                "stage1: the config differs from {}; the old one is kept as {}",
+                path.display(),
+                archive.display()
+            );
+        }
+        Ok(_) => anyhow::bail!(
+            "{} holds a different config: pass --resume to continue that run with this config \
+             (the old one is kept), --overwrite to replace it, or choose another --out",
+            path.display()
+        ),
+        Err(_) => {}
+    }
+    Ok(write_atomic(path, text.as_bytes())?)
 }
 
 /// The file a phase resumes from.
@@ -494,7 +583,7 @@ fn ppo_phase(
         }
         let interrupted = super::interrupt::requested();
         if interrupted || runner.iteration.is_multiple_of(save_every) {
-            runner.save_checkpoint(&ckpt)?;
+            runner.save_checkpoint_keeping(&ckpt, cfg.keep_checkpoints)?;
             write_metrics(
                 &out.join(format!("{name}_metrics.csv")),
                 &out.join("tensorboard").join(name),
@@ -511,7 +600,7 @@ fn ppo_phase(
         }
     }
     progress.finish();
-    runner.save_checkpoint(&ckpt)?;
+    runner.save_checkpoint_keeping(&ckpt, cfg.keep_checkpoints)?;
     if name == "finetune" {
         // The deployable student alone (raw inputs, no normaliser), as `eval backbone` loads it.
         save_policy(&runner.ppo.model, &out.join("finetune.policy"))?;
@@ -635,7 +724,7 @@ fn student(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {
         distiller.student.policy = policy;
     }
     let mut csv = String::from(
-        "iteration,env_steps,action_mse,aux_mse,mean_return,teacher_share,fall_fraction,iteration_s,steps_per_s\n",
+        "iteration,env_steps,action_mse,aux_mse,mean_return,teacher_share,fall_fraction,skipped_updates,iteration_s,steps_per_s\n",
     );
     let steps_per_iteration = cfg.distill.num_steps_per_env * cfg.env.num_envs;
     for it in 0..cfg.iterations.student {
@@ -652,12 +741,13 @@ fn student(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {
             steps_per_iteration as f64 / secs
         );
         csv.push_str(&format!(
-            "{},{},{},{},{ret},{},{falls},{secs:.3},{:.1}\n",
+            "{},{},{},{},{ret},{},{falls},{},{secs:.3},{:.1}\n",
             m.iteration,
             m.iteration * steps_per_iteration,
             m.action_loss,
             m.aux_loss,
             m.teacher_share,
+            m.skipped_updates,
             steps_per_iteration as f64 / secs
         ));
         let interrupted = super::interrupt::requested();

@@ -734,7 +734,7 @@ impl Stage2Run<'_> {
         }
         let mut csv = read_or_header(
             &self.out.join("force_head_metrics.csv"),
-            "iteration,action_mse,force_mse,force_head_rmse_n,mean_return\n",
+            "iteration,action_mse,force_mse,force_head_rmse_n,mean_return,skipped_updates\n",
             self.resume && progress.force_head > 0,
         );
         while progress.force_head < c.iterations.force_head {
@@ -751,8 +751,8 @@ impl Stage2Run<'_> {
                 steps as f64 / start.elapsed().as_secs_f64()
             );
             csv.push_str(&format!(
-                "{},{},{},{rmse},{ret}\n",
-                progress.force_head, m.action_loss, m.aux_loss
+                "{},{},{},{rmse},{ret},{}\n",
+                progress.force_head, m.action_loss, m.aux_loss, m.skipped_updates
             ));
             let aux = d
                 .student
@@ -798,7 +798,7 @@ impl Stage2Run<'_> {
         }
         let mut csv = read_or_header(
             &self.out.join("student_metrics.csv"),
-            "iteration,action_mse,mean_return\n",
+            "iteration,action_mse,mean_return,skipped_updates\n",
             self.resume && progress.student > 0,
         );
         while progress.student < c.iterations.student {
@@ -809,7 +809,10 @@ impl Stage2Run<'_> {
                 "stage2 student it {}: action mse {:.5}, return {ret}",
                 progress.student, m.action_loss
             );
-            csv.push_str(&format!("{},{},{ret}\n", progress.student, m.action_loss));
+            csv.push_str(&format!(
+                "{},{},{ret},{}\n",
+                progress.student, m.action_loss, m.skipped_updates
+            ));
             save_module(&d.student.policy, &path)?;
             write_atomic(&self.out.join("student_metrics.csv"), csv.as_bytes())?;
             self.save_progress(progress)?;

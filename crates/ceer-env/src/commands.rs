@@ -80,6 +80,9 @@ pub struct CommandConfig {
     pub left_foot_box: Range3,
     /// How hand goals are drawn (`box` or `reachable`).
     pub hand_targets: HandTargets,
+    /// The root position reference (`rewards.root_pos`) stays within this distance of the
+    /// pelvis (m).
+    pub root_leash_m: f64,
 }
 
 impl Default for CommandConfig {
@@ -104,6 +107,7 @@ impl Default for CommandConfig {
                 hi: [0.15, 0.20, -0.70],
             },
             hand_targets: HandTargets::Box,
+            root_leash_m: 0.5,
         }
     }
 }
@@ -279,6 +283,38 @@ pub struct CommandGenerator {
     /// serialised).
     #[serde(skip)]
     pub workspace: Option<Arc<ArmWorkspace>>,
+}
+
+/// The dynamic state of a [`CommandGenerator`]: each environment's generator and the frozen
+/// commands (the settings and the workspace come from the environment's config).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CommandSnapshot {
+    envs: Vec<CommandState>,
+    frozen: Option<Vec<Command>>,
+}
+
+impl CommandGenerator {
+    /// The generators' dynamic state.
+    pub fn snapshot(&self) -> CommandSnapshot {
+        CommandSnapshot {
+            envs: self.envs.clone(),
+            frozen: self.frozen.clone(),
+        }
+    }
+
+    /// Restores a [`CommandSnapshot`] of as many environments.
+    pub fn restore(&mut self, s: CommandSnapshot) -> Result<(), String> {
+        if s.envs.len() != self.envs.len() {
+            return Err(format!(
+                "the command snapshot holds {} environments, this generator {}",
+                s.envs.len(),
+                self.envs.len()
+            ));
+        }
+        self.envs = s.envs;
+        self.frozen = s.frozen;
+        Ok(())
+    }
 }
 
 fn draw_in(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {

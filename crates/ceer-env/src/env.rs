@@ -20,7 +20,7 @@
 
 use std::sync::Arc;
 
-use ceer_sim::batch::{self, Data, State};
+use ceer_sim::batch::{self, Data, DataSnapshot, State};
 use ceer_sim::g1;
 use ceer_sim::model::{BaseKind, Model};
 use ceer_sim::rng::SplitMix64;
@@ -30,14 +30,17 @@ use ceer_sim::{BackendError, CpuBackend, StepBackend};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::commands::{Command, CommandConfig, CommandGenerator, HandTargets, Nominal};
-use crate::perturbation::{PerturbationScheduler, TrainingPerturbationConfig};
+use crate::commands::{
+    Command, CommandConfig, CommandGenerator, CommandSnapshot, HandTargets, Nominal,
+};
+use crate::perturbation::{PerturbationScheduler, SchedulerSnapshot, TrainingPerturbationConfig};
 use crate::randomize::{EnvParams, RandomizeConfig, randomize_env};
 use crate::reach::{ARM_DOF, ArmIk, ArmQ, ArmWorkspace, HandFk, ReachError, arm_joint_indices};
 use crate::residual::CommandResidual;
 use crate::terms::{
     ArmReference, EnvView, GaitClock, GaitConfig, LEG_REFERENCE_JOINTS, ObsTerm, RewardConfig,
-    TermInputs, TerminationConfig, mean_hand_error_m, reward_terms, terminated,
+    TermInputs, TerminationConfig, advance_root_reference, mean_hand_error_m, reward_terms,
+    root_error_sq, terminated,
 };
 
 /// Which PD gains and action scales drive the joints.
@@ -238,8 +241,48 @@ pub struct EnvStep {
     pub episodes: Vec<Episode>,
 }
 
+/// [`G1Env::save_state`]'s snapshot, borrowed for writing.
+#[derive(Serialize)]
+struct EnvSnapshotRef<'a> {
+    config: &'a EnvConfig,
+    state: &'a State,
+    data: DataSnapshot,
+    slots: &'a [EnvSlot],
+    filtered_action: &'a [f32],
+    last_action: &'a [f32],
+    last_last_action: &'a [f32],
+    residuals: &'a [CommandResidual],
+    sent_commands: &'a [Command],
+    target_pending: &'a [f32],
+    history: &'a [f32],
+    arm_ff_q: Option<&'a Vec<ArmQ>>,
+    commands: CommandSnapshot,
+    perturbations: SchedulerSnapshot,
+    auto_reset: bool,
+}
+
+/// [`G1Env::save_state`]'s snapshot, owned for reading.
+#[derive(Deserialize)]
+struct EnvSnapshot {
+    config: EnvConfig,
+    state: State,
+    data: DataSnapshot,
+    slots: Vec<EnvSlot>,
+    filtered_action: Vec<f32>,
+    last_action: Vec<f32>,
+    last_last_action: Vec<f32>,
+    residuals: Vec<CommandResidual>,
+    sent_commands: Vec<Command>,
+    target_pending: Vec<f32>,
+    history: Vec<f32>,
+    arm_ff_q: Option<Vec<ArmQ>>,
+    commands: CommandSnapshot,
+    perturbations: SchedulerSnapshot,
+    auto_reset: bool,
+}
+
 /// Per-environment bookkeeping.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 struct EnvSlot {
     params: EnvParams,
     steps: usize,
@@ -251,6 +294,8 @@ struct EnvSlot {
     gait: GaitClock,
     /// Consecutive policy steps with the mean hand error above `terminations.hand_error_m`.
     hand_error_steps: usize,
+    /// The root position reference (world xy, m; `rewards.root_pos`).
+    root_ref_xy: [f64; 2],
 }
 
 /// N batched G1 environments.
@@ -471,6 +516,7 @@ impl G1Env {
                 foot_prev: [[0.0; 3]; 2],
                 gait: GaitClock::default(),
                 hand_error_steps: 0,
+                root_ref_xy: [0.0; 2],
             })
             .collect();
         Ok(Self {
@@ -580,6 +626,91 @@ impl G1Env {
     pub fn policy_dt(&self) -> f64 {
         self.cfg.physics.dt * self.cfg.decimation as f64
     }
+    /// Every piece of this batch's state that a step reads and a fresh [`G1Env::new`] +
+    /// [`G1Env::reset`] would not rebuild identically: simulator state and persistent data,
+    /// per-env randomisation, counters and random streams, commands, perturbation schedules,
+    /// action filters and buffers, observation history, and the arm IK's warm starts; with the
+    /// env config it was taken under. JSON (floats round-trip exactly). With
+    /// [`G1Env::load_state`] a run resumes exactly on the CPU backend.
+    pub fn save_state(&self) -> Vec<u8> {
+        let snapshot = EnvSnapshotRef {
+            config: &self.cfg,
+            state: &self.state,
+            data: self.data.snapshot(),
+            slots: &self.slots,
+            filtered_action: &self.filtered_action,
+            last_action: &self.last_action,
+            last_last_action: &self.last_last_action,
+            residuals: &self.residuals,
+            sent_commands: &self.sent_commands,
+            target_pending: &self.target_pending,
+            history: &self.history,
+            arm_ff_q: self.arm_ff.as_ref().map(|ff| &ff.q),
+            commands: self.commands.snapshot(),
+            perturbations: self.perturbations.snapshot(),
+            auto_reset: self.auto_reset,
+        };
+        serde_json::to_vec(&snapshot).expect("the env state serialises")
+    }
+
+    /// Restores a [`G1Env::save_state`] snapshot. `Ok(false)` (nothing changed) when the
+    /// snapshot was taken under a different env config: a run resumed with changed settings
+    /// restarts its environments. An error when the bytes are not a snapshot or do not fit
+    /// this batch (nothing changed either).
+    pub fn load_state(&mut self, bytes: &[u8]) -> Result<bool, EnvError> {
+        let bad = |m: String| EnvError::Invalid(format!("environment snapshot: {m}"));
+        let s: EnvSnapshot = serde_json::from_slice(bytes).map_err(|e| bad(e.to_string()))?;
+        if s.config != self.cfg {
+            return Ok(false);
+        }
+        let fits = s.state.n_envs == self.state.n_envs
+            && s.state.stride == self.state.stride
+            && s.state.n_joints == self.state.n_joints
+            && s.slots.len() == self.slots.len()
+            && s.history.len() == self.history.len()
+            && s.target_pending.len() == self.target_pending.len()
+            && s.filtered_action.len() == self.filtered_action.len()
+            && s.arm_ff_q.as_ref().map(Vec::len) == self.arm_ff.as_ref().map(|ff| ff.q.len());
+        if !fits {
+            return Err(bad("its shapes do not fit this batch".into()));
+        }
+        // The fallible parts first; a failure rolls back what was restored before it.
+        let data_before = self.data.snapshot();
+        let commands_before = self.commands.snapshot();
+        self.data.restore(&s.data).map_err(bad)?;
+        if let Err(e) = self.commands.restore(s.commands) {
+            self.data
+                .restore(&data_before)
+                .expect("the batch's own data fits");
+            return Err(bad(e));
+        }
+        if let Err(e) = self.perturbations.restore(s.perturbations) {
+            self.data
+                .restore(&data_before)
+                .expect("the batch's own data fits");
+            self.commands
+                .restore(commands_before)
+                .expect("the batch's own commands fit");
+            return Err(bad(e));
+        }
+        self.state = s.state;
+        self.slots = s.slots;
+        self.filtered_action = s.filtered_action;
+        self.last_action = s.last_action;
+        self.last_last_action = s.last_last_action;
+        self.residuals = s.residuals;
+        self.sent_commands = s.sent_commands;
+        self.target_pending = s.target_pending;
+        self.history = s.history;
+        if let (Some(ff), Some(q)) = (self.arm_ff.as_mut(), s.arm_ff_q) {
+            ff.q = q;
+        }
+        self.auto_reset = s.auto_reset;
+        // Body poses are recomputed from the state, as after every step.
+        batch::kinematics(&self.model, &self.state, &mut self.data);
+        Ok(true)
+    }
+
     /// Sets the force curriculum scale in `[0, 1]`.
     pub fn set_curriculum_scale(&mut self, scale: f64) {
         self.perturbations.set_curriculum_scale(scale);
@@ -815,6 +946,8 @@ impl G1Env {
         slot.params = randomize_env(&self.cfg.randomize, &mut slot.rng, &mut self.data, e, nj);
         slot.steps = 0;
         slot.hand_error_steps = 0;
+        // The base starts above the origin (below).
+        slot.root_ref_xy = [0.0; 2];
         slot.ret = 0.0;
         slot.term_sums = [0.0; crate::terms::EPISODE_REWARD_NAMES.len()];
         let z0 = standing_base_height(model, &self.default_q);
@@ -908,6 +1041,7 @@ impl G1Env {
             waist_joints: &self.waist_joints,
             leg_joints: &self.leg_joints,
             leg_length_m: self.leg_length_m,
+            root_ref_xy: self.slots[e].root_ref_xy,
             arm_feedforward_offset: self.arm_ff.as_ref().map(|ff| {
                 std::array::from_fn(|h| std::array::from_fn(|k| ff.q[e][h][k] - ff.default[h][k]))
             }),
@@ -996,6 +1130,7 @@ impl G1Env {
         self.step_substeps_with_delay()?;
         batch::kinematics(&self.model, &self.state, &mut self.data);
         let dt = self.policy_dt();
+        self.advance_root_references(dt);
         self.commands.update(dt);
         self.hands_from_arm_reference();
         self.refresh_sent_commands();
@@ -1018,6 +1153,29 @@ impl G1Env {
         }
         self.compute_observations();
         Ok(&self.out)
+    }
+
+    /// Moves each env's root position reference by the velocity command it acted on this step.
+    fn advance_root_references(&mut self, dt: f64) {
+        let leash = self.cfg.commands.root_leash_m;
+        for e in 0..self.slots.len() {
+            let v = EnvView {
+                model: &self.model,
+                state: &self.state,
+                data: &self.data,
+                env: e,
+            };
+            let p = v.base_pos_world();
+            let slot = &mut self.slots[e];
+            slot.root_ref_xy = advance_root_reference(
+                slot.root_ref_xy,
+                [p[0], p[1]],
+                v.heading(),
+                self.sent_commands[e].lin_vel,
+                dt,
+                leash,
+            );
+        }
     }
 
     /// The action map: records the raw action, filters it, and writes the joint targets it asks
@@ -1140,10 +1298,13 @@ impl G1Env {
                 mean_hand_error_m(&v, self.hand_frames, &self.sent_commands[e]),
                 dt,
             );
+            let root_lost = self.cfg.terminations.root_error_m > 0.0
+                && root_error_sq(&v, self.slots[e].root_ref_xy).sqrt()
+                    > self.cfg.terminations.root_error_m;
             let t = self.term_inputs(e, speed_sq);
             let terms = reward_terms(&self.cfg.rewards, &v, &t, &torques);
             let mut r = terms.iter().sum::<f64>() * dt;
-            let ended = fell || lost;
+            let ended = fell || lost || root_lost;
             if ended {
                 r += self.cfg.rewards.termination;
             }

@@ -256,6 +256,7 @@ pub fn hier_env_config(train: &EnvConfig, hier: &HierConfig) -> EnvConfig {
     // The backbone's training-only tracking termination: a compliant expert moves the hands
     // away under a push by design.
     env.terminations.hand_error_m = 0.0;
+    env.terminations.root_error_m = 0.0;
     env.obs.critic = hier.privileged.clone();
     if let Some(spec) = hier.root_spec() {
         env.rewards = hier.root.rewards.locomotion.reward_config(&train.rewards);

@@ -303,7 +303,42 @@ pub struct PerturbationScheduler {
     forces_world: Vec<[f32; 3]>,
 }
 
+/// The dynamic state of a [`PerturbationScheduler`]: its slots, random streams, curriculum scale
+/// and last forces (the settings come from the environment's config).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SchedulerSnapshot {
+    slots: Vec<Slot>,
+    rngs: Vec<ChaCha8Rng>,
+    curriculum_scale: f64,
+    forces_world: Vec<[f32; 3]>,
+}
+
 impl PerturbationScheduler {
+    /// The scheduler's dynamic state.
+    pub fn snapshot(&self) -> SchedulerSnapshot {
+        SchedulerSnapshot {
+            slots: self.slots.clone(),
+            rngs: self.rngs.clone(),
+            curriculum_scale: self.curriculum_scale,
+            forces_world: self.forces_world.clone(),
+        }
+    }
+
+    /// Restores a [`SchedulerSnapshot`] taken from a scheduler of the same shape.
+    pub fn restore(&mut self, s: SchedulerSnapshot) -> Result<(), String> {
+        if s.slots.len() != self.slots.len()
+            || s.rngs.len() != self.rngs.len()
+            || s.forces_world.len() != self.forces_world.len()
+        {
+            return Err("the perturbation snapshot does not fit this scheduler".into());
+        }
+        self.slots = s.slots;
+        self.rngs = s.rngs;
+        self.curriculum_scale = s.curriculum_scale;
+        self.forces_world = s.forces_world;
+        Ok(())
+    }
+
     /// A scheduler for `n_envs` environments of `model`, every slot starting in a random rest.
     pub fn new(
         model: &Model,

@@ -6,7 +6,7 @@
 use crate::commands::Command;
 
 /// An additive residual on one environment's command (heading frame; m, m/s, rad/s).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CommandResidual {
     /// Hand position offsets `[left, right][x, y, z]` (m).
     pub hand_pos: [[f64; 3]; 2],

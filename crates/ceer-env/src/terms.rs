@@ -206,6 +206,9 @@ pub enum ObsTerm {
     /// the robot runs the same IK on its command. With it the policy sees each arm joint's
     /// deflection from its feed-forward target, which an external force causes.
     ArmFeedforward,
+    /// Privileged: the root position reference minus the pelvis position, heading frame, xy
+    /// (2, m; see `RewardConfig::root_pos`). Odometry a real G1 does not have.
+    RootPosError,
 }
 
 /// The arm reference of an environment with reachable hand targets.
@@ -260,10 +263,13 @@ pub struct TermInputs<'a> {
     pub leg_joints: &'a [[usize; 6]; 2],
     /// Hip-to-ankle distance at the default pose (m): the lever of the stride sweep.
     pub leg_length_m: f64,
+    /// The root position reference (world xy, m): the integral of the commanded planar
+    /// velocity, leashed to the robot ([`advance_root_reference`]).
+    pub root_ref_xy: [f64; 2],
 }
 
 /// The gait clock of one environment.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct GaitClock {
     /// Whether a velocity command is active (|v| or |ω_z| above [`GaitConfig::command_threshold`]).
     pub walking: bool,
@@ -418,6 +424,7 @@ impl ObsTerm {
             ObsTerm::FootContacts => 2,
             ObsTerm::HandPos => 6,
             ObsTerm::ArmReference | ObsTerm::ArmFeedforward => 2 * ARM_DOF,
+            ObsTerm::RootPosError => 2,
         }
     }
 
@@ -482,6 +489,11 @@ impl ObsTerm {
                         }
                     }
                 }
+            }
+            ObsTerm::RootPosError => {
+                let e = root_error_heading(v, t.root_ref_xy);
+                out[0] = e[0] as f32;
+                out[1] = e[1] as f32;
             }
             ObsTerm::ArmFeedforward => {
                 out[..2 * ARM_DOF].fill(0.0);
@@ -581,6 +593,14 @@ pub struct RewardConfig {
     pub leg_gait_ref: f64,
     /// σ of the leg reference kernel (rad).
     pub leg_gait_ref_sigma: f64,
+    /// exp(−‖p_ref − p_root‖² / σ²) of the pelvis's planar position against the root position
+    /// reference: the commanded velocity integrated in the robot's heading frame, kept within
+    /// `commands.root_leash_m` of the robot. The velocity kernel pays standing still a constant
+    /// share under a walking command; against a moving reference the error grows each second
+    /// the robot stays behind, as in the official backbone's root position tracking.
+    pub root_pos: f64,
+    /// σ of the root position kernel (m).
+    pub root_pos_sigma: f64,
 }
 
 impl Default for RewardConfig {
@@ -618,6 +638,8 @@ impl Default for RewardConfig {
             waist_joint_pos_sigma: 0.2,
             leg_gait_ref: 0.0,
             leg_gait_ref_sigma: 0.3,
+            root_pos: 0.0,
+            root_pos_sigma: 0.3,
         }
     }
 }
@@ -645,10 +667,11 @@ pub const REWARD_NAMES: [&str; N_REWARD_TERMS] = [
     "arm_joint_pos",
     "waist_joint_pos",
     "leg_gait_ref",
+    "root_pos",
 ];
 
 /// Number of reward terms.
-pub const N_REWARD_TERMS: usize = 21;
+pub const N_REWARD_TERMS: usize = 22;
 
 /// The per-episode reward sums an ended [`crate::env::Episode`] reports: the terms of
 /// [`REWARD_NAMES`] (each × the policy dt, as in the reward), then `termination` (the termination
@@ -818,7 +841,49 @@ pub fn reward_terms(
         cfg.arm_joint_pos * arm_joint_pos,
         cfg.waist_joint_pos * waist,
         cfg.leg_gait_ref * leg_gait_ref,
+        cfg.root_pos * kernel(root_error_sq(v, t.root_ref_xy), cfg.root_pos_sigma),
     ]
+}
+
+/// ‖p_ref − p_root‖² in the plane (m²).
+pub fn root_error_sq(v: &EnvView<'_>, root_ref_xy: [f64; 2]) -> f64 {
+    let p = v.base_pos_world();
+    (root_ref_xy[0] - p[0]).powi(2) + (root_ref_xy[1] - p[1]).powi(2)
+}
+
+/// p_ref − p_root in the heading frame, xy (m).
+pub fn root_error_heading(v: &EnvView<'_>, root_ref_xy: [f64; 2]) -> [f64; 2] {
+    let p = v.base_pos_world();
+    let d = v.world_to_heading([root_ref_xy[0] - p[0], root_ref_xy[1] - p[1], 0.0]);
+    [d[0], d[1]]
+}
+
+/// Advances a root position reference by one policy step of `dt`: it moves by the commanded
+/// planar velocity `lin_vel_heading` (heading frame) turned into the world by the robot's
+/// current `heading` (rad), then is pulled back to within `leash_m` of the pelvis at `pos_xy`
+/// (so a robot that fell far behind is not chasing a point it can never reach).
+pub fn advance_root_reference(
+    root_ref_xy: [f64; 2],
+    pos_xy: [f64; 2],
+    heading: f64,
+    lin_vel_heading: [f64; 2],
+    dt: f64,
+    leash_m: f64,
+) -> [f64; 2] {
+    let (s, c) = heading.sin_cos();
+    let v = lin_vel_heading;
+    let moved = [
+        root_ref_xy[0] + (c * v[0] - s * v[1]) * dt,
+        root_ref_xy[1] + (s * v[0] + c * v[1]) * dt,
+    ];
+    let d = [moved[0] - pos_xy[0], moved[1] - pos_xy[1]];
+    let dist = d[0].hypot(d[1]);
+    if dist > leash_m && dist > 0.0 {
+        let k = leash_m / dist;
+        [pos_xy[0] + d[0] * k, pos_xy[1] + d[1] * k]
+    } else {
+        moved
+    }
 }
 
 /// Termination thresholds.
@@ -839,6 +904,10 @@ pub struct TerminationConfig {
     pub hand_error_m: f64,
     /// How long (s) the hand error may stay above `hand_error_m` before the episode ends.
     pub hand_error_grace_s: f64,
+    /// Root tracking termination (0 = off): the episode ends when the pelvis is farther than
+    /// this (m) from the root position reference (`RewardConfig::root_pos`), i.e. when it has
+    /// not followed a walking command. Training only, like `hand_error_m`.
+    pub root_error_m: f64,
 }
 
 impl Default for TerminationConfig {
@@ -849,6 +918,7 @@ impl Default for TerminationConfig {
             episode_s: 20.0,
             hand_error_m: 0.0,
             hand_error_grace_s: 0.5,
+            root_error_m: 0.0,
         }
     }
 }

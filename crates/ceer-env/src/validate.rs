@@ -189,6 +189,20 @@ impl EnvConfig {
             "obs",
             "the arm_feedforward term needs env.arm_feedforward = true",
         )?;
+        require(
+            !self.obs.actor.contains(&ObsTerm::RootPosError),
+            "obs.actor",
+            "root_pos_error is privileged (a real G1 has no odometry for it): it belongs in obs.critic",
+        )?;
+        require(
+            self.terminations.root_error_m == 0.0
+                || self.terminations.root_error_m < self.commands.root_leash_m,
+            "terminations.root_error_m",
+            format!(
+                "must be below commands.root_leash_m ({} m), which bounds the root error, got {}",
+                self.commands.root_leash_m, self.terminations.root_error_m
+            ),
+        )?;
         self.obs.validate().map_err(|e| e.under("obs"))?;
         self.rewards.validate().map_err(|e| e.under("rewards"))?;
         self.terminations
@@ -223,6 +237,7 @@ impl CommandConfig {
         for v in self.hand_speed {
             non_negative("hand_speed", v)?;
         }
+        positive("root_leash_m", self.root_leash_m)?;
         box3("left_foot_box", &self.left_foot_box)
     }
 }
@@ -259,6 +274,7 @@ impl RewardConfig {
             ("arm_joint_pos_sigma", self.arm_joint_pos_sigma),
             ("waist_joint_pos_sigma", self.waist_joint_pos_sigma),
             ("leg_gait_ref_sigma", self.leg_gait_ref_sigma),
+            ("root_pos_sigma", self.root_pos_sigma),
         ] {
             positive(key, sigma)?;
         }
@@ -285,6 +301,7 @@ impl RewardConfig {
             ("arm_joint_pos", self.arm_joint_pos),
             ("waist_joint_pos", self.waist_joint_pos),
             ("leg_gait_ref", self.leg_gait_ref),
+            ("root_pos", self.root_pos),
         ] {
             finite(key, weight)?;
         }
@@ -303,6 +320,7 @@ impl TerminationConfig {
         )?;
         non_negative("hand_error_m", self.hand_error_m)?;
         non_negative("hand_error_grace_s", self.hand_error_grace_s)?;
+        non_negative("root_error_m", self.root_error_m)?;
         positive("episode_s", self.episode_s)
     }
 }

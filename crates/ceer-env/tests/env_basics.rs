@@ -233,8 +233,13 @@ fn tracking_rewards_follow_their_kernels() {
         gait: Default::default(),
         gait_cfg: &Default::default(),
         foot_z_stand: 0.0,
+        // The reset base stands above the origin: the reference 0.3 m ahead of it.
+        root_ref_xy: [0.3, 0.0],
     };
-    let r = RewardConfig::default();
+    let r = RewardConfig {
+        root_pos: 2.0,
+        ..RewardConfig::default()
+    };
     let terms = reward_terms(&r, &v, &t, &zeros);
     let term = |name: &str| terms[REWARD_NAMES.iter().position(|n| *n == name).unwrap()];
     let expected = r.hand_pos * 0.5 * (1.0 + (-1.0f64).exp());
@@ -249,6 +254,13 @@ fn tracking_rewards_follow_their_kernels() {
         (term("height") - r.height).abs() < 1e-3,
         "height {}",
         term("height")
+    );
+    // Root reference 0.3 m away with σ = 0.3 m: 2 · e^{-1}.
+    let expected = 2.0 * (-1.0f64).exp();
+    assert!(
+        (term("root_pos") - expected).abs() < 1e-6,
+        "root_pos {} vs {expected}",
+        term("root_pos")
     );
     // No action change, no torque → zero penalties.
     assert_eq!(term("action_rate"), 0.0);
@@ -291,4 +303,88 @@ fn tracking_termination_ends_the_episode_after_the_grace_time() {
     assert_eq!(run(0.1), Some(5));
     assert_eq!(run(0.0), None, "off at threshold 0");
     assert_eq!(run(0.5), None, "an error below the threshold never ends it");
+}
+
+/// The root position reference integrates the commanded velocity in the robot's heading frame
+/// and stays on a leash; the root tracking termination ends an episode whose robot stands still
+/// under a walking command once the reference is `root_error_m` ahead, and never when off.
+#[test]
+fn root_reference_integrates_the_command_and_its_termination_fires_on_standing() {
+    use ceer_env::commands::Command;
+    use ceer_env::terms::{ObsTerm, advance_root_reference};
+    // Analytic: heading +90°, 0.3 m/s forward for 1 s moves the reference +0.3 m in world y;
+    // the leash keeps it 0.5 m from a robot that does not move.
+    let mut r = [0.0; 2];
+    for _ in 0..50 {
+        r = advance_root_reference(
+            r,
+            [0.0; 2],
+            std::f64::consts::FRAC_PI_2,
+            [0.3, 0.0],
+            0.02,
+            9.0,
+        );
+    }
+    assert!(r[0].abs() < 1e-12 && (r[1] - 0.3).abs() < 1e-12, "{r:?}");
+    for _ in 0..200 {
+        r = advance_root_reference(r, [0.0; 2], 0.0, [0.0, 0.3], 0.02, 0.5);
+    }
+    assert!(
+        (r[0].hypot(r[1]) - 0.5).abs() < 1e-12,
+        "leashed at 0.5 m: {r:?}"
+    );
+
+    // Per step: the observed error and the pelvis's world xy.
+    type Trace = Vec<([f32; 2], [f64; 2])>;
+    let run = |root_error_m: f64| -> (Option<usize>, Trace) {
+        let mut cfg = EnvConfig {
+            num_envs: 1,
+            seed: 4,
+            perturb: false,
+            actuation: ActuationKind::Stand,
+            ..EnvConfig::default()
+        };
+        cfg.randomize = RandomizeConfig::none();
+        cfg.terminations.root_error_m = root_error_m;
+        cfg.obs.critic = vec![ObsTerm::RootPosError];
+        let mut env = G1Env::new(cfg).unwrap();
+        env.set_auto_reset(false);
+        let mut walk: Command = env.commands.nominal.command();
+        walk.lin_vel = [0.3, 0.0];
+        env.freeze_commands(Some(vec![walk])).unwrap();
+        env.reset();
+        let zeros = vec![0.0f32; env.action_dim()];
+        let mut errors = Vec::new();
+        let ended = (0..100).find(|_| {
+            let out = env.step(&zeros);
+            let obs = [out.critic_obs[0], out.critic_obs[1]];
+            let terminated = out.terminated[0];
+            let (x, y) = (env.state.at(0, 0), env.state.at(1, 0));
+            let pos = [env.state.base_pos[x] as f64, env.state.base_pos[y] as f64];
+            errors.push((obs, pos));
+            terminated
+        });
+        (ended, errors)
+    };
+    let (ended, errors) = run(0.0);
+    assert_eq!(ended, None, "off at threshold 0");
+    // The reference after k + 1 steps is 0.3 m/s · (k + 1) · 0.02 s ahead of the start (the
+    // heading stays ≈ 0), until the leash holds it 0.5 m from the pelvis.
+    for (k, (e, pos)) in errors.iter().enumerate() {
+        let reference = 0.3 * 0.02 * (k + 1) as f64;
+        let expected = [(reference - pos[0]).min(0.5), -pos[1]];
+        assert!(
+            (e[0] as f64 - expected[0]).abs() < 2e-3 && (e[1] as f64 - expected[1]).abs() < 2e-3,
+            "step {k}: error {e:?}, expected {expected:?}"
+        );
+    }
+    assert!(errors.last().unwrap().0[0] > 0.49, "leashed at 0.5 m");
+    // The same run with the termination at 0.15 m ends at the first step whose error exceeds it
+    // (about 0.5 s in; the trace is the same up to there).
+    let first_over = errors
+        .iter()
+        .position(|(e, _)| (e[0] as f64).hypot(e[1] as f64) > 0.15)
+        .unwrap();
+    assert!((20..=35).contains(&first_over), "{first_over}");
+    assert_eq!(run(0.15).0, Some(first_over));
 }

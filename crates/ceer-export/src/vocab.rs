@@ -147,6 +147,13 @@ pub fn term_info(term: ObsTerm) -> TermInfo {
             "rad",
             "IK arm feed-forward of the hand command minus the default pose",
         ),
+        RootPosError => info(
+            "root_pos_error",
+            term,
+            "heading frame, xy",
+            "m",
+            "privileged: root position reference (the integrated velocity command) minus the pelvis position",
+        ),
     }
 }
 

@@ -177,6 +177,69 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     })
 }
 
+/// The numbered copy of checkpoint `path` at `iteration`: `teacher.ckpt` → `teacher-000350.ckpt`.
+pub fn numbered_path(path: &Path, iteration: usize) -> PathBuf {
+    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}-{iteration:06}.{}", ext.to_string_lossy()),
+        None => format!("{stem}-{iteration:06}"),
+    };
+    path.with_file_name(name)
+}
+
+/// The numbered copies of checkpoint `path` in its folder, oldest first.
+pub fn numbered_copies(path: &Path) -> Vec<PathBuf> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+    let ext = path
+        .extension()
+        .map(|e| format!(".{}", e.to_string_lossy()))
+        .unwrap_or_default();
+    let prefix = format!("{stem}-");
+    let mut out: Vec<PathBuf> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|entry| {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let digits = name.strip_prefix(&prefix)?.strip_suffix(ext.as_str())?;
+            (digits.len() == 6 && digits.bytes().all(|b| b.is_ascii_digit())).then(|| entry.path())
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+/// Writes checkpoint `bytes` to `path` atomically and keeps the newest `keep` numbered copies
+/// beside it ([`numbered_path`]; older ones are deleted), so that a checkpoint spoilt by a bad
+/// iteration can be rolled back. The copy is written first (atomically) and `path` then
+/// replaced by a hard link to it, so each iteration's bytes reach the disk once. With `keep`
+/// = 0 only `path` is written.
+pub fn write_rotating(path: &Path, iteration: usize, bytes: &[u8], keep: usize) -> Result<()> {
+    if keep == 0 {
+        return write_atomic(path, bytes);
+    }
+    let copy = numbered_path(path, iteration);
+    write_atomic(&copy, bytes)?;
+    let name = path.file_name().unwrap_or_default().to_string_lossy();
+    let tmp = path.with_file_name(format!(".{name}.link-{}", std::process::id()));
+    let _ = std::fs::remove_file(&tmp);
+    let linked = std::fs::hard_link(&copy, &tmp).and_then(|()| std::fs::rename(&tmp, path));
+    if linked.is_err() {
+        // A filesystem without hard links: write the bytes a second time.
+        let _ = std::fs::remove_file(&tmp);
+        write_atomic(path, bytes)?;
+    }
+    let copies = numbered_copies(path);
+    for old in &copies[..copies.len().saturating_sub(keep)] {
+        std::fs::remove_file(old).map_err(|e| LearnError::io(old, e))?;
+    }
+    Ok(())
+}
+
 fn f32_bytes(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
@@ -236,6 +299,12 @@ impl<E: VecEnv> Runner<E> {
     /// Writes a checkpoint atomically to `path`.
     pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
         write_atomic(path, &self.checkpoint_bytes()?)
+    }
+
+    /// Writes a checkpoint atomically to `path` and keeps the newest `keep` numbered copies
+    /// beside it ([`write_rotating`]).
+    pub fn save_checkpoint_keeping(&self, path: &Path, keep: usize) -> Result<()> {
+        write_rotating(path, self.iteration, &self.checkpoint_bytes()?, keep)
     }
 
     /// Rebuilds a runner from a checkpoint (its own config), continuing exactly where it stopped.
@@ -353,4 +422,37 @@ pub fn read_header(sections: &Sections, path: &Path) -> Result<CheckpointHeader>
         path: path.to_path_buf(),
         message: format!("bad header: {e}"),
     })
+}
+
+/// The actor-critic a decoded checkpoint holds (its networks, built from the header's policy
+/// config and shape, on `device`).
+pub fn model_from_checkpoint(
+    sections: &Sections,
+    path: &Path,
+    device: &burn::tensor::Device,
+) -> Result<crate::policy::ActorCritic> {
+    let header = read_header(sections, path)?;
+    let s = &header.shape;
+    let template = crate::policy::ActorCritic::new(
+        &header.config.policy,
+        s.actor[0],
+        s.critic[0],
+        *s.actor.last().unwrap_or(&0),
+        &mut crate::random::rng_from_seed(0, 0),
+        device,
+    );
+    let bytes = sections
+        .get("model")
+        .ok_or_else(|| LearnError::CorruptCheckpoint {
+            path: path.to_path_buf(),
+            message: "missing section `model`".into(),
+        })?;
+    let record =
+        ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec())).map_err(record_err)?;
+    template
+        .try_load_record(record)
+        .map_err(|e| LearnError::ShapeMismatch {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
 }

@@ -126,6 +126,9 @@ pub struct DistillMetrics {
     /// Share of this iteration's ended episodes that ended by a fall (`None` if the env does not
     /// tell, or nothing ended).
     pub fall_fraction: Option<f64>,
+    /// Minibatch steps skipped because their loss or gradient was not finite (the weights and
+    /// the optimiser were left untouched for them).
+    pub skipped_updates: u32,
 }
 
 /// DAgger distillation of a teacher into a student over a [`VecEnv`] whose `obs` are the
@@ -228,22 +231,27 @@ impl<E: VecEnv> Distiller<E> {
             self.window.pop_front();
         }
         let roll = concat(&self.window);
-        let (mut al, mut xl, mut k) = (0.0, 0.0, 0.0);
+        let (mut al, mut xl, mut k, mut skipped) = (0.0, 0.0, 0.0, 0u32);
         let mb = roll.rows / self.cfg.num_mini_batches;
         for _ in 0..self.cfg.num_learning_epochs {
             let perm = permutation(&mut self.rng, roll.rows);
             for chunk in perm.chunks_exact(mb) {
-                let (a, x) = self.step(&roll, chunk);
+                let Some((a, x)) = self.step(&roll, chunk) else {
+                    skipped += 1;
+                    continue;
+                };
                 al += a;
                 xl += x;
                 k += 1.0;
             }
         }
         self.iteration += 1;
+        let k = f64::max(k, 1.0);
         DistillMetrics {
             iteration: self.iteration,
             action_loss: al / k,
             aux_loss: xl / k,
+            skipped_updates: skipped,
             mean_return: stats.mean_return,
             teacher_share: stats.teacher_share,
             fall_fraction: stats.fall_fraction,
@@ -302,7 +310,9 @@ impl<E: VecEnv> Distiller<E> {
         (r, stats)
     }
 
-    fn step(&mut self, roll: &Rollout, idx: &[usize]) -> (f64, f64) {
+    /// One supervised minibatch step; `None` (and no change to the student or the optimiser)
+    /// when its loss or gradient is not finite, e.g. a NaN observation from a diverged env.
+    fn step(&mut self, roll: &Rollout, idx: &[usize]) -> Option<(f64, f64)> {
         let dev = &self.device;
         let rows = |src: &[f32], w: usize| -> Tensor<2> {
             let mut v = Vec::with_capacity(idx.len() * w);
@@ -327,11 +337,17 @@ impl<E: VecEnv> Distiller<E> {
             loss = loss + aux_loss.mul_scalar(self.cfg.aux_loss_coef);
         }
         let action_val = action_loss.into_scalar::<f32>() as f64;
+        if !(action_val.is_finite() && aux_val.is_finite()) {
+            return None;
+        }
         let mut grads = GradientsParams::from_grads(loss.backward(), &self.student);
-        clip_grad_norm(&mut grads, &self.student, self.cfg.max_grad_norm);
+        let norm = clip_grad_norm(&mut grads, &self.student, self.cfg.max_grad_norm);
+        if !norm.is_finite() {
+            return None;
+        }
         let student = self.student.clone();
         self.student = self.optim.step(self.cfg.learning_rate, student, grads);
-        (action_val, aux_val)
+        Some((action_val, aux_val))
     }
 
     /// Mean squared error of the auxiliary head on a fresh student rollout of `steps` steps

@@ -9,7 +9,7 @@ use ceer_learn::distill::{DistillConfig, Distiller};
 use ceer_learn::policy::to_vec;
 use ceer_learn::runner::evaluate_policy;
 use ceer_learn::tasks::pendulum::{PendulumObs, PendulumVecEnv, anchor_config};
-use ceer_learn::{PolicyConfig, Runner, StdKind};
+use ceer_learn::{PolicyConfig, Runner, StdKind, VecEnv};
 
 const HISTORY: PendulumObs = PendulumObs::History {
     len: 3,
@@ -112,4 +112,109 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
         ft_ret > teacher_ret - 150.0,
         "fine-tuned {ft_ret} vs teacher {teacher_ret}"
     );
+}
+
+/// Pendulum whose student observation is NaN for the environments in `poison`: at reset only,
+/// or after every step too (a diverged simulator's output, as far as the distiller can tell).
+/// The teacher acts on the clean critic observation, so the pendulums themselves stay finite.
+struct Poisoned {
+    inner: PendulumVecEnv,
+    poison: Vec<usize>,
+    every_step: bool,
+}
+
+impl Poisoned {
+    fn poison(&self, obs: &mut ceer_learn::vec_env::Observations) {
+        let w = self.inner.obs_dim();
+        for &e in &self.poison {
+            obs.obs[e * w] = f32::NAN;
+        }
+    }
+}
+
+impl VecEnv for Poisoned {
+    fn num_envs(&self) -> usize {
+        self.inner.num_envs()
+    }
+    fn obs_dim(&self) -> usize {
+        self.inner.obs_dim()
+    }
+    fn critic_obs_dim(&self) -> usize {
+        self.inner.critic_obs_dim()
+    }
+    fn action_dim(&self) -> usize {
+        self.inner.action_dim()
+    }
+    fn reset(&mut self) -> ceer_learn::vec_env::Observations {
+        let mut obs = self.inner.reset();
+        self.poison(&mut obs);
+        obs
+    }
+    fn step(&mut self, actions: &[f32]) -> ceer_learn::vec_env::StepResult {
+        let mut r = self.inner.step(actions);
+        if self.every_step {
+            self.poison(&mut r.obs);
+        }
+        r
+    }
+}
+
+/// A non-finite student observation poisons exactly the minibatches it lands in: those steps
+/// are skipped and counted, the others train; with every sample poisoned the student's weights
+/// do not move at all, and nothing non-finite ever reaches them.
+#[test]
+fn non_finite_distillation_steps_are_skipped() {
+    use ceer_learn::fused::host_from_burn;
+    let teacher_env = PendulumVecEnv::new(64, 1, PendulumObs::Full);
+    let teacher = Runner::new(teacher_env, anchor_config(1)).unwrap();
+    let student_cfg = PolicyConfig {
+        actor_hidden: vec![16],
+        critic_hidden: vec![16],
+        ..PolicyConfig::default()
+    };
+    // β = 1 in the first iteration: every step runs the teacher's action, so a poisoned
+    // student observation never reaches the pendulum.
+    let dcfg = DistillConfig {
+        aggregate_rollouts: 1,
+        num_learning_epochs: 5,
+        num_mini_batches: 4,
+        teacher_action_share: 1.0,
+        teacher_action_decay_iterations: 10,
+        seed: 2,
+        ..DistillConfig::default()
+    };
+    let run = |poison: Vec<usize>, every_step: bool| {
+        let env = Poisoned {
+            inner: PendulumVecEnv::new(8, 3, HISTORY),
+            poison,
+            every_step,
+        };
+        assert_eq!(env.num_envs(), 8);
+        let mut d =
+            Distiller::new(env, &teacher.ppo.model, None, &student_cfg, dcfg.clone()).unwrap();
+        let before = host_from_burn(&d.student.policy.valid());
+        let m = d.iterate();
+        (before, host_from_burn(&d.student.policy.valid()), m)
+    };
+    let finite = |h: &ceer_learn::fused::HostActorCritic| {
+        h.tensors().iter().all(|t| t.iter().all(|x| x.is_finite()))
+    };
+    let (before, after, clean) = run(vec![], false);
+    assert_eq!(clean.skipped_updates, 0);
+    assert!(
+        before.tensors() != after.tensors(),
+        "a clean iteration trains"
+    );
+    // One poisoned sample (env 5's first observation) lands in one minibatch per epoch: 5 of
+    // the 5 × 4 steps are skipped, the other 15 train.
+    let (_, after, one) = run(vec![5], false);
+    assert_eq!(one.skipped_updates, 5, "{one:?}");
+    assert!(one.action_loss.is_finite(), "{one:?}");
+    assert!(
+        finite(&after),
+        "non-finite weights after a poisoned iteration"
+    );
+    let (before, after, all) = run((0..8).collect(), true);
+    assert_eq!(all.skipped_updates, 20, "{all:?}");
+    assert_eq!(before.tensors(), after.tensors(), "weights moved");
 }

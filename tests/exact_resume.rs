@@ -1,0 +1,150 @@
+//! A G1 training run resumes exactly (issue 11, point 4): on the CPU backend, 3 iterations and
+//! then `--resume` to 6 give the same metrics (every column but the wall-clock ones) and the same
+//! weights, optimiser, normaliser and environment state as 6 iterations in one go; and a run
+//! killed with SIGKILL while it writes a checkpoint every iteration resumes from a valid one.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use ceer_learn::checkpoint::Sections;
+
+const BASE: [&str; 10] = [
+    "train",
+    "stage1",
+    "--phase",
+    "teacher",
+    "--num-envs",
+    "64",
+    "--threads",
+    "1",
+    "--set",
+    "teacher.ppo.num_steps_per_env=16",
+];
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ceer-exact-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn train(out: &Path, iterations: usize, extra: &[&str]) {
+    let it = format!("iterations.teacher={iterations}");
+    let status = Command::new(env!("CARGO_BIN_EXE_ceer"))
+        .args(BASE)
+        .args(["--set", &it, "--out", out.to_str().unwrap()])
+        .args(extra)
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success(), "training to {iterations} failed");
+}
+
+/// The metrics CSV without its wall-clock columns (names ending in `_s`, or containing `time`
+/// or `per_s`), one row per iteration.
+fn metrics_without_clock(dir: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(dir.join("teacher_metrics.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<bool> = header
+        .iter()
+        .map(|h| !(h.ends_with("_s") || h.contains("time") || h.contains("per_s")))
+        .collect();
+    assert!(keep.iter().filter(|k| !**k).count() >= 2, "{header:?}");
+    lines
+        .map(|l| {
+            l.split(',')
+                .zip(&keep)
+                .filter(|(_, k)| **k)
+                .map(|(v, _)| v.to_string())
+                .collect()
+        })
+        .collect()
+}
+
+fn sections(dir: &Path) -> Sections {
+    let path = dir.join("teacher.ckpt");
+    Sections::decode(&std::fs::read(&path).unwrap(), &path).unwrap()
+}
+
+#[test]
+fn three_then_resume_to_six_equals_six() {
+    let (whole, split) = (scratch("whole"), scratch("split"));
+    train(&whole, 6, &[]);
+    train(&split, 3, &[]);
+    train(&split, 6, &["--resume"]);
+    let (a, b) = (metrics_without_clock(&whole), metrics_without_clock(&split));
+    assert_eq!(a.len(), 6);
+    // Episodes end (falls) in both halves, so the env's counters and resets are covered.
+    let ended = |rows: &[Vec<String>]| rows.iter().filter(|r| r[4] != "0").count();
+    assert!(ended(&a[..3]) > 0 && ended(&a[3..]) > 0, "{a:?}");
+    assert_eq!(a, b, "metrics differ");
+    let (a, b) = (sections(&whole), sections(&split));
+    // The weights, read back (burn's record bytes carry per-run parameter ids, so they differ).
+    let weights = |dir: &Path, s: &Sections| {
+        let device = ceer_learn::device::train_device("ndarray").unwrap();
+        let m =
+            ceer_learn::checkpoint::model_from_checkpoint(s, &dir.join("teacher.ckpt"), &device)
+                .unwrap();
+        ceer_learn::fused::host_from_burn(&m)
+            .tensors()
+            .iter()
+            .map(|t| t.to_vec())
+            .collect::<Vec<Vec<f32>>>()
+    };
+    assert_eq!(weights(&whole, &a), weights(&split, &b), "weights differ");
+    let differ: Vec<&str> = ["optim", "fused_adam", "obs", "critic_obs", "env"]
+        .into_iter()
+        .filter(|name| {
+            assert!(a.get(name).is_some(), "no section {name}");
+            a.get(name) != b.get(name)
+        })
+        .collect();
+    assert!(differ.is_empty(), "sections differ: {differ:?}");
+    assert!(a.get("model").is_some());
+    for dir in [whole, split] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+#[test]
+fn sigkill_while_checkpointing_leaves_a_checkpoint_that_resumes() {
+    let dir = scratch("sigkill");
+    let out = dir.to_str().unwrap();
+    // A checkpoint every iteration, so a kill lands in or near a write.
+    for delay_ms in [1500u64, 2300] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_ceer"))
+            .args(BASE)
+            .args([
+                "--set",
+                "iterations.teacher=100000",
+                "--set",
+                "teacher.runner.save_interval=1",
+                "--out",
+                out,
+            ])
+            .args(if dir.join("teacher.ckpt").exists() {
+                &["--resume"][..]
+            } else {
+                &[][..]
+            })
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+    }
+    let reached = {
+        let s = sections(&dir);
+        assert!(s.get("model").is_some() && s.get("env").is_some());
+        let path = dir.join("teacher.ckpt");
+        ceer_learn::checkpoint::read_header(&s, &path)
+            .unwrap()
+            .iteration
+    };
+    assert!(reached >= 1, "no iteration was checkpointed");
+    train(&dir, reached + 2, &["--resume"]);
+    let rows = metrics_without_clock(&dir);
+    assert_eq!(rows.len(), reached + 2);
+    let _ = std::fs::remove_dir_all(dir);
+}
