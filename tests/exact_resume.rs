@@ -1,18 +1,17 @@
 //! A G1 training run resumes exactly (issue 11, point 4): on the CPU backend, 3 iterations and
 //! then `--resume` to 6 give the same metrics (every column but the wall-clock ones) and the same
-//! weights, optimiser, normaliser and environment state as 6 iterations in one go; and a run
-//! killed with SIGKILL while it writes a checkpoint every iteration resumes from a valid one.
+//! weights, optimiser, normaliser and environment state as 6 iterations in one go (and the same
+//! for distillation); and a run killed with SIGKILL while it writes a checkpoint every
+//! iteration resumes from a valid one.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 use ceer_learn::checkpoint::Sections;
 
-const BASE: [&str; 10] = [
+const BASE: [&str; 8] = [
     "train",
     "stage1",
-    "--phase",
-    "teacher",
     "--num-envs",
     "64",
     "--threads",
@@ -27,16 +26,27 @@ fn scratch(name: &str) -> PathBuf {
     dir
 }
 
+/// `ceer train stage1` (teacher phase unless `extra` names another) to `iterations` teacher
+/// iterations into `out`.
 fn train(out: &Path, iterations: usize, extra: &[&str]) {
     let it = format!("iterations.teacher={iterations}");
-    let status = Command::new(env!("CARGO_BIN_EXE_ceer"))
+    let phase: &[&str] = if extra.contains(&"--phase") {
+        &[]
+    } else {
+        &["--phase", "teacher"]
+    };
+    let result = Command::new(env!("CARGO_BIN_EXE_ceer"))
         .args(BASE)
+        .args(phase)
         .args(["--set", &it, "--out", out.to_str().unwrap()])
         .args(extra)
-        .stderr(Stdio::null())
-        .status()
+        .output()
         .unwrap();
-    assert!(status.success(), "training to {iterations} failed");
+    assert!(
+        result.status.success(),
+        "training {extra:?} failed:\n{}",
+        String::from_utf8_lossy(&result.stderr)
+    );
 }
 
 /// The metrics CSV without its wall-clock columns (names ending in `_s`, or containing `time`
@@ -114,6 +124,7 @@ fn sigkill_while_checkpointing_leaves_a_checkpoint_that_resumes() {
     for delay_ms in [1500u64, 2300] {
         let mut child = Command::new(env!("CARGO_BIN_EXE_ceer"))
             .args(BASE)
+            .args(["--phase", "teacher"])
             .args([
                 "--set",
                 "iterations.teacher=100000",
@@ -147,4 +158,65 @@ fn sigkill_while_checkpointing_leaves_a_checkpoint_that_resumes() {
     let rows = metrics_without_clock(&dir);
     assert_eq!(rows.len(), reached + 2);
     let _ = std::fs::remove_dir_all(dir);
+}
+
+/// Distillation resumes exactly too: 2 iterations and then `--resume` to 4 give the same
+/// student metrics (every column but the wall-clock ones; the action loss of every minibatch
+/// depends on every weight and on the optimiser's moments) and the same aggregation window,
+/// observations and environment state as 4 in one go.
+#[test]
+fn distillation_two_then_resume_to_four_equals_four() {
+    let (whole, split) = (scratch("distill-whole"), scratch("distill-split"));
+    let student = |out: &Path, iterations: usize, resume: bool| {
+        let it = format!("iterations.student={iterations}");
+        let mut args = vec![
+            "--set",
+            "distill.num_steps_per_env=8",
+            "--set",
+            &it,
+            "--phase",
+            "student",
+        ];
+        if resume {
+            args.push("--resume");
+        }
+        train(out, 1, &args);
+    };
+    for dir in [&whole, &split] {
+        train(dir, 1, &[]);
+    }
+    student(&whole, 4, false);
+    student(&split, 2, false);
+    student(&split, 4, true);
+    let read = |dir: &Path| {
+        let text = std::fs::read_to_string(dir.join("student_metrics.csv")).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        lines
+            .map(|l| {
+                l.split(',')
+                    .zip(&header)
+                    .filter(|(_, h)| !(h.ends_with("_s") || h.contains("per_s")))
+                    .map(|(v, _)| v.to_string())
+                    .collect::<Vec<_>>()
+            })
+            .collect::<Vec<_>>()
+    };
+    let (a, b) = (read(&whole), read(&split));
+    assert_eq!(a.len(), 4);
+    assert_eq!(a, b, "student metrics differ");
+    let ckpt = |dir: &Path| {
+        let path = dir.join("student.ckpt");
+        Sections::decode(&std::fs::read(&path).unwrap(), &path).unwrap()
+    };
+    let (a, b) = (ckpt(&whole), ckpt(&split));
+    // burn's optimiser and module records key their tensors by per-process parameter ids, so
+    // their bytes differ between processes; the metrics above depend on both.
+    for name in ["obs", "critic_obs", "env", "window0_obs", "window3_labels"] {
+        assert!(a.get(name).is_some(), "no section {name}");
+        assert!(a.get(name) == b.get(name), "section {name} differs");
+    }
+    for dir in [whole, split] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }

@@ -25,7 +25,7 @@ use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Tensor, TensorData};
 use ceer_env::env::{EnvConfig, EnvStep, G1Env};
 use ceer_env::terms::{EPISODE_REWARD_NAMES, ObsTerm};
-use ceer_learn::checkpoint::write_atomic;
+use ceer_learn::checkpoint::{write_atomic, write_rotating};
 use ceer_learn::config::PolicyConfig;
 use ceer_learn::device::train_device;
 use ceer_learn::device::{init_threads, tune_allocator};
@@ -79,8 +79,9 @@ pub struct Stage1Args {
     /// Continue the phase(s) from the checkpoints in `--out` (an error if there are none).
     #[arg(long)]
     resume: bool,
-    /// Replace an earlier run's outputs in `--out` (without it, a run refuses to write over a
-    /// checkpoint, policy, metrics file or differing `config.toml` that is already there).
+    /// Replace an earlier run's outputs in `--out` (without it, a run refuses to write over the
+    /// checkpoint, policy or metrics of a phase it runs, and keeps a differing `config.toml` as
+    /// `config.before-N.toml`).
     #[arg(long)]
     overwrite: bool,
     /// Number of environments (shorthand for `--set env.num_envs=N`).
@@ -421,7 +422,7 @@ pub fn run(args: Stage1Args) -> Result<()> {
 fn phase_outputs(phase: Phase) -> &'static [&'static str] {
     match phase {
         Phase::Teacher => &["teacher.ckpt", "teacher_metrics.csv"],
-        Phase::Student => &["student.policy", "student_metrics.csv"],
+        Phase::Student => &["student.policy", "student.ckpt", "student_metrics.csv"],
         Phase::Finetune | Phase::All => {
             &["finetune.ckpt", "finetune.policy", "finetune_metrics.csv"]
         }
@@ -449,14 +450,13 @@ fn check_no_outputs(out: &Path, phases: &[Phase]) -> Result<()> {
 }
 
 /// Writes the run's effective config. An existing `config.toml` with the same text is left as it
-/// is; a different one is replaced only under `--overwrite`, or kept as `config.before-N.toml`
-/// under `--resume` (a resumed run may change settings, and its history must survive); anything
-/// else is an error that names the file.
+/// is; a different one (a resumed run with changed settings, or the next phase run with its own)
+/// is kept as `config.before-N.toml`, unless `--overwrite` replaces it, so that the settings
+/// every part of a run was trained with survive.
 fn write_run_config(path: &Path, text: &str, args: &Stage1Args) -> Result<()> {
     match std::fs::read_to_string(path) {
         Ok(old) if old == text => return Ok(()),
-        Ok(_) if args.overwrite => {}
-        Ok(_) if args.resume => {
+        Ok(_) if !args.overwrite => {
             let archive = (1..)
                 .map(|n| path.with_file_name(format!("config.before-{n}.toml")))
                 .find(|p| !p.exists())
@@ -469,12 +469,7 @@ fn write_run_config(path: &Path, text: &str, args: &Stage1Args) -> Result<()> {
                 archive.display()
             );
         }
-        Ok(_) => anyhow::bail!(
-            "{} holds a different config: pass --resume to continue that run with this config \
-             (the old one is kept), --overwrite to replace it, or choose another --out",
-            path.display()
-        ),
-        Err(_) => {}
+        _ => {}
     }
     Ok(write_atomic(path, text.as_bytes())?)
 }
@@ -707,7 +702,8 @@ fn student(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {
     let mut dcfg = cfg.distill.clone();
     dcfg.aux_target_indices = force_indices(cfg, &env.env);
     let path = args.out.join("student.policy");
-    let resumed = if args.resume && path.exists() {
+    let ckpt = args.out.join("student.ckpt");
+    let weights_only = if args.resume && path.exists() && !ckpt.exists() {
         Some(load_policy(cfg, &env, &path)?)
     } else {
         None
@@ -719,22 +715,43 @@ fn student(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {
         &cfg.student,
         dcfg,
     )?;
-    if let Some(policy) = resumed {
-        // The optimiser state restarts; distillation is supervised, so this only costs a few steps.
+    let header = "iteration,env_steps,action_mse,aux_mse,mean_return,teacher_share,fall_fraction,skipped_updates,iteration_s,steps_per_s\n";
+    let mut csv = String::from(header);
+    if args.resume && ckpt.exists() {
+        // The whole distillation state: the run continues exactly.
+        let bytes = std::fs::read(&ckpt).with_context(|| format!("reading {}", ckpt.display()))?;
+        distiller.restore(&bytes, &ckpt)?;
+        csv = metrics_rows_up_to(
+            &args.out.join("student_metrics.csv"),
+            header,
+            distiller.iteration(),
+        );
+    } else if let Some(policy) = weights_only {
+        // A student saved before distillation checkpoints existed: its weights only (the
+        // optimiser and the data window restart).
         distiller.student.policy = policy;
     }
-    let mut csv = String::from(
-        "iteration,env_steps,action_mse,aux_mse,mean_return,teacher_share,fall_fraction,skipped_updates,iteration_s,steps_per_s\n",
-    );
     let steps_per_iteration = cfg.distill.num_steps_per_env * cfg.env.num_envs;
-    for it in 0..cfg.iterations.student {
+    let save = |d: &Distiller<G1VecEnv>, csv: &str| -> Result<()> {
+        save_policy(&d.student.policy, &path)?;
+        write_rotating(
+            &ckpt,
+            d.iteration(),
+            &d.checkpoint_bytes()?,
+            cfg.keep_checkpoints,
+        )?;
+        write_atomic(&args.out.join("student_metrics.csv"), csv.as_bytes())?;
+        Ok(())
+    };
+    while distiller.iteration() < cfg.iterations.student {
         let t0 = Instant::now();
         let m = distiller.iterate();
         let secs = t0.elapsed().as_secs_f64();
         let ret = m.mean_return.map_or(String::new(), |r| format!("{r:.4}"));
         let falls = m.fall_fraction.map_or(String::new(), |f| format!("{f:.3}"));
         eprintln!(
-            "stage1 student {it}: action mse {:.5}, force-head mse {:.5}, return {ret}, falls {falls} of ended episodes, teacher share {:.2}, {:.0} steps/s",
+            "stage1 student {}: action mse {:.5}, force-head mse {:.5}, return {ret}, falls {falls} of ended episodes, teacher share {:.2}, {:.0} steps/s",
+            m.iteration,
             m.action_loss,
             m.aux_loss,
             m.teacher_share,
@@ -751,18 +768,33 @@ fn student(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {
             steps_per_iteration as f64 / secs
         ));
         let interrupted = super::interrupt::requested();
-        if interrupted || (it + 1) % 10 == 0 {
-            save_policy(&distiller.student.policy, &path)?;
-            write_atomic(&args.out.join("student_metrics.csv"), csv.as_bytes())?;
+        if interrupted || m.iteration.is_multiple_of(10) {
+            save(&distiller, &csv)?;
         }
         if interrupted {
-            return Err(super::interrupt::stopped("stage1 student", it + 1, &path));
+            return Err(super::interrupt::stopped(
+                "stage1 student",
+                m.iteration,
+                &ckpt,
+            ));
         }
     }
-    save_policy(&distiller.student.policy, &path)?;
-    write_atomic(&args.out.join("student_metrics.csv"), csv.as_bytes())?;
+    save(&distiller, &csv)?;
     eprintln!("stage1 student: saved {}", path.display());
     Ok(())
+}
+
+/// The header and the first `iterations` rows of a metrics CSV written by an earlier part of
+/// this run (rows past the checkpoint's iteration are dropped: they will be recomputed).
+fn metrics_rows_up_to(path: &Path, header: &str, iterations: usize) -> String {
+    let mut out = String::from(header);
+    if let Ok(text) = std::fs::read_to_string(path) {
+        for line in text.lines().skip(1).take(iterations) {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    out
 }
 
 fn finetune(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {

@@ -370,6 +370,134 @@ impl<E: VecEnv> Distiller<E> {
     }
 }
 
+/// The small part of a distillation checkpoint, as JSON.
+#[derive(Serialize, Deserialize)]
+struct DistillHeader {
+    iteration: usize,
+    rng: ChaCha8Rng,
+    window_rows: Vec<usize>,
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn bytes_f32(b: &[u8]) -> Vec<f32> {
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+        .collect()
+}
+
+impl<E: VecEnv> Distiller<E> {
+    /// Iterations completed.
+    pub fn iteration(&self) -> usize {
+        self.iteration
+    }
+
+    /// The whole distillation state as checkpoint bytes ([`crate::checkpoint::Sections`]): the
+    /// student (actor, critic, force head), the optimiser, the minibatch RNG, the aggregation
+    /// window, the current observations and the environments' state, so that
+    /// [`Distiller::restore`] continues exactly.
+    pub fn checkpoint_bytes(&self) -> Result<Vec<u8>> {
+        let err = |e: String| LearnError::Record(e);
+        let header = DistillHeader {
+            iteration: self.iteration,
+            rng: self.rng.clone(),
+            window_rows: self.window.iter().map(|r| r.rows).collect(),
+        };
+        let student = self
+            .student
+            .clone()
+            .into_record()
+            .into_bytes()
+            .map_err(|e| err(e.to_string()))?;
+        let optim = self.optim.into_bytes().map_err(|e| err(e.to_string()))?;
+        let mut s = vec![
+            (
+                "distill_header".to_string(),
+                serde_json::to_vec(&header).map_err(|e| err(e.to_string()))?,
+            ),
+            ("student".to_string(), student.to_vec()),
+            ("optim".to_string(), optim.to_vec()),
+            ("obs".to_string(), f32_bytes(&self.obs.obs)),
+            ("critic_obs".to_string(), f32_bytes(&self.obs.critic_obs)),
+        ];
+        for (k, r) in self.window.iter().enumerate() {
+            s.push((format!("window{k}_obs"), f32_bytes(&r.obs)));
+            s.push((format!("window{k}_labels"), f32_bytes(&r.labels)));
+            s.push((format!("window{k}_targets"), f32_bytes(&r.targets)));
+        }
+        if let Some(env) = self.env.save_state() {
+            s.push(("env".to_string(), env));
+        }
+        Ok(crate::checkpoint::Sections(s).encode())
+    }
+
+    /// Restores [`Distiller::checkpoint_bytes`] read from `path` (for messages) into this
+    /// distiller, built with the same networks and environments.
+    pub fn restore(&mut self, bytes: &[u8], path: &std::path::Path) -> Result<()> {
+        use crate::checkpoint::Sections;
+        let corrupt = |m: String| LearnError::CorruptCheckpoint {
+            path: path.to_path_buf(),
+            message: m,
+        };
+        let sections = Sections::decode(bytes, path)?;
+        let section = |n: &str| {
+            sections
+                .get(n)
+                .ok_or_else(|| corrupt(format!("missing section `{n}`")))
+        };
+        let header: DistillHeader = serde_json::from_slice(section("distill_header")?)
+            .map_err(|e| corrupt(format!("bad header: {e}")))?;
+        let record = burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(
+            section("student")?.to_vec(),
+        ))
+        .map_err(|e| corrupt(e.to_string()))?;
+        let student = self.student.clone().try_load_record(record).map_err(|e| {
+            LearnError::ShapeMismatch {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            }
+        })?;
+        let optim = AdamConfig::new()
+            .with_epsilon(1e-8)
+            .init()
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(
+                section("optim")?.to_vec(),
+            ))
+            .map_err(|e| corrupt(e.to_string()))?;
+        let mut window = VecDeque::new();
+        for (k, &rows) in header.window_rows.iter().enumerate() {
+            window.push_back(Rollout {
+                obs: bytes_f32(section(&format!("window{k}_obs"))?),
+                labels: bytes_f32(section(&format!("window{k}_labels"))?),
+                targets: bytes_f32(section(&format!("window{k}_targets"))?),
+                rows,
+            });
+        }
+        let obs = Observations {
+            obs: bytes_f32(section("obs")?),
+            critic_obs: bytes_f32(section("critic_obs")?),
+        };
+        if obs.obs.len() != self.obs.obs.len() || obs.critic_obs.len() != self.obs.critic_obs.len()
+        {
+            return Err(corrupt(
+                "its observations do not fit these environments".into(),
+            ));
+        }
+        if let Some(env) = sections.get("env") {
+            self.env.load_state(env).map_err(LearnError::Env)?;
+        }
+        self.student = student;
+        self.optim = optim;
+        self.rng = header.rng;
+        self.iteration = header.iteration;
+        self.window = window;
+        self.obs = obs;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::DistillConfig;
