@@ -303,7 +303,14 @@ fn log(f: &Figures) {
             c.achieved_lin_vel_mps[0],
             c.achieved_lin_vel_mps[1],
             c.achieved_yaw_rate_radps,
-            if c.fell { " (fell)" } else { "" }
+            if c.fell {
+                format!(
+                    " (fell after {:.1} s; means over its last upright steps)",
+                    c.upright_s
+                )
+            } else {
+                String::new()
+            }
         );
     }
 }

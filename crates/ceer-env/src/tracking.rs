@@ -277,8 +277,11 @@ pub struct FixedCaseResult {
     pub achieved_lin_vel_mps: [f64; 2],
     /// Achieved yaw rate (rad/s).
     pub achieved_yaw_rate_radps: f64,
-    /// Whether the environment fell (its means are then over the steps before).
+    /// Whether the environment fell (its means are then over the last `measure_s` before the
+    /// fall, or all of its upright time if shorter).
     pub fell: bool,
+    /// Time upright (s): the whole duration unless it fell.
+    pub upright_s: f64,
 }
 
 /// Runs each of `cases` in one environment of `env` (`cases.len()` environments; build it
@@ -313,7 +316,8 @@ pub fn run_fixed_cases(
     env.freeze_commands(Some(commands))?;
     let mut actions = policy.act(env.reset(), n)?;
     let mut fell = vec![false; n];
-    let mut sums = vec![([0.0; 2], 0.0, 0usize); n];
+    // Per env, the velocities of every upright step: the mean is over the last `window` of them.
+    let mut upright: Vec<Vec<([f64; 2], f64)>> = vec![Vec::new(); n];
     for k in 0..steps {
         let out = env.try_step(&actions)?;
         for (f, t) in fell.iter_mut().zip(&out.terminated) {
@@ -322,9 +326,6 @@ pub fn run_fixed_cases(
         if k + 1 < steps {
             actions = policy.act(out, n)?;
         }
-        if k + window < steps {
-            continue;
-        }
         for e in (0..n).filter(|&e| !fell[e]) {
             let v = EnvView {
                 model: &env.model,
@@ -332,24 +333,27 @@ pub fn run_fixed_cases(
                 data: &env.data,
                 env: e,
             };
-            let (lin, yaw_rate) = base_velocity(&v);
-            let s = &mut sums[e];
-            s.0 = [s.0[0] + lin[0], s.0[1] + lin[1]];
-            s.1 += yaw_rate;
-            s.2 += 1;
+            upright[e].push(base_velocity(&v));
         }
     }
+    let dt = env.policy_dt();
     Ok(cases
         .iter()
-        .zip(sums)
+        .zip(upright)
         .zip(fell)
-        .map(|((case, (lin, yaw, m)), fell)| {
-            let m = m as f64;
+        .map(|((case, samples), fell)| {
+            let last = &samples[samples.len().saturating_sub(window)..];
+            let m = last.len() as f64;
+            let lin = last
+                .iter()
+                .fold([0.0; 2], |a, (l, _)| [a[0] + l[0], a[1] + l[1]]);
+            let yaw: f64 = last.iter().map(|(_, w)| w).sum();
             FixedCaseResult {
                 case: case.clone(),
                 achieved_lin_vel_mps: [lin[0] / m, lin[1] / m],
                 achieved_yaw_rate_radps: yaw / m,
                 fell,
+                upright_s: samples.len() as f64 * dt,
             }
         })
         .collect())

@@ -388,3 +388,36 @@ fn root_reference_integrates_the_command_and_its_termination_fires_on_standing()
     assert!((20..=35).contains(&first_over), "{first_over}");
     assert_eq!(run(0.15).0, Some(first_over));
 }
+
+/// The fixed velocity cases report a fall's upright time and the velocities of the steps before
+/// it: PD alone on the deployed gains falls (finite means over its upright steps, upright time
+/// below the duration), on the stand gains it stands the whole time at ≈ 0 m/s.
+#[test]
+fn fixed_cases_report_upright_time_and_the_velocity_before_a_fall() {
+    use ceer_env::policy::ZeroAction;
+    use ceer_env::tracking::{fixed_cases, run_fixed_cases};
+    for (actuation, falls) in [
+        (ActuationKind::Deployed, true),
+        (ActuationKind::Stand, false),
+    ] {
+        let mut env = env_on(4, actuation);
+        let mut policy = ZeroAction {
+            action_dim: env.action_dim(),
+        };
+        let results = run_fixed_cases(&mut env, &mut policy, &fixed_cases(), 6.0, 2.0).unwrap();
+        for r in &results {
+            assert_eq!(r.fell, falls, "{actuation:?} {}", r.case.name);
+            assert!(
+                r.achieved_lin_vel_mps.iter().all(|v| v.is_finite()),
+                "{r:?}"
+            );
+            assert!(r.achieved_yaw_rate_radps.is_finite(), "{r:?}");
+            if falls {
+                assert!(r.upright_s > 0.0 && r.upright_s < 6.0, "{r:?}");
+            } else {
+                assert!((r.upright_s - 6.0).abs() < 1e-9, "{r:?}");
+                assert!(r.achieved_lin_vel_mps[0].abs() < 0.05, "{r:?}");
+            }
+        }
+    }
+}
