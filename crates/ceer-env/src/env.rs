@@ -241,28 +241,8 @@ pub struct EnvStep {
     pub episodes: Vec<Episode>,
 }
 
-/// [`G1Env::save_state`]'s snapshot, borrowed for writing.
-#[derive(Serialize)]
-struct EnvSnapshotRef<'a> {
-    config: &'a EnvConfig,
-    state: &'a State,
-    data: DataSnapshot,
-    slots: &'a [EnvSlot],
-    filtered_action: &'a [f32],
-    last_action: &'a [f32],
-    last_last_action: &'a [f32],
-    residuals: &'a [CommandResidual],
-    sent_commands: &'a [Command],
-    target_pending: &'a [f32],
-    history: &'a [f32],
-    arm_ff_q: Option<&'a Vec<ArmQ>>,
-    commands: CommandSnapshot,
-    perturbations: SchedulerSnapshot,
-    auto_reset: bool,
-}
-
-/// [`G1Env::save_state`]'s snapshot, owned for reading.
-#[derive(Deserialize)]
+/// [`G1Env::save_state`]'s snapshot.
+#[derive(Serialize, Deserialize)]
 struct EnvSnapshot {
     config: EnvConfig,
     state: State,
@@ -633,19 +613,20 @@ impl G1Env {
     /// env config it was taken under. JSON (floats round-trip exactly). With
     /// [`G1Env::load_state`] a run resumes exactly on the CPU backend.
     pub fn save_state(&self) -> Vec<u8> {
-        let snapshot = EnvSnapshotRef {
-            config: &self.cfg,
-            state: &self.state,
+        // One copy of the buffers per checkpoint, small beside the serialisation itself.
+        let snapshot = EnvSnapshot {
+            config: self.cfg.clone(),
+            state: self.state.clone(),
             data: self.data.snapshot(),
-            slots: &self.slots,
-            filtered_action: &self.filtered_action,
-            last_action: &self.last_action,
-            last_last_action: &self.last_last_action,
-            residuals: &self.residuals,
-            sent_commands: &self.sent_commands,
-            target_pending: &self.target_pending,
-            history: &self.history,
-            arm_ff_q: self.arm_ff.as_ref().map(|ff| &ff.q),
+            slots: self.slots.clone(),
+            filtered_action: self.filtered_action.clone(),
+            last_action: self.last_action.clone(),
+            last_last_action: self.last_last_action.clone(),
+            residuals: self.residuals.clone(),
+            sent_commands: self.sent_commands.clone(),
+            target_pending: self.target_pending.clone(),
+            history: self.history.clone(),
+            arm_ff_q: self.arm_ff.as_ref().map(|ff| ff.q.clone()),
             commands: self.commands.snapshot(),
             perturbations: self.perturbations.snapshot(),
             auto_reset: self.auto_reset,

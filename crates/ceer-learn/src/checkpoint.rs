@@ -240,11 +240,13 @@ pub fn write_rotating(path: &Path, iteration: usize, bytes: &[u8], keep: usize) 
     Ok(())
 }
 
-fn f32_bytes(v: &[f32]) -> Vec<u8> {
+/// Little-endian bytes of an f32 buffer (a checkpoint section).
+pub(crate) fn f32_bytes(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-fn bytes_f32(b: &[u8]) -> Vec<f32> {
+/// The f32 buffer of a section written by [`f32_bytes`].
+pub(crate) fn bytes_f32(b: &[u8]) -> Vec<f32> {
     b.chunks_exact(4)
         .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
         .collect()

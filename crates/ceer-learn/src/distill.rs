@@ -15,6 +15,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::checkpoint::{bytes_f32, f32_bytes};
 use crate::config::PolicyConfig;
 use crate::deterministic::DeterministicPolicy;
 use crate::device::train_device;
@@ -376,16 +377,6 @@ struct DistillHeader {
     iteration: usize,
     rng: ChaCha8Rng,
     window_rows: Vec<usize>,
-}
-
-fn f32_bytes(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-
-fn bytes_f32(b: &[u8]) -> Vec<f32> {
-    b.chunks_exact(4)
-        .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
-        .collect()
 }
 
 impl<E: VecEnv> Distiller<E> {
