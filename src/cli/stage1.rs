@@ -256,6 +256,7 @@ pub(crate) fn step_result(out: &EnvStep, obs: &[f32]) -> StepResult {
                 env: e.env,
                 ret: e.ret,
                 length: e.length,
+                end: e.end.name(),
                 reward_terms: e.reward_terms.clone(),
             })
             .collect(),
@@ -560,14 +561,18 @@ fn ppo_phase(
             runner.ppo.actor_frozen = runner.iteration < cfg.critic_warmup_iterations;
         }
         let m = runner.iterate();
+        let logging_start = Instant::now();
         progress.update(&m);
         if runner.iteration.is_multiple_of(10) {
             // A plain log line too: the progress bar is hidden when stderr is not a terminal.
             eprintln!(
-                "stage1 {name} it {}: {} env steps, {:.0} steps/s, return {}, episode length {}, kl {:.4}, lr {:.2e}, std {:.3}",
+                "stage1 {name} it {}: {} env steps, {:.0} steps/s (env {:.2} s, inference {:.2} s, update {:.2} s), return {}, episode length {}, kl {:.4}, lr {:.2e}, std {:.3}",
                 m.iteration,
                 m.env_steps,
                 m.steps_per_s,
+                m.env_s,
+                m.inference_s,
+                m.update_s,
                 m.mean_return.map_or("-".into(), |r| format!("{r:.3}")),
                 m.mean_episode_length
                     .map_or("-".into(), |l| format!("{l:.1}")),
@@ -579,6 +584,7 @@ fn ppo_phase(
         let interrupted = super::interrupt::requested();
         if interrupted || runner.iteration.is_multiple_of(save_every) {
             runner.save_checkpoint_keeping(&ckpt, cfg.keep_checkpoints)?;
+            runner.add_logging_time(logging_start.elapsed().as_secs_f64());
             write_metrics(
                 &out.join(format!("{name}_metrics.csv")),
                 &out.join("tensorboard").join(name),

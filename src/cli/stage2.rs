@@ -380,6 +380,7 @@ impl VecEnv for HierVecEnv {
                     env: e.env,
                     ret: e.ret,
                     length: e.length,
+                    end: e.end.name(),
                     reward_terms: e.reward_terms.clone(),
                 })
                 .collect(),
@@ -627,6 +628,7 @@ impl Stage2Run<'_> {
         let tb = self.out.join("tensorboard").join("teacher");
         for _ in 0..left {
             let m = runner.iterate();
+            let logging_start = Instant::now();
             progress.update(&m);
             let stats = runner.env.env.stats();
             eprintln!(
@@ -644,6 +646,7 @@ impl Stage2Run<'_> {
             let interrupted = super::interrupt::requested();
             if interrupted || runner.iteration.is_multiple_of(every) {
                 runner.save_checkpoint(&ckpt)?;
+                runner.add_logging_time(logging_start.elapsed().as_secs_f64());
                 write_metrics(&metrics, &tb, &runner.history)?;
             }
             if interrupted {

@@ -13,7 +13,7 @@ use ceer_sim::step::StepConfig;
 use ceer_sim::urdf::{LoadOptions, load_urdf_str};
 use serde::{Deserialize, Serialize};
 
-use crate::env::{EnvError, EnvStep, Episode};
+use crate::env::{EnvError, EnvStep, Episode, EpisodeEnd};
 
 /// The cart-pole description, compiled in.
 pub const CARTPOLE_URDF: &str = include_str!("../../../assets/cartpole/cartpole.urdf");
@@ -207,6 +207,13 @@ impl CartPoleEnv {
                     ret: self.returns[e],
                     length: self.steps[e],
                     fell,
+                    end: if !fell {
+                        EpisodeEnd::TimeOut
+                    } else if self.data.nonfinite[e] {
+                        EpisodeEnd::NonFinite
+                    } else {
+                        EpisodeEnd::Fall
+                    },
                     reward_terms: Vec::new(),
                 });
                 self.reset_env(e);

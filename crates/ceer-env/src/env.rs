@@ -207,6 +207,43 @@ pub enum EnvError {
     Reach(#[from] ReachError),
 }
 
+/// Why an episode ended (the first that applies, in the order listed).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EpisodeEnd {
+    /// The state became non-finite.
+    NonFinite,
+    /// A fall: the pelvis too low or too tilted.
+    Fall,
+    /// The hand-tracking termination (`terminations.hand_error_m`).
+    HandLost,
+    /// The root-tracking termination (`terminations.root_error_m`).
+    RootLost,
+    /// The episode's time ran out.
+    TimeOut,
+}
+
+impl EpisodeEnd {
+    /// Every cause, in the order of precedence.
+    pub const ALL: [EpisodeEnd; 5] = [
+        Self::NonFinite,
+        Self::Fall,
+        Self::HandLost,
+        Self::RootLost,
+        Self::TimeOut,
+    ];
+
+    /// The cause's name in logs and metrics (`fall`, `root_lost`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::NonFinite => "non_finite",
+            Self::Fall => "fall",
+            Self::HandLost => "hand_lost",
+            Self::RootLost => "root_lost",
+            Self::TimeOut => "time_out",
+        }
+    }
+}
+
 /// One finished episode.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Episode {
@@ -218,6 +255,8 @@ pub struct Episode {
     pub length: usize,
     /// Whether it ended by a fall (else a time-out).
     pub fell: bool,
+    /// Why it ended.
+    pub end: EpisodeEnd,
     /// Per-episode sum of each reward term, ordered as
     /// [`crate::terms::EPISODE_REWARD_NAMES`] (they add up to `ret`); empty for environments
     /// without named terms.
@@ -1312,6 +1351,7 @@ impl G1Env {
                     ret: slot.ret,
                     length: slot.steps,
                     fell,
+                    end: episode_end(self.data.nonfinite[e] || !finite, fell, lost, root_lost),
                     reward_terms: slot.term_sums.to_vec(),
                 });
             }
@@ -1330,6 +1370,17 @@ impl G1Env {
                 tau.clamp(-eff, eff)
             })
             .collect()
+    }
+}
+
+/// The cause of an episode's end from the step's termination tests (a time-out when none fired).
+fn episode_end(non_finite: bool, fell: bool, hand_lost: bool, root_lost: bool) -> EpisodeEnd {
+    match (non_finite, fell, hand_lost, root_lost) {
+        (true, ..) => EpisodeEnd::NonFinite,
+        (_, true, ..) => EpisodeEnd::Fall,
+        (_, _, true, _) => EpisodeEnd::HandLost,
+        (.., true) => EpisodeEnd::RootLost,
+        _ => EpisodeEnd::TimeOut,
     }
 }
 

@@ -51,7 +51,7 @@ use crate::compliance::{
 use crate::ee_force::{
     EeForceConfig, EeForceError, EeForceSchedule, MarginMode, MarginSampling, mirrored_hand_boxes,
 };
-use crate::env::{EnvConfig, EnvError, Episode, G1Env};
+use crate::env::{EnvConfig, EnvError, Episode, EpisodeEnd, G1Env};
 use crate::mixture::encode_for_expert;
 use crate::perturbation::LinkTarget;
 use crate::policy::{EnvPolicy, PolicyError};
@@ -794,6 +794,11 @@ impl HierEnv {
                     ret: slot.ret,
                     length: slot.steps,
                     fell: self.out.terminated[e],
+                    end: match (finite, fell) {
+                        (false, _) => EpisodeEnd::NonFinite,
+                        (true, true) => EpisodeEnd::Fall,
+                        (true, false) => EpisodeEnd::TimeOut,
+                    },
                     reward_terms: slot.term_sums.clone(),
                 });
             }

@@ -296,6 +296,9 @@ fn tracking_termination_ends_the_episode_after_the_grace_time() {
         (0..20).find(|_| {
             let out = env.step(&zeros);
             assert!(!out.truncated[0]);
+            if out.terminated[0] {
+                assert_eq!(out.episodes[0].end, ceer_env::env::EpisodeEnd::HandLost);
+            }
             out.terminated[0]
         })
     };
@@ -359,6 +362,9 @@ fn root_reference_integrates_the_command_and_its_termination_fires_on_standing()
             let out = env.step(&zeros);
             let obs = [out.critic_obs[0], out.critic_obs[1]];
             let terminated = out.terminated[0];
+            if terminated {
+                assert_eq!(out.episodes[0].end, ceer_env::env::EpisodeEnd::RootLost);
+            }
             let (x, y) = (env.state.at(0, 0), env.state.at(1, 0));
             let pos = [env.state.base_pos[x] as f64, env.state.base_pos[y] as f64];
             errors.push((obs, pos));

@@ -12,10 +12,28 @@ use crate::runner::IterationMetrics;
 /// The fixed CSV columns, in the order [`csv_row`] writes them; the reward-term columns
 /// ([`csv_header`]) follow.
 pub const CSV_HEADER: &str = "iteration,env_steps,mean_return,mean_episode_length,episodes_ended,\
-episode_return_sum,surrogate_loss,value_loss,entropy,kl,learning_rate,action_std,skipped_updates,iteration_s,steps_per_s";
+episode_return_sum,surrogate_loss,value_loss,entropy,kl,learning_rate,action_std,skipped_updates,iteration_s,steps_per_s,\
+env_s,inference_s,update_s,logging_s";
 
 /// Prefix of the per-term reward columns (`reward/hand_pos`, …), as rsl_rl's `Episode_Reward/`.
 pub const REWARD_COLUMN_PREFIX: &str = "reward/";
+
+/// Prefix of the per-cause episode-end columns (`end/fall`, …): the share of the episodes that
+/// ended in the iteration that ended by the cause.
+pub const END_COLUMN_PREFIX: &str = "end/";
+
+/// The episode-end causes of a history, in first-seen order.
+pub fn episode_end_names(history: &[IterationMetrics]) -> Vec<String> {
+    let mut names: Vec<String> = Vec::new();
+    for m in history {
+        for (name, _) in &m.episode_ends {
+            if !names.contains(name) {
+                names.push(name.clone());
+            }
+        }
+    }
+    names
+}
 
 /// The reward-term names of a history, in first-seen order (empty for tasks without terms).
 pub fn reward_term_names(history: &[IterationMetrics]) -> Vec<String> {
@@ -30,24 +48,28 @@ pub fn reward_term_names(history: &[IterationMetrics]) -> Vec<String> {
     names
 }
 
-/// The CSV header line (no newline): [`CSV_HEADER`], then `reward/<term>` for each of `terms`.
-pub fn csv_header(terms: &[String]) -> String {
+/// The CSV header line (no newline): [`CSV_HEADER`], then `reward/<term>` for each of `terms`,
+/// then `end/<cause>` for each of `ends`.
+pub fn csv_header(terms: &[String], ends: &[String]) -> String {
     let mut out = String::from(CSV_HEADER);
-    for t in terms {
-        out.push(',');
-        out.push_str(REWARD_COLUMN_PREFIX);
-        out.push_str(t);
+    for (prefix, names) in [(REWARD_COLUMN_PREFIX, terms), (END_COLUMN_PREFIX, ends)] {
+        for name in names {
+            out.push(',');
+            out.push_str(prefix);
+            out.push_str(name);
+        }
     }
     out
 }
 
 /// One CSV line (no newline) for `m`; missing means are empty fields. The `terms` columns hold
 /// each term's mean per-episode sum over the episodes that ended in this iteration
-/// ([`IterationMetrics::reward_term_mean`]).
-pub fn csv_row(m: &IterationMetrics, terms: &[String]) -> String {
+/// ([`IterationMetrics::reward_term_mean`]); the `ends` columns the share of those episodes
+/// that ended by each cause (empty when none ended).
+pub fn csv_row(m: &IterationMetrics, terms: &[String], ends: &[String]) -> String {
     let opt = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
     let mut row = format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{:.1}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{:.1},{:.4},{:.4},{:.4},{:.4}",
         m.iteration,
         m.env_steps,
         opt(m.mean_return),
@@ -62,11 +84,19 @@ pub fn csv_row(m: &IterationMetrics, terms: &[String]) -> String {
         m.action_std,
         m.skipped_updates,
         m.iteration_s,
-        m.steps_per_s
+        m.steps_per_s,
+        m.env_s,
+        m.inference_s,
+        m.update_s,
+        m.logging_s
     );
     for t in terms {
         row.push(',');
         row.push_str(&opt(m.reward_term_mean(t)));
+    }
+    for cause in ends {
+        row.push(',');
+        row.push_str(&opt(m.episode_end_share(cause)));
     }
     row
 }
@@ -74,10 +104,11 @@ pub fn csv_row(m: &IterationMetrics, terms: &[String]) -> String {
 /// Writes the whole metrics history as CSV (atomically rewritten, so resumes stay consistent).
 pub fn write_csv(path: &Path, history: &[IterationMetrics]) -> Result<()> {
     let terms = reward_term_names(history);
-    let mut text = csv_header(&terms);
+    let ends = episode_end_names(history);
+    let mut text = csv_header(&terms, &ends);
     text.push('\n');
     for m in history {
-        text.push_str(&csv_row(m, &terms));
+        text.push_str(&csv_row(m, &terms, &ends));
         text.push('\n');
     }
     crate::checkpoint::write_atomic(path, text.as_bytes())
@@ -127,8 +158,8 @@ impl Progress {
             .map(|r| format!("{r:.0}"))
             .unwrap_or("-".into());
         self.bar.set_message(format!(
-            "{:.0} steps/s | return {ret} | ep len {len} | kl {:.4} | lr {:.1e}",
-            m.steps_per_s, m.kl, m.learning_rate
+            "{:.0} steps/s (env {:.1} s, infer {:.1} s, update {:.1} s) | return {ret} | ep len {len} | kl {:.4} | lr {:.1e}",
+            m.steps_per_s, m.env_s, m.inference_s, m.update_s, m.kl, m.learning_rate
         ));
         self.bar.set_position(m.iteration as u64);
     }
@@ -224,6 +255,9 @@ pub fn column_label(name: &str) -> String {
     if let Some(term) = name.strip_prefix(REWARD_COLUMN_PREFIX) {
         return format!("{term}: mean episode sum (reward units)");
     }
+    if let Some(cause) = name.strip_prefix(END_COLUMN_PREFIX) {
+        return format!("episodes ended by {cause} (share of those ended)");
+    }
     let label = match name {
         "iteration" => "iteration (count)",
         "env_steps" => "environment steps (count)",
@@ -239,6 +273,10 @@ pub fn column_label(name: &str) -> String {
         "action_std" => "mean action std (action units)",
         "iteration_s" => "iteration time (s)",
         "steps_per_s" => "throughput (env steps/s)",
+        "env_s" => "environment stepping per iteration (s)",
+        "inference_s" => "rollout inference per iteration (s)",
+        "update_s" => "PPO update per iteration (s)",
+        "logging_s" => "logging and checkpoints per iteration (s)",
         "action_mse" => "student–teacher action MSE (action units²)",
         "aux_mse" => "auxiliary head MSE (target units²)",
         _ => return name.to_string(),

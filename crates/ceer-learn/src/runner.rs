@@ -22,7 +22,7 @@ use crate::vec_env::{EpisodeInfo, Observations, VecEnv};
 pub const RETURN_WINDOW: usize = 100;
 
 /// What one iteration logged.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct IterationMetrics {
     /// Iterations completed (1-based).
     pub iteration: usize,
@@ -55,6 +55,24 @@ pub struct IterationMetrics {
     pub iteration_s: f64,
     /// Environment steps per second in this iteration (not deterministic).
     pub steps_per_s: f64,
+    /// Seconds of this iteration spent stepping the environments (not deterministic).
+    #[serde(default)]
+    pub env_s: f64,
+    /// Seconds spent in rollout inference: normalising observations, the actor and critic
+    /// forward passes and sampling actions (not deterministic).
+    #[serde(default)]
+    pub inference_s: f64,
+    /// Seconds spent computing returns and in the PPO update (not deterministic).
+    #[serde(default)]
+    pub update_s: f64,
+    /// Seconds the caller spent after the iteration logging and checkpointing it (not
+    /// deterministic; see [`Runner::add_logging_time`]).
+    #[serde(default)]
+    pub logging_s: f64,
+    /// How many of the episodes that ended in this iteration ended by each cause
+    /// ([`EpisodeInfo::end`]), in first-seen order; empty where the environment names none.
+    #[serde(default)]
+    pub episode_ends: Vec<(String, usize)>,
     /// Per reward term (the environment's [`VecEnv::reward_term_names`]), the sum over the
     /// episodes that ended in this iteration of the term's episode sum; empty for tasks without
     /// named terms (and in histories written before terms were logged).
@@ -68,6 +86,10 @@ impl IterationMetrics {
         Self {
             iteration_s: 0.0,
             steps_per_s: 0.0,
+            env_s: 0.0,
+            inference_s: 0.0,
+            update_s: 0.0,
+            logging_s: 0.0,
             ..self.clone()
         }
     }
@@ -78,6 +100,17 @@ impl IterationMetrics {
         let (_, sum) = self.reward_term_sums.iter().find(|(n, _)| n == name)?;
         (self.episodes_ended > 0).then(|| sum / self.episodes_ended as f64)
     }
+
+    /// The share of the episodes that ended in this iteration that ended by `cause` (`None`
+    /// when none ended).
+    pub fn episode_end_share(&self, cause: &str) -> Option<f64> {
+        let count = self
+            .episode_ends
+            .iter()
+            .find(|(n, _)| n == cause)
+            .map_or(0, |(_, c)| *c);
+        (self.episodes_ended > 0).then(|| count as f64 / self.episodes_ended as f64)
+    }
 }
 
 /// What a rollout's finished episodes add up to.
@@ -87,6 +120,12 @@ struct EpisodeTotals {
     return_sum: f64,
     /// Per reward term, the sum of its episode sums.
     term_sums: Vec<f64>,
+    /// Episodes per end cause, in first-seen order.
+    ends: Vec<(String, usize)>,
+    /// Seconds in `VecEnv::step`.
+    env_s: f64,
+    /// Seconds in normalisation, forward passes and sampling.
+    inference_s: f64,
 }
 
 impl EpisodeTotals {
@@ -103,6 +142,13 @@ impl EpisodeTotals {
             self.return_sum += e.ret;
             for (sum, v) in self.term_sums.iter_mut().zip(&e.reward_terms) {
                 *sum += v;
+            }
+            if e.end.is_empty() {
+                continue;
+            }
+            match self.ends.iter_mut().find(|(name, _)| name == e.end) {
+                Some((_, count)) => *count += 1,
+                None => self.ends.push((e.end.to_string(), 1)),
             }
         }
     }
@@ -207,7 +253,9 @@ impl<E: VecEnv> Runner<E> {
     ) -> Result<()> {
         for _ in 0..iterations {
             let m = self.iterate();
+            let start = std::time::Instant::now();
             on_iter(self, &m)?;
+            self.add_logging_time(start.elapsed().as_secs_f64());
         }
         Ok(())
     }
@@ -216,7 +264,10 @@ impl<E: VecEnv> Runner<E> {
     pub fn iterate(&mut self) -> IterationMetrics {
         let start = std::time::Instant::now();
         let totals = self.collect_rollout();
+        let update_start = std::time::Instant::now();
+        self.compute_returns();
         let stats = self.ppo.update(&self.storage, &mut self.rng);
+        let update_s = update_start.elapsed().as_secs_f64();
         self.iteration += 1;
         self.env_steps += self.steps_per_iteration();
         let secs = start.elapsed().as_secs_f64();
@@ -238,6 +289,11 @@ impl<E: VecEnv> Runner<E> {
                 / log_std.len() as f64,
             iteration_s: secs,
             steps_per_s: self.steps_per_iteration() as f64 / secs.max(1e-9),
+            env_s: totals.env_s,
+            inference_s: totals.inference_s,
+            update_s,
+            logging_s: 0.0,
+            episode_ends: totals.ends,
             reward_term_sums: self
                 .env
                 .reward_term_names()
@@ -274,10 +330,14 @@ impl<E: VecEnv> Runner<E> {
         self.storage.log_std.copy_from_slice(&log_std);
         let mut totals = EpisodeTotals::new(self.env.reward_term_names().len());
         for _ in 0..self.cfg.ppo.num_steps_per_env {
+            let inference_start = std::time::Instant::now();
             let (obs, cobs) = self.normalized(true);
             let (mean, values) = self.ppo.act(&obs, &cobs, n);
             let (actions, log_prob) = sample_actions(&mean, &log_std, a, &mut self.rng);
+            let env_start = std::time::Instant::now();
+            totals.inference_s += (env_start - inference_start).as_secs_f64();
             let step = self.env.step(&actions);
+            totals.env_s += env_start.elapsed().as_secs_f64();
             self.storage.add(
                 &Transition {
                     obs: &obs,
@@ -296,12 +356,25 @@ impl<E: VecEnv> Runner<E> {
             self.record_episodes(&step.episodes);
             self.obs = step.obs;
         }
+        totals
+    }
+
+    /// Bootstraps the rollout's returns and advantages from the critic's values of the
+    /// current observations.
+    fn compute_returns(&mut self) {
         let (_, cobs) = self.normalized(false);
-        let last = self.ppo.values(&cobs, n);
+        let last = self.ppo.values(&cobs, self.env.num_envs());
         let p = &self.cfg.ppo;
         self.storage
             .compute_returns(&last, p.gamma, p.lam, p.normalize_advantage);
-        totals
+    }
+
+    /// Adds `secs` of the caller's logging and checkpointing to the last iteration's
+    /// `logging_s` (outside its `iteration_s`, which times [`Runner::iterate`] alone).
+    pub fn add_logging_time(&mut self, secs: f64) {
+        if let Some(m) = self.history.last_mut() {
+            m.logging_s += secs;
+        }
     }
 
     fn record_episodes(&mut self, eps: &[EpisodeInfo]) {

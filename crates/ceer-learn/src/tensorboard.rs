@@ -132,9 +132,20 @@ pub fn history_scalars(history: &[IterationMetrics], end_wall_time: f64) -> Vec<
         push("loss/skipped_updates", Some(m.skipped_updates as f64));
         push("perf/env_steps", Some(m.env_steps as f64));
         push("perf/steps_per_s", Some(m.steps_per_s));
+        push("perf/env_s", Some(m.env_s));
+        push("perf/inference_s", Some(m.inference_s));
+        push("perf/update_s", Some(m.update_s));
+        push("perf/logging_s", Some(m.logging_s));
         for (name, _) in &m.reward_term_sums {
             // rsl_rl / Isaac Lab's tag for a term's mean episode sum.
             push(&format!("Episode_Reward/{name}"), m.reward_term_mean(name));
+        }
+        for (cause, _) in &m.episode_ends {
+            // Isaac Lab's tag for a termination term's share.
+            push(
+                &format!("Episode_Termination/{cause}"),
+                m.episode_end_share(cause),
+            );
         }
     }
     out

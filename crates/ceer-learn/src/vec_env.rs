@@ -9,6 +9,9 @@ pub struct EpisodeInfo {
     pub ret: f64,
     /// Number of steps of the episode.
     pub length: usize,
+    /// Why it ended (`time_out`, `fall`, …, the environment's own names; empty where the
+    /// environment does not say).
+    pub end: &'static str,
     /// The episode's sum of each reward term, in the order of [`VecEnv::reward_term_names`]
     /// (empty for an environment without named terms).
     pub reward_terms: Vec<f64>,

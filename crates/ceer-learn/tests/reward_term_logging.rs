@@ -24,6 +24,7 @@ fn row(i: usize, ended: usize, sums: &[(&str, f64)]) -> IterationMetrics {
         iteration_s: 1.0,
         steps_per_s: 1000.0,
         reward_term_sums: sums.iter().map(|(n, v)| (n.to_string(), *v)).collect(),
+        ..Default::default()
     }
 }
 
@@ -40,16 +41,16 @@ fn csv_has_one_column_per_term_with_the_mean_episode_sum() {
     let h = history();
     let terms = reward_term_names(&h);
     assert_eq!(terms, ["alive", "torques"]);
-    let header = csv_header(&terms);
-    assert!(header.ends_with(",steps_per_s,reward/alive,reward/torques"));
-    let r1 = csv_row(&h[0], &terms);
+    let header = csv_header(&terms, &[]);
+    assert!(header.ends_with(",logging_s,reward/alive,reward/torques"));
+    let r1 = csv_row(&h[0], &terms, &[]);
     assert!(r1.ends_with(",2,-0.5"), "{r1}");
-    let r2 = csv_row(&h[1], &terms);
+    let r2 = csv_row(&h[1], &terms, &[]);
     assert!(
         r2.ends_with(",,"),
         "no episode ended: empty fields, got {r2}"
     );
-    let r3 = csv_row(&h[2], &terms);
+    let r3 = csv_row(&h[2], &terms, &[]);
     assert!(r3.ends_with(",2.5,-0.25"), "{r3}");
 }
 
@@ -58,7 +59,7 @@ fn histories_without_terms_keep_the_fixed_columns() {
     let h = vec![row(1, 3, &[])];
     let terms = reward_term_names(&h);
     assert!(terms.is_empty());
-    assert_eq!(csv_header(&terms), ceer_learn::logging::CSV_HEADER);
+    assert_eq!(csv_header(&terms, &[]), ceer_learn::logging::CSV_HEADER);
 }
 
 #[test]
@@ -146,6 +147,12 @@ impl ceer_learn::VecEnv for TermsEnv {
                     env: e,
                     ret: self.sums[e][0] + self.sums[e][1],
                     length: self.steps[e],
+                    // Episodes of 5 steps are called falls, the others time-outs.
+                    end: if self.steps[e] == 5 {
+                        "fall"
+                    } else {
+                        "time_out"
+                    },
                     reward_terms: self.sums[e].to_vec(),
                 });
                 self.steps[e] = 0;
@@ -183,4 +190,25 @@ fn the_runner_sums_each_term_over_the_episodes_that_ended() {
     let alive = m.reward_term_mean("alive").expect("episodes ended");
     assert!((alive - m.mean_episode_length.expect("window")).abs() < 1e-12);
     assert!(m.reward_term_mean("effort").expect("logged") < 0.0);
+    // Envs 0, 3, 6 end two 5-step episodes each: 6 falls of the 14 ended.
+    assert_eq!(
+        m.episode_ends,
+        [("fall".to_string(), 6), ("time_out".to_string(), 8)]
+    );
+    assert_eq!(m.episode_end_share("fall"), Some(6.0 / 14.0));
+    assert_eq!(m.episode_end_share("root_lost"), Some(0.0));
+    // The timing columns are filled and within the iteration.
+    assert!(m.env_s > 0.0 && m.inference_s > 0.0 && m.update_s > 0.0);
+    assert!(m.env_s + m.inference_s + m.update_s <= m.iteration_s);
+    let header = csv_header(
+        &reward_term_names(std::slice::from_ref(&m)),
+        &["fall".into()],
+    );
+    assert!(header.ends_with(",reward/effort,end/fall"), "{header}");
+    let row = csv_row(
+        &m,
+        &reward_term_names(std::slice::from_ref(&m)),
+        &["fall".into()],
+    );
+    assert!(row.ends_with(&format!(",{}", 6.0 / 14.0)), "{row}");
 }

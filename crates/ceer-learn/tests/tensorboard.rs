@@ -60,6 +60,7 @@ fn history_scalars_cover_every_iteration_and_end_at_the_given_time() {
         iteration_s: 2.0,
         steps_per_s: 50.0,
         reward_term_sums: Vec::new(),
+        ..Default::default()
     };
     let s = history_scalars(&[row(1), row(2), row(3)], 1000.0);
     let returns: Vec<_> = s.iter().filter(|x| x.tag == "train/mean_return").collect();

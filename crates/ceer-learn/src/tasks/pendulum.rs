@@ -220,6 +220,7 @@ impl VecEnv for PendulumVecEnv {
                     env: e,
                     ret: self.ep_return[e],
                     length: self.ep_len[e],
+                    end: "time_out",
                     reward_terms: Vec::new(),
                 });
                 self.reset_env(e);
