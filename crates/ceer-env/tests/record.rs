@@ -8,7 +8,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 
 use ceer_env::record::{
-    self, CommandMarker, FrameTransforms, GeometryMode, JointStateMsg, RecordError, RecordOptions,
+    self, CommandMarker, FrameTransforms, GeometryMode, JointStates, RecordError, RecordOptions,
     Recorder, SceneUpdate,
 };
 use ceer_sim::batch::{self, Data, State};
@@ -188,7 +188,8 @@ fn channels_schemas_counts_and_content() {
         ("/scene/geometry", "foxglove.SceneUpdate"),
         ("/scene/forces", "foxglove.SceneUpdate"),
         ("/scene/commands", "foxglove.SceneUpdate"),
-        ("/joint_states", "ceer.JointState"),
+        ("/joint_states", "foxglove.JointStates"),
+        ("/joint_targets", "foxglove.JointStates"),
     ];
     assert_eq!(topics.len(), want.len());
     for (topic, schema) in want {
@@ -309,16 +310,21 @@ fn channels_schemas_counts_and_content() {
         assert_eq!(up.entities[0].metadata[0].value, "left_hand_target");
     }
 
-    // /joint_states: names in model order, positions = state.q, targets = the stand pose.
+    // /joint_states: names in model order, positions = state.q; /joint_targets: the stand pose.
     let pose = g1::stand_pose(&model);
-    for ((_, v), e) in msgs["/joint_states"].iter().zip(&expected) {
-        let js: JointStateMsg = serde_json::from_value(v.clone()).unwrap();
+    let joint_msgs = msgs["/joint_states"].iter().zip(&msgs["/joint_targets"]);
+    for (((_, v), (_, vt)), e) in joint_msgs.zip(&expected) {
+        let js: JointStates = serde_json::from_value(v.clone()).unwrap();
+        let targets: JointStates = serde_json::from_value(vt.clone()).unwrap();
         assert_eq!(js.joints.len(), model.n_joints());
-        for (j, s) in js.joints.iter().enumerate() {
+        assert_eq!(targets.joints.len(), model.n_joints());
+        for (j, (s, t)) in js.joints.iter().zip(&targets.joints).enumerate() {
             assert_eq!(s.name, model.joints[j].name);
-            assert!((s.position - e.q[j]).abs() < 1e-6);
-            assert!((s.target - pose[j]).abs() < 1e-6);
-            assert!(s.velocity.is_finite() && s.torque.is_finite());
+            assert_eq!(t.name, model.joints[j].name);
+            assert!((s.position.unwrap() - e.q[j]).abs() < 1e-6);
+            assert!((t.position.unwrap() - pose[j]).abs() < 1e-6);
+            assert!(s.velocity.unwrap().is_finite() && s.effort.unwrap().is_finite());
+            assert_eq!((t.velocity, t.effort), (None, None));
         }
     }
 
@@ -412,6 +418,7 @@ fn perturbed_stand_shows_the_push_between_1_and_2_s() {
         "/scene/forces",
         "/scene/commands",
         "/joint_states",
+        "/joint_targets",
     ] {
         assert_eq!(msgs[topic].len(), 51, "{topic}");
     }
