@@ -35,6 +35,9 @@ enum Command {
     Export(cli::export::ExportArgs),
     /// Charts re-rendered from a run's metrics CSV or a stiffness report JSON.
     Plot(cli::plot::PlotArgs),
+    /// Checkpoints: `checkpoint info` shows what one holds, `checkpoint slim` writes a copy
+    /// without the environment state (to commit; a resume from it restarts the environments).
+    Checkpoint(cli::checkpoint::CheckpointArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -46,6 +49,7 @@ fn main() -> std::process::ExitCode {
         Command::Config(args) => cli::config::run(args),
         Command::Plot(args) => cli::plot::run(args),
         Command::Export(args) => cli::export::run(args),
+        Command::Checkpoint(args) => cli::checkpoint::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

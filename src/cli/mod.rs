@@ -3,6 +3,7 @@
 pub mod backbone;
 pub mod backend;
 pub mod cartpole;
+pub mod checkpoint;
 pub mod compliance;
 pub mod config;
 pub mod ee_suite;

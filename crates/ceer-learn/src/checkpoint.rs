@@ -25,6 +25,9 @@ use crate::vec_env::VecEnv;
 
 const MAGIC: &[u8; 8] = b"CEERCKP1";
 
+/// Name of the section that holds the environments' state ([`VecEnv::save_state`]).
+pub const ENV_SECTION: &str = "env";
+
 /// The JSON header of a checkpoint (everything but tensors and raw observations).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CheckpointHeader {
@@ -293,7 +296,7 @@ impl<E: VecEnv> Runner<E> {
             s.push(("fused_adam".to_string(), adam_to_bytes(&fused.adam)));
         }
         if let Some(env) = self.env.save_state() {
-            s.push(("env".to_string(), env));
+            s.push((ENV_SECTION.to_string(), env));
         }
         Ok(Sections(s).encode())
     }
@@ -317,8 +320,7 @@ impl<E: VecEnv> Runner<E> {
     /// Like [`Runner::resume`], but with `cfg` (if given) instead of the checkpoint's config; a
     /// network shape that differs from the checkpoint's is an error.
     pub fn resume_with_config(env: E, cfg: Option<TrainConfig>, path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| LearnError::io(path, e))?;
-        let sections = Sections::decode(&bytes, path)?;
+        let sections = read_sections(path)?;
         let header = read_header(&sections, path)?;
         let cfg = cfg.unwrap_or_else(|| header.config.clone());
         let mut runner = Runner::new(env, cfg)?;
@@ -366,7 +368,7 @@ impl<E: VecEnv> Runner<E> {
         self.restore_fused(sections, header.iteration, path)?;
         self.obs.obs = bytes_f32(section("obs")?);
         self.obs.critic_obs = bytes_f32(section("critic_obs")?);
-        if let Some(env) = sections.get("env") {
+        if let Some(env) = sections.get(ENV_SECTION) {
             self.env.load_state(env).map_err(LearnError::Env)?;
         }
         self.ppo.learning_rate = header.learning_rate;
@@ -410,6 +412,61 @@ impl<E: VecEnv> Runner<E> {
         }
         Ok(())
     }
+}
+
+/// Reads and verifies the checkpoint file at `path`.
+pub fn read_sections(path: &Path) -> Result<Sections> {
+    let bytes = std::fs::read(path).map_err(|e| LearnError::io(path, e))?;
+    Sections::decode(&bytes, path)
+}
+
+/// What a checkpoint file holds: its progress and each section's size.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CheckpointSummary {
+    /// Iterations completed.
+    pub iteration: usize,
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Seed of the run.
+    pub seed: u64,
+    /// Environments.
+    pub num_envs: usize,
+    /// `(name, bytes)` of every section, in file order.
+    pub sections: Vec<(String, usize)>,
+    /// Whether the environments' state is stored (an exact resume).
+    pub has_environment_state: bool,
+}
+
+/// Summarises the checkpoint file at `path`.
+pub fn summarize(path: &Path) -> Result<CheckpointSummary> {
+    let sections = read_sections(path)?;
+    let header = read_header(&sections, path)?;
+    Ok(CheckpointSummary {
+        iteration: header.iteration,
+        env_steps: header.env_steps,
+        seed: header.config.runner.seed,
+        num_envs: header.config.runner.num_envs,
+        sections: sections
+            .0
+            .iter()
+            .map(|(n, d)| (n.clone(), d.len()))
+            .collect(),
+        has_environment_state: sections.get(ENV_SECTION).is_some(),
+    })
+}
+
+/// Writes (atomically) a copy of checkpoint `src` without its environment state, the bulk of a
+/// checkpoint of many environments: small enough to commit, and a run resumed from it keeps
+/// its weights, optimiser, normalisers and history but restarts its environments. Returns the
+/// sizes in bytes of `src` and of the copy.
+pub fn write_without_environment(src: &Path, dst: &Path) -> Result<(usize, usize)> {
+    let bytes = std::fs::read(src).map_err(|e| LearnError::io(src, e))?;
+    let mut sections = Sections::decode(&bytes, src)?;
+    read_header(&sections, src)?;
+    sections.0.retain(|(name, _)| name != ENV_SECTION);
+    let slim = sections.encode();
+    write_atomic(dst, &slim)?;
+    Ok((bytes.len(), slim.len()))
 }
 
 /// Parses the JSON header section.

@@ -176,3 +176,53 @@ fn checkpoint_write_is_atomic_and_leaves_no_temp_files() {
         .collect();
     assert_eq!(names, vec![p.file_name().unwrap().to_owned()]);
 }
+
+/// `write_without_environment` drops the environment section and nothing else: every other
+/// section is byte-equal, the summary says so, and a run resumed from the copy has the same
+/// weights, optimiser step and history as one resumed from the full checkpoint.
+#[test]
+fn slim_copy_drops_only_the_environment_state() {
+    use ceer_learn::checkpoint::{
+        ENV_SECTION, read_sections, summarize, write_without_environment,
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (full_path, full_bytes) = saved(dir.path());
+    let slim_path = dir.path().join("slim.ckpt");
+    let (before, after) = write_without_environment(&full_path, &slim_path).unwrap();
+    assert_eq!(before, full_bytes.len());
+    assert_eq!(after, std::fs::metadata(&slim_path).unwrap().len() as usize);
+    let full = read_sections(&full_path).unwrap();
+    let slim = read_sections(&slim_path).unwrap();
+    assert!(
+        full.get(ENV_SECTION).is_some(),
+        "the pendulum saves its state"
+    );
+    assert!(slim.get(ENV_SECTION).is_none());
+    let others: Vec<_> = full
+        .0
+        .iter()
+        .filter(|(n, _)| n != ENV_SECTION)
+        .cloned()
+        .collect();
+    assert_eq!(slim.0, others);
+    assert!(summarize(&full_path).unwrap().has_environment_state);
+    let s = summarize(&slim_path).unwrap();
+    assert!(!s.has_environment_state);
+    assert_eq!((s.iteration, s.num_envs), (1, 8));
+
+    let cfg = small_config(3);
+    let a = Runner::resume(env(&cfg), &full_path).unwrap();
+    let b = Runner::resume(env(&cfg), &slim_path).unwrap();
+    assert_eq!(params(&a.ppo.model), params(&b.ppo.model));
+    assert_eq!(a.history, b.history);
+    assert_eq!(a.obs_norm, b.obs_norm);
+    // A file that is not a checkpoint is refused with its path, and nothing is written.
+    let bad = dir.path().join("bad.ckpt");
+    std::fs::write(&bad, b"not a checkpoint").unwrap();
+    let out = dir.path().join("out.ckpt");
+    let err = write_without_environment(&bad, &out)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("bad.ckpt"), "{err}");
+    assert!(!out.exists());
+}
