@@ -39,7 +39,7 @@ pub struct ComplianceArgs {
 /// The base protocol of the EE commands: magnitudes, EE centre and orientation from the flags.
 pub(crate) fn base_protocol(args: &ControllerArgs) -> Result<ComplianceProtocol> {
     Ok(ComplianceProtocol {
-        perturbation: ceer_env::perturbation::EvalPerturbationConfig {
+        perturbation: ceer_env::protocol::EvalPerturbationConfig {
             magnitudes_n: args.magnitudes()?,
             ..Default::default()
         },

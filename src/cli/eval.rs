@@ -6,10 +6,9 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use ceer_env::perturbation::{Axis, Hand};
 use ceer_env::protocol::{
-    EeRootCommand, PdController, ProtocolConfig, StepObserver, StepView, StiffnessReport,
-    run_stiffness_protocol_observed,
+    Axis, EeRootCommand, Hand, PdController, ProtocolConfig, StepObserver, StepView,
+    StiffnessReport, run_stiffness_protocol_observed,
 };
 use ceer_env::record::{CommandMarker, RecordOptions, Recorder};
 use ceer_sim::{BaseKind, g1};

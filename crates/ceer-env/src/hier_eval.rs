@@ -25,9 +25,10 @@ use serde::{Deserialize, Serialize};
 use crate::commands::Command;
 use crate::env::EnvConfig;
 use crate::hier::{FORCE_OBS_SCALE_N, HierEnv, HierError, HierStep};
-use crate::perturbation::{EvalPerturbationConfig, EvalTiming, EvalTrial, eval_trials};
 use crate::policy::PolicyError;
-use crate::protocol::{MeanStd, percentile};
+use crate::protocol::{
+    EvalPerturbationConfig, EvalTiming, EvalTrial, MeanStd, eval_trials, percentile,
+};
 use crate::randomize::RandomizeConfig;
 
 /// The [C] EE centre of the left hand (m, heading frame); the right hand's mirrors it in y.

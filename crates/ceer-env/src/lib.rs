@@ -4,9 +4,9 @@
 //!
 //! One file per concern: [`commands`] (3-kp / 5-kp command generators), [`terms`] (observation,
 //! reward and termination terms), [`randomize`] (per-reset domain randomisation), [`env`] (the
-//! batched `G1Env`), [`perturbation`] (training force scheduler and the evaluation protocol's force
-//! profile), [`protocol`] (apparent-stiffness evaluation of any controller, and of a policy
-//! through a `G1Env`), [`policy`] (the policy interface evaluation drives), [`tracking`]
+//! batched `G1Env`), [`perturbation`] (training force scheduler), [`protocol`] (apparent-stiffness
+//! evaluation of any controller, and of a policy through a `G1Env`: trials, force profile, runs,
+//! report), [`policy`] (the policy interface evaluation drives), [`tracking`]
 //! (command-tracking and survival evaluation through a `G1Env`), [`record`] (mcap with Foxglove
 //! schemas); Stage 2: [`hier`] (the frozen backbone with an HL residual on the hand command),
 //! [`hier_eval`] (the EE compliance protocol), [`moe`] (the analytical mixture and the

@@ -7,8 +7,8 @@ use ceer_sim::step::StepConfig;
 
 use crate::commands::{CommandConfig, HandTargets, Range3};
 use crate::env::{EnvConfig, ObsConfig};
-use crate::perturbation::{EvalPerturbationConfig, StepRange, TrainingPerturbationConfig};
-use crate::protocol::ProtocolConfig;
+use crate::perturbation::{StepRange, TrainingPerturbationConfig};
+use crate::protocol::{EvalPerturbationConfig, ProtocolConfig};
 use crate::randomize::RandomizeConfig;
 use crate::terms::{GaitConfig, ObsTerm, RewardConfig, TerminationConfig};
 

@@ -4,9 +4,10 @@
 
 use ceer_env::commands::quat_to_mat;
 use ceer_env::env::{EnvConfig, EnvStep, G1Env};
-use ceer_env::perturbation::{EvalPerturbationConfig, eval_trials};
 use ceer_env::policy::{EnvPolicy, PolicyError};
-use ceer_env::protocol::{ProtocolConfig, run_env_stiffness_protocol_observed};
+use ceer_env::protocol::{
+    EvalPerturbationConfig, ProtocolConfig, eval_trials, run_env_stiffness_protocol_observed,
+};
 use ceer_env::terms::ObsTerm;
 use ceer_sim::g1;
 use ceer_sim::rng::SplitMix64;

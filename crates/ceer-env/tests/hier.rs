@@ -325,7 +325,7 @@ fn compliance_protocol_runs_through_the_hierarchy() {
     use ceer_env::hier_eval::{
         ComplianceProtocol, ZeroHl, compliance_env_config, run_compliance_protocol,
     };
-    use ceer_env::perturbation::EvalPerturbationConfig;
+    use ceer_env::protocol::EvalPerturbationConfig;
     let proto = ComplianceProtocol {
         perturbation: EvalPerturbationConfig {
             magnitudes_n: vec![20.0],

@@ -22,9 +22,9 @@ use ceer_env::hier_eval::{
 };
 use ceer_env::mixture::encode_for_expert;
 use ceer_env::moe::{ExpertNet, HlObsLayout, MOE_EXPERT_NAMES, MoeController, OracleForce};
-use ceer_env::perturbation::eval_trials;
 use ceer_env::policy::FnPolicy;
 use ceer_env::policy::PolicyInput;
+use ceer_env::protocol::eval_trials;
 use ceer_env::randomize::RandomizeConfig;
 use ceer_sim::rng::SplitMix64;
 

@@ -5,9 +5,11 @@
 #![allow(clippy::needless_range_loop)]
 
 use ceer_env::perturbation::{
-    Axis, EvalPerturbationConfig, EvalTiming, Hand, PerturbationError, PerturbationScheduler,
-    Phase, StepRange, TrainingPerturbationConfig, cycle_scale, eval_trials, force_scale_at,
-    phase_scale,
+    PerturbationError, PerturbationScheduler, Phase, StepRange, TrainingPerturbationConfig,
+    cycle_scale, phase_scale,
+};
+use ceer_env::protocol::{
+    Axis, EvalPerturbationConfig, EvalTiming, Hand, eval_trials, force_scale_at,
 };
 use ceer_sim::batch::{Data, State};
 use ceer_sim::{BaseKind, Model, g1};

@@ -8,9 +8,8 @@
 
 use std::sync::OnceLock;
 
-use ceer_env::perturbation::{Axis, Hand};
 use ceer_env::protocol::{
-    PdController, ProtocolConfig, StiffnessReport, pd_analytic_stiffness, percentile,
+    Axis, Hand, PdController, ProtocolConfig, StiffnessReport, pd_analytic_stiffness, percentile,
     run_stiffness_protocol,
 };
 use ceer_sim::dynamics::{BaseState, Workspace, kinematics};

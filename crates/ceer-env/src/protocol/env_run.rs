@@ -13,11 +13,12 @@
 
 use ceer_sim::BaseKind;
 
+use super::run::{Run, nominal_command};
+use super::samples::Samples;
 use super::{
-    EePoint, Hands, ProtocolConfig, ProtocolError, Run, Samples, StiffnessReport, nominal_command,
+    EePoint, EvalTiming, Hand, Hands, ProtocolConfig, ProtocolError, StiffnessReport, eval_trials,
 };
 use crate::env::{EnvConfig, EnvStep, G1Env};
-use crate::perturbation::{EvalTiming, Hand, eval_trials};
 use crate::policy::EnvPolicy;
 use crate::randomize::RandomizeConfig;
 
