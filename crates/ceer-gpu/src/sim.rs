@@ -63,17 +63,8 @@ impl Stage {
     }
 }
 
-/// The contact stage's outputs, `[rows][stride]` each, candidates in
-/// `ceer_sim::step::contact_candidates` order.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ContactPoints {
-    /// Lowest point of each candidate's sphere, world (m), `[n_candidates * 3][stride]`.
-    pub point: Vec<f32>,
-    /// Penetration below the ground plane (m; negative when clear), `[n_candidates][stride]`.
-    pub depth: Vec<f32>,
-    /// Velocity of that point (fixed to its body), world (m/s), `[n_candidates * 3][stride]`.
-    pub velocity: Vec<f32>,
-}
+/// The contact stage's outputs (the simulator crate's layout, shared with its `f64` reference).
+pub use ceer_sim::reference::ContactPoints;
 
 /// Body poses read back from the GPU, in `ceer_sim::Data`'s layout.
 #[derive(Clone, Debug, PartialEq)]
