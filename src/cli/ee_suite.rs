@@ -22,10 +22,10 @@ use ceer_env::ee_suite::{
     WorkspaceReport, parse_configs, parse_schedule, parse_vec3, run_compliance_range,
     run_stiffness_schedule, run_workspace, workspace_poses,
 };
+use ceer_env::geometry::mat_vec;
 use ceer_env::hier::HierEnv;
 use ceer_env::hier_eval::{ComplianceReport, compliance_env_config};
 use ceer_env::record::{CommandMarker, RecordOptions, Recorder};
-use ceer_env::terms::mat_vec;
 use ceer_learn::device::init_threads;
 use ceer_plot::{LineChart, Series};
 use clap::Args;

@@ -235,7 +235,7 @@ impl StepObserver for McapObserver {
 fn hand_markers(view: &StepView<'_>, command: &EeRootCommand, env: usize) -> Vec<CommandMarker> {
     let s = view.state;
     let at = |buf: &[f32], c: usize| f64::from(buf[s.at(c, env)]);
-    let rot = ceer_env::commands::quat_to_mat(std::array::from_fn(|c| at(&s.base_quat, c)));
+    let rot = ceer_env::geometry::quat_to_mat(std::array::from_fn(|c| at(&s.base_quat, c)));
     Hand::ALL
         .iter()
         .map(|&hand| {

@@ -13,9 +13,10 @@
 use std::sync::Arc;
 
 use ceer_sim::rng::SplitMix64;
-use ceer_sim::spatial::M3;
+use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
+use crate::geometry::{quat_from_axis_angle, quat_mul, quat_to_mat, rotate_towards};
 use crate::reach::{ArmQ, ArmWorkspace, step_towards};
 
 /// How hand goals are drawn.
@@ -163,61 +164,6 @@ impl Command {
             }
         }
     }
-}
-
-/// Rotation matrix of a unit quaternion (w, x, y, z), row-major: the simulator's
-/// [`M3::from_quat`] as plain arrays.
-pub fn quat_to_mat(q: [f64; 4]) -> [[f64; 3]; 3] {
-    let [w, x, y, z] = q;
-    M3::from_quat(w, x, y, z).r.map(|row| [row.x, row.y, row.z])
-}
-
-/// Hamilton product `a ⊗ b`.
-pub fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-    [
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ]
-}
-
-/// The quaternion of a rotation by `angle` about the unit `axis`.
-pub fn quat_from_axis_angle(axis: [f64; 3], angle: f64) -> [f64; 4] {
-    let (s, c) = (angle / 2.0).sin_cos();
-    [c, axis[0] * s, axis[1] * s, axis[2] * s]
-}
-
-/// Angle of the rotation between two unit quaternions (rad).
-pub fn quat_angle(a: [f64; 4], b: [f64; 4]) -> f64 {
-    let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
-        .abs()
-        .min(1.0);
-    2.0 * d.acos()
-}
-
-/// Spherical interpolation from `a` towards `b` by at most `max_angle`.
-fn rotate_towards(a: [f64; 4], b: [f64; 4], max_angle: f64) -> [f64; 4] {
-    let angle = quat_angle(a, b);
-    if angle <= max_angle || angle < 1e-9 {
-        return b;
-    }
-    let t = max_angle / angle;
-    let mut dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3];
-    let b = if dot < 0.0 {
-        dot = -dot;
-        b.map(|x| -x)
-    } else {
-        b
-    };
-    let theta = dot.min(1.0).acos();
-    let (wa, wb) = (
-        ((1.0 - t) * theta).sin() / theta.sin(),
-        (t * theta).sin() / theta.sin(),
-    );
-    let q: [f64; 4] = std::array::from_fn(|i| wa * a[i] + wb * b[i]);
-    let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-    q.map(|x| x / n)
 }
 
 /// The nominal (default-pose) targets the generators centre on.
@@ -525,23 +471,26 @@ impl CommandGenerator {
     }
 }
 
+/// A direction uniform on the unit sphere (rejection sampling in the unit ball).
 fn random_unit(rng: &mut SplitMix64) -> [f64; 3] {
     loop {
-        let v: [f64; 3] = std::array::from_fn(|_| rng.range(-1.0, 1.0));
-        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let v = DVec3::from(std::array::from_fn(|_| rng.range(-1.0, 1.0)));
+        let n = v.length();
         if n > 1e-3 && n <= 1.0 {
-            return v.map(|x| x / n);
+            return (v / n).to_array();
         }
     }
 }
 
+/// The point from `a` towards `b` at most `max_step` (m) away: `b` itself when it is that close.
 fn move_towards(a: [f64; 3], b: [f64; 3], max_step: f64) -> [f64; 3] {
-    let d: [f64; 3] = std::array::from_fn(|k| b[k] - a[k]);
-    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    let (a, b) = (DVec3::from(a), DVec3::from(b));
+    let d = b - a;
+    let n = d.length();
     if n <= max_step {
-        return b;
+        return b.to_array();
     }
-    std::array::from_fn(|k| a[k] + d[k] * max_step / n)
+    (a + d * max_step / n).to_array()
 }
 
 #[cfg(test)]

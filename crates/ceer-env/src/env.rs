@@ -1425,7 +1425,7 @@ fn hip_to_ankle_m(model: &Model, q: &[f64]) -> Result<f64, EnvError> {
     let (a, b) = at_pose(model, q, 0.0, |v| {
         (v.frame_pos_world(hip), v.frame_pos_world(ankle))
     });
-    Ok((0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt())
+    Ok(crate::geometry::dist(a, b))
 }
 
 /// The default-pose EE targets in the heading frame, from forward kinematics at `q`.

@@ -52,6 +52,7 @@ use crate::ee_force::{
     EeForceConfig, EeForceError, EeForceSchedule, MarginMode, MarginSampling, mirrored_hand_boxes,
 };
 use crate::env::{EnvConfig, EnvError, Episode, EpisodeEnd, G1Env};
+use crate::geometry::mat_vec;
 use crate::mixture::encode_for_expert;
 use crate::perturbation::LinkTarget;
 use crate::policy::{EnvPolicy, PolicyError};
@@ -59,7 +60,7 @@ use crate::residual::CommandResidual;
 use crate::root::{
     ROOT_FORCE_OBS_DIM, ROOT_REWARD_NAMES, RootConfig, RootError, RootSpec, RootTask,
 };
-use crate::terms::{ObsTerm, mat_vec};
+use crate::terms::ObsTerm;
 
 /// HL action width: a position offset per hand.
 pub const HL_ACTION_DIM: usize = 6;

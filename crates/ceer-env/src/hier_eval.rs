@@ -20,10 +20,12 @@
 //! - `force_head_rmse_n`: the RMS error (N) of the controller's force estimate against the true
 //!   force input of the same observation, over every step and environment (if it estimates one).
 
+use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use crate::commands::Command;
 use crate::env::EnvConfig;
+use crate::geometry::dist;
 use crate::hier::{FORCE_OBS_SCALE_N, HierEnv, HierError, HierStep};
 use crate::policy::PolicyError;
 use crate::protocol::{
@@ -413,14 +415,6 @@ pub fn report_from_means(
     ))
 }
 
-fn norm(v: [f64; 3]) -> f64 {
-    v.iter().map(|x| x * x).sum::<f64>().sqrt()
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    std::array::from_fn(|d| a[d] - b[d])
-}
-
 fn trial_result(
     e: usize,
     t: &EvalTrial,
@@ -439,8 +433,8 @@ fn trial_result(
         x_star[h][d] += force[d] / proto.stiffness_cmd_n_per_m[d];
     }
     let x = x_mean[e];
-    let dp = sub(x[h], base[h]);
-    let along: f64 = (0..3).map(|d| dir[d] * dp[d]).sum();
+    let dp = DVec3::from(x[h]) - DVec3::from(base[h]);
+    let along = DVec3::from(dir).dot(dp);
     ComplianceTrial {
         trial: *t,
         env: e,
@@ -448,12 +442,12 @@ fn trial_result(
         k_cmd_n_per_m: k_cmd,
         x_star_m: x_star,
         x_mean_m: x,
-        displacement_m: dp,
+        displacement_m: dp.to_array(),
         displacement_along_force_m: along,
         apparent_stiffness_n_per_m: (along.abs() > 1e-5).then(|| t.magnitude_n / along.abs()),
         reversed: along < 0.0,
-        ee_comp_err_m: std::array::from_fn(|k| norm(sub(x[k], x_star[k]))),
-        nominal_ee_err_m: std::array::from_fn(|k| norm(sub(x[k], command.hand_pos[k]))),
+        ee_comp_err_m: std::array::from_fn(|k| dist(x[k], x_star[k])),
+        nominal_ee_err_m: std::array::from_fn(|k| dist(x[k], command.hand_pos[k])),
         fell,
     }
 }

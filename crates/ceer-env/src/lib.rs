@@ -2,8 +2,9 @@
 //! and reward terms, resets and domain randomisation, force-perturbation schedules, the stiffness
 //! evaluation protocol, and mcap recordings.
 //!
-//! One file per concern: [`commands`] (3-kp / 5-kp command generators), [`terms`] (observation,
-//! reward and termination terms), [`randomize`] (per-reset domain randomisation), [`env`] (the
+//! One file per concern: [`geometry`] (the 3-D math on glam, and its one convention),
+//! [`commands`] (3-kp / 5-kp command generators), [`terms`] (observation, reward and termination
+//! terms), [`randomize`] (per-reset domain randomisation), [`env`] (the
 //! batched `G1Env`), [`perturbation`] (training force scheduler), [`protocol`] (apparent-stiffness
 //! evaluation of any controller, and of a policy through a `G1Env`: trials, force profile, runs,
 //! report), [`policy`] (the policy interface evaluation drives), [`tracking`]
@@ -24,6 +25,7 @@ pub mod ee_force;
 pub mod ee_metrics;
 pub mod ee_suite;
 pub mod env;
+pub mod geometry;
 pub mod hier;
 pub mod hier_eval;
 pub mod mixture;

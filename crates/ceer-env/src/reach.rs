@@ -20,9 +20,11 @@ use ceer_sim::batch::{self, Data, State};
 use ceer_sim::model::{Model, Pose};
 use ceer_sim::rng::SplitMix64;
 use ceer_sim::scenario::standing_base_height;
+use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
 
 use crate::commands::{CommandConfig, Range3};
+use crate::geometry::{mat3, norm, quat_from_mat, quat_to_mat, rows};
 use crate::terms::EnvView;
 
 /// Joints per arm (shoulder pitch / roll / yaw, elbow, wrist roll / pitch / yaw).
@@ -324,25 +326,6 @@ struct ChainPose {
     jac: [[f64; 6]; ARM_DOF],
 }
 
-fn axis_rotation(axis: [f64; 3], angle: f64) -> [[f64; 3]; 3] {
-    let (s, c) = angle.sin_cos();
-    let [x, y, z] = axis;
-    let t = 1.0 - c;
-    [
-        [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
-        [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
-        [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
-    ]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
 impl ArmChain {
     fn new(model: &Model, default_q: &[f64], hand_frame: usize, arm: &[usize; ARM_DOF]) -> Self {
         let frame = &model.frames[hand_frame];
@@ -384,7 +367,7 @@ impl ArmChain {
                 LinkAngle::Fixed(a) => *a,
             };
             x = x.compose(&Pose {
-                rot: axis_rotation(*axis, a),
+                rot: rows(DMat3::from_axis_angle(DVec3::from(*axis), a)),
                 pos: [0.0; 3],
             });
         }
@@ -392,8 +375,8 @@ impl ArmChain {
         let mut jac = [[0.0; 6]; ARM_DOF];
         for (k, (w, p)) in axes.iter().enumerate() {
             let r = [hand.pos[0] - p[0], hand.pos[1] - p[1], hand.pos[2] - p[2]];
-            let v = cross(*w, r);
-            jac[k] = [v[0], v[1], v[2], w[0], w[1], w[2]];
+            let v = DVec3::from(*w).cross(DVec3::from(r));
+            jac[k] = [v.x, v.y, v.z, w[0], w[1], w[2]];
         }
         ChainPose {
             pos: hand.pos,
@@ -430,50 +413,6 @@ fn rotation_vector_of(r: &[[f64; 3]; 3]) -> [f64; 3] {
         return v.map(|x| 0.5 * x);
     }
     v.map(|x| x * angle / (2.0 * s))
-}
-
-fn mat_mul_t(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    // a · bᵀ
-    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[j][k]).sum()))
-}
-
-/// The unit quaternion (w, x, y, z, w ≥ 0) of a rotation matrix (Shepperd's method).
-fn mat_to_quat(r: &[[f64; 3]; 3]) -> [f64; 4] {
-    let tr = r[0][0] + r[1][1] + r[2][2];
-    let q = if tr > 0.0 {
-        let s = 2.0 * (1.0 + tr).sqrt();
-        [
-            0.25 * s,
-            (r[2][1] - r[1][2]) / s,
-            (r[0][2] - r[2][0]) / s,
-            (r[1][0] - r[0][1]) / s,
-        ]
-    } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
-        let s = 2.0 * (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt();
-        [
-            (r[2][1] - r[1][2]) / s,
-            0.25 * s,
-            (r[0][1] + r[1][0]) / s,
-            (r[0][2] + r[2][0]) / s,
-        ]
-    } else if r[1][1] > r[2][2] {
-        let s = 2.0 * (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt();
-        [
-            (r[0][2] - r[2][0]) / s,
-            (r[0][1] + r[1][0]) / s,
-            0.25 * s,
-            (r[1][2] + r[2][1]) / s,
-        ]
-    } else {
-        let s = 2.0 * (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt();
-        [
-            (r[1][0] - r[0][1]) / s,
-            (r[0][2] + r[2][0]) / s,
-            (r[1][2] + r[2][1]) / s,
-            0.25 * s,
-        ]
-    };
-    if q[0] < 0.0 { q.map(|x| -x) } else { q }
 }
 
 /// Solves `(A + λ²I) x = b` for a symmetric positive semi-definite 6×6 `A` (Cholesky).
@@ -537,7 +476,7 @@ impl ArmIk {
     /// pelvis upright).
     pub fn hand_pose(&self, h: usize, q: &[f64; ARM_DOF]) -> HandPose {
         let p = self.chains[h].pose(q);
-        (p.pos, mat_to_quat(&p.rot))
+        (p.pos, quat_from_mat(&p.rot))
     }
 
     /// Moves each environment's arm configuration `q[e]` towards the joint positions that put its
@@ -563,8 +502,9 @@ impl ArmIk {
     /// One damped-least-squares step of hand `h`; returns the position error before it.
     fn iterate(&self, h: usize, target: &HandPose, q: &mut [f64; ARM_DOF]) -> f64 {
         let p = self.chains[h].pose(q);
-        let target_rot = crate::commands::quat_to_mat(target.1);
-        let r = rotation_vector_of(&mat_mul_t(&target_rot, &p.rot));
+        // The rotation from the hand to the target, Rₜ · Rₕᵀ.
+        let to_target = mat3(&quat_to_mat(target.1)) * mat3(&p.rot).transpose();
+        let r = rotation_vector_of(&rows(to_target));
         let w = self.orientation_weight;
         let err = [
             target.0[0] - p.pos[0],
@@ -593,6 +533,6 @@ impl ArmIk {
             let (lo, hi) = self.limits[h][k];
             q[k] = (q[k] + dq).clamp(lo, hi);
         }
-        (err[0] * err[0] + err[1] * err[1] + err[2] * err[2]).sqrt()
+        norm([err[0], err[1], err[2]])
     }
 }

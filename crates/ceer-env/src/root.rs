@@ -37,9 +37,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::ee_force::draw;
 use crate::env::G1Env;
+use crate::geometry::mat_vec;
 use crate::perturbation::{LinkTarget, Phase, StepRange, advance_phase, phase_scale};
 use crate::residual::CommandResidual;
-use crate::terms::{RewardConfig, mat_vec};
+use crate::terms::RewardConfig;
 
 /// The root policies `ceer train stage2 --expert` accepts.
 pub const ROOT_POLICY_NAMES: [&str; 6] =

@@ -26,13 +26,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::commands::Command;
 use crate::env::EnvConfig;
+use crate::geometry::mat_vec;
 use crate::hier::{HierEnv, HierError, HierStep};
 use crate::hier_eval::{EE_CENTER_LEFT_M, HandOrientation, HlAction, HlController, centre_command};
 use crate::policy::PolicyError;
 use crate::protocol::percentile;
 use crate::randomize::RandomizeConfig;
 use crate::root::{N_ROOT_BODIES, ROOT_BODY_FRAMES, RootForce, RootSpec};
-use crate::terms::mat_vec;
 
 /// `|Δv·d̂|` at or below this (m/s) gives no apparent damping.
 pub const MIN_ALONG_VELOCITY_MPS: f64 = 1e-5;

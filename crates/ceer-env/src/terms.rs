@@ -3,9 +3,13 @@
 
 use ceer_sim::batch::{Data, State};
 use ceer_sim::model::Model;
+use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use crate::commands::{Command, Interface, quat_angle};
+use crate::commands::{Command, Interface};
+use crate::geometry::{
+    mat_t_vec, mat_vec, mat3, quat_angle, quat_of_mat3, quat_to_mat, yaw_rotation,
+};
 use crate::reach::{ARM_DOF, ArmQ};
 
 /// A read-only view of one environment after a policy step (body poses already computed by
@@ -22,16 +26,6 @@ pub struct EnvView<'a> {
     pub env: usize,
 }
 
-/// 3×3 matrix · vector.
-pub fn mat_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
-    std::array::from_fn(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
-}
-
-/// 3×3 matrixᵀ · vector.
-pub fn mat_t_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
-    std::array::from_fn(|i| m[0][i] * v[0] + m[1][i] * v[1] + m[2][i] * v[2])
-}
-
 impl<'a> EnvView<'a> {
     fn s(&self, buf: &[f32], c: usize) -> f64 {
         buf[c * self.state.stride + self.env] as f64
@@ -46,7 +40,7 @@ impl<'a> EnvView<'a> {
     }
     /// Base rotation matrix (body → world).
     pub fn base_rot(&self) -> [[f64; 3]; 3] {
-        crate::commands::quat_to_mat(self.base_quat())
+        quat_to_mat(self.base_quat())
     }
     /// Base angular velocity in the base frame (rad/s).
     pub fn base_ang_vel_body(&self) -> [f64; 3] {
@@ -67,8 +61,7 @@ impl<'a> EnvView<'a> {
     }
     /// Rotation of the heading frame (yaw only), heading → world.
     pub fn heading_rot(&self) -> [[f64; 3]; 3] {
-        let (s, c) = self.heading().sin_cos();
-        [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+        yaw_rotation(self.heading())
     }
     /// A world vector expressed in the heading frame.
     pub fn world_to_heading(&self, v: [f64; 3]) -> [f64; 3] {
@@ -87,23 +80,19 @@ impl<'a> EnvView<'a> {
     /// World position of a frame's origin.
     pub fn frame_pos_world(&self, frame: usize) -> [f64; 3] {
         let f = &self.model.frames[frame];
-        let p = mat_vec(&self.body_rot(f.body), f.pose.pos);
-        let o = self.body_pos(f.body);
-        std::array::from_fn(|k| o[k] + p[k])
+        let p = mat3(&self.body_rot(f.body)) * DVec3::from(f.pose.pos);
+        (DVec3::from(self.body_pos(f.body)) + p).to_array()
     }
     /// A frame's position in the heading frame, relative to the pelvis.
     pub fn frame_pos_heading(&self, frame: usize) -> [f64; 3] {
-        let p = self.frame_pos_world(frame);
-        let b = self.base_pos_world();
-        self.world_to_heading(std::array::from_fn(|k| p[k] - b[k]))
+        let rel = DVec3::from(self.frame_pos_world(frame)) - DVec3::from(self.base_pos_world());
+        self.world_to_heading(rel.to_array())
     }
     /// A frame's orientation in the heading frame (w, x, y, z).
     pub fn frame_quat_heading(&self, frame: usize) -> [f64; 4] {
         let f = &self.model.frames[frame];
-        let r_world = mat_mul(&self.body_rot(f.body), &f.pose.rot);
-        let h = self.heading_rot();
-        let r = mat_mul(&transpose(&h), &r_world);
-        mat_to_quat(&r)
+        let r_world = mat3(&self.body_rot(f.body)) * mat3(&f.pose.rot);
+        quat_of_mat3(&(mat3(&self.heading_rot()).transpose() * r_world))
     }
     /// Joint position `j`.
     pub fn q(&self, j: usize) -> f64 {
@@ -113,56 +102,6 @@ impl<'a> EnvView<'a> {
     pub fn qd(&self, j: usize) -> f64 {
         self.s(&self.state.qd, j)
     }
-}
-
-/// 3×3 product.
-pub fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
-}
-
-/// Transpose.
-pub fn transpose(a: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    std::array::from_fn(|i| std::array::from_fn(|j| a[j][i]))
-}
-
-/// Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method).
-pub fn mat_to_quat(m: &[[f64; 3]; 3]) -> [f64; 4] {
-    let tr = m[0][0] + m[1][1] + m[2][2];
-    let q = if tr > 0.0 {
-        let s = (tr + 1.0).sqrt() * 2.0;
-        [
-            0.25 * s,
-            (m[2][1] - m[1][2]) / s,
-            (m[0][2] - m[2][0]) / s,
-            (m[1][0] - m[0][1]) / s,
-        ]
-    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
-        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-        [
-            (m[2][1] - m[1][2]) / s,
-            0.25 * s,
-            (m[0][1] + m[1][0]) / s,
-            (m[0][2] + m[2][0]) / s,
-        ]
-    } else if m[1][1] > m[2][2] {
-        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-        [
-            (m[0][2] - m[2][0]) / s,
-            (m[0][1] + m[1][0]) / s,
-            0.25 * s,
-            (m[1][2] + m[2][1]) / s,
-        ]
-    } else {
-        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-        [
-            (m[1][0] - m[0][1]) / s,
-            (m[0][2] + m[2][0]) / s,
-            (m[1][2] + m[2][1]) / s,
-            0.25 * s,
-        ]
-    };
-    let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-    q.map(|x| x / n)
 }
 
 /// Observation terms.
@@ -710,7 +649,7 @@ fn kernel(err_sq: f64, sigma: f64) -> f64 {
 }
 
 fn dist_sq(a: [f64; 3], b: [f64; 3]) -> f64 {
-    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum()
+    DVec3::from(a).distance_squared(DVec3::from(b))
 }
 
 /// The weighted reward terms of one environment (multiply by dt outside if desired).

@@ -23,9 +23,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::commands::Command;
 use crate::env::{EnvConfig, EnvError, G1Env};
+use crate::geometry::mat_vec;
 use crate::policy::{EnvPolicy, PolicyError};
 use crate::randomize::RandomizeConfig;
-use crate::terms::{EnvView, mat_vec};
+use crate::terms::EnvView;
 
 /// Errors of the tracking evaluation.
 #[derive(Debug, thiserror::Error)]

@@ -2,8 +2,8 @@
 //! stiffness protocol's policy sees exactly the observations of a plain `G1Env` run with the same
 //! forces (filter, delay, history and observation noise on).
 
-use ceer_env::commands::quat_to_mat;
 use ceer_env::env::{EnvConfig, EnvStep, G1Env};
+use ceer_env::geometry::quat_to_mat;
 use ceer_env::policy::{EnvPolicy, PolicyError};
 use ceer_env::protocol::{
     EvalPerturbationConfig, ProtocolConfig, eval_trials, run_env_stiffness_protocol_observed,

@@ -4,10 +4,11 @@
 #![allow(clippy::needless_range_loop)]
 
 use ceer_env::commands::Interface;
-use ceer_env::commands::quat_from_axis_angle;
 use ceer_env::env::{ActuationKind, EnvConfig, G1Env};
+use ceer_env::geometry::mat_vec;
+use ceer_env::geometry::quat_from_axis_angle;
 use ceer_env::randomize::RandomizeConfig;
-use ceer_env::terms::{EnvView, REWARD_NAMES, RewardConfig, TermInputs, mat_vec, reward_terms};
+use ceer_env::terms::{EnvView, REWARD_NAMES, RewardConfig, TermInputs, reward_terms};
 use ceer_sim::batch::{self, Data, State};
 use ceer_sim::{BaseKind, g1};
 
@@ -143,7 +144,7 @@ fn projected_gravity_and_heading_frame_on_a_tilted_yawed_base() {
     let mut state = State::new(&model, 1);
     let mut data = Data::new(&model, &state);
     // Yaw 0.7 rad, then pitch 0.3 rad about the body y axis.
-    let q = ceer_env::commands::quat_mul(
+    let q = ceer_env::geometry::quat_mul(
         quat_from_axis_angle([0.0, 0.0, 1.0], 0.7),
         quat_from_axis_angle([0.0, 1.0, 0.0], 0.3),
     );

@@ -215,7 +215,7 @@ fn ik_reaches_reachable_poses_from_the_default_pose() {
                 let dp = (0..3)
                     .map(|c| (pos[c] - p[h].pos[c]).abs())
                     .fold(0.0, f64::max);
-                let dq = ceer_env::commands::quat_angle(quat, p[h].quat);
+                let dq = ceer_env::geometry::quat_angle(quat, p[h].quat);
                 assert!(dp < 1e-5 && dq < 1e-4, "hand {h}: {dp:.2e} m, {dq:.2e} rad");
             }
         }

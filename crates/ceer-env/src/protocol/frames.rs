@@ -3,9 +3,11 @@
 
 use ceer_sim::Model;
 use ceer_sim::batch::{Data, State};
+use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
 
 use super::{Hand, ProtocolError};
+use crate::geometry::{mat3, quat, quat_to_mat, wxyz};
 
 /// The EE point of a hand: a frame, the body (link) it is attached to and its offset there.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -45,25 +47,23 @@ impl EePoint {
 /// The pelvis (root body) pose of one environment from the batched kinematics.
 pub(super) struct PelvisPose {
     /// Position in the world (m).
-    pub(super) pos_world: [f64; 3],
-    /// Rotation, root → world, row-major.
-    pub(super) rot_world: [[f64; 3]; 3],
+    pub(super) pos_world: DVec3,
+    /// Rotation, root → world.
+    pub(super) rot_world: DMat3,
 }
 
 impl PelvisPose {
     pub(super) fn of(data: &Data, env: usize) -> Self {
-        let s = data.stride;
+        let (rot_world, pos_world) = body_pose(data, env, 0);
         Self {
-            pos_world: std::array::from_fn(|c| f64::from(data.body_pos_world[c * s + env])),
-            rot_world: std::array::from_fn(|r| {
-                std::array::from_fn(|c| f64::from(data.body_rot_world[(r * 3 + c) * s + env]))
-            }),
+            pos_world,
+            rot_world,
         }
     }
 
     /// Angle between the pelvis z axis and the world vertical (deg).
     pub(super) fn tilt_deg(&self) -> f64 {
-        self.rot_world[2][2].clamp(-1.0, 1.0).acos().to_degrees()
+        self.rot_world.z_axis.z.clamp(-1.0, 1.0).acos().to_degrees()
     }
 
     /// An EE point's position relative to the pelvis in the root frame and in the heading frame
@@ -75,40 +75,37 @@ impl PelvisPose {
         ee: &EePoint,
     ) -> ([f64; 3], [f64; 3]) {
         let root = ee_pos_root(data, env, ee);
-        let rel_world = crate::terms::mat_vec(&self.rot_world, root);
-        let yaw = self.rot_world[1][0].atan2(self.rot_world[0][0]);
-        let (sin, cos) = yaw.sin_cos();
-        let heading = [
-            cos * rel_world[0] + sin * rel_world[1],
-            -sin * rel_world[0] + cos * rel_world[1],
-            rel_world[2],
-        ];
-        (root, heading)
+        let rel_world = self.rot_world * DVec3::from(root);
+        let x_axis = self.rot_world.x_axis;
+        let heading_world = DMat3::from_rotation_z(x_axis.y.atan2(x_axis.x));
+        (root, (heading_world.transpose() * rel_world).to_array())
     }
 }
 
-pub(super) fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    (0..3).map(|c| (a[c] - b[c]).powi(2)).sum::<f64>().sqrt()
+/// Root (base) rotation of `env`, root → world, row-major, from the state's quaternion
+/// (normalised here).
+pub(super) fn base_rot(state: &State, env: usize) -> [[f64; 3]; 3] {
+    let q = quat(std::array::from_fn(|c| {
+        f64::from(state.base_quat[state.at(c, env)])
+    }));
+    quat_to_mat(wxyz(q / q.length()))
 }
 
-/// Root (base) rotation of `env`, root → world, row-major, from the state's quaternion.
-pub(super) fn base_rot(state: &State, env: usize) -> [[f64; 3]; 3] {
-    let q: [f64; 4] = std::array::from_fn(|c| f64::from(state.base_quat[state.at(c, env)]));
-    let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-    crate::commands::quat_to_mat(q.map(|v| v / n))
+/// Body `b`'s rotation (body → world) and origin (m) in environment `env` from the batched
+/// kinematics in `data`.
+fn body_pose(data: &Data, env: usize, b: usize) -> (DMat3, DVec3) {
+    let s = data.stride;
+    let pos = std::array::from_fn(|c| f64::from(data.body_pos_world[(b * 3 + c) * s + env]));
+    let rot = std::array::from_fn(|r| {
+        std::array::from_fn(|c| f64::from(data.body_rot_world[(b * 9 + r * 3 + c) * s + env]))
+    });
+    (mat3(&rot), DVec3::from(pos))
 }
 
 /// EE position of `env` in its root frame from the batched kinematics in `data`.
 pub(super) fn ee_pos_root(data: &Data, env: usize, ee: &EePoint) -> [f64; 3] {
-    let s = data.stride;
-    let pos = |b: usize, c: usize| f64::from(data.body_pos_world[(b * 3 + c) * s + env]);
-    let rot = |b: usize, r: usize, c: usize| {
-        f64::from(data.body_rot_world[(b * 9 + r * 3 + c) * s + env])
-    };
-    let b = ee.body;
-    let ee_world: [f64; 3] = std::array::from_fn(|r| {
-        pos(b, r) + (0..3).map(|c| rot(b, r, c) * ee.offset[c]).sum::<f64>()
-    });
-    let rel_world: [f64; 3] = std::array::from_fn(|r| ee_world[r] - pos(0, r));
-    std::array::from_fn(|c| (0..3).map(|r| rot(0, r, c) * rel_world[r]).sum())
+    let (rot_ee, pos_ee) = body_pose(data, env, ee.body);
+    let (rot_root, pos_root) = body_pose(data, env, 0);
+    let ee_world = pos_ee + rot_ee * DVec3::from(ee.offset);
+    (rot_root.transpose() * (ee_world - pos_root)).to_array()
 }

@@ -5,15 +5,16 @@ use std::collections::BTreeMap;
 
 use ceer_sim::BaseKind;
 use ceer_sim::batch::Data;
+use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use super::frames::dist;
 use super::run::Run;
 use super::samples::Samples;
 use super::{
     Axes, AxisStats, EePoint, EeRootCommand, EvalTrial, Hand, Hands, MeanStd, ProtocolConfig,
     axis_stats, pd_analytic_stiffness,
 };
+use crate::geometry::dist;
 
 /// Result of one trial.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -238,14 +239,14 @@ impl Run<'_> {
             .flat_map(|env| Hand::ALL.map(|h| (env, h)))
             .map(|(env, h)| {
                 let p = samples.ee_pre[env * 2 + h as usize].map(|s| s / samples.n_pre as f64);
-                dist(&p, nominal.get(h))
+                dist(p, *nominal.get(h))
             })
             .collect();
         NominalError {
             perturbed: MeanStd::of(&errs(None)),
             perturbed_by_hand: Hands::from_fn(|h| MeanStd::of(&errs(Some(h)))),
             pre_ramp: MeanStd::of(&pre),
-            baseline_env: Hands::from_fn(|h| dist(baseline_ee.get(h), nominal.get(h))),
+            baseline_env: Hands::from_fn(|h| dist(*baseline_ee.get(h), *nominal.get(h))),
         }
     }
 }
@@ -263,23 +264,22 @@ struct TrialMeasurement {
 }
 
 fn trial_result(env: usize, trial: &EvalTrial, m: &TrialMeasurement) -> TrialResult {
-    let diff = |a: &[f64; 3], b: &[f64; 3]| -> [f64; 3] { std::array::from_fn(|c| a[c] - b[c]) };
-    let displacement_root_m = diff(&m.ee_pos_root, &m.baseline_pos_root);
-    let displacement_heading_m = diff(&m.ee_pos_heading, &m.baseline_pos_heading);
-    let d = trial.dir_root();
-    let along = |v: &[f64; 3]| -> f64 { (0..3).map(|c| d[c] * v[c]).sum() };
-    let along_root = along(&displacement_root_m);
+    let diff = |a: [f64; 3], b: [f64; 3]| DVec3::from(a) - DVec3::from(b);
+    let displacement_root = diff(m.ee_pos_root, m.baseline_pos_root);
+    let displacement_heading = diff(m.ee_pos_heading, m.baseline_pos_heading);
+    let d = DVec3::from(trial.dir_root());
+    let along_root = d.dot(displacement_root);
     TrialResult {
         trial: *trial,
         env,
         force_root_n: trial.force_root(),
-        displacement_root_m,
+        displacement_root_m: displacement_root.to_array(),
         displacement_along_force_m: along_root,
         reversed: along_root < 0.0,
-        displacement_heading_m,
-        displacement_along_force_heading_m: along(&displacement_heading_m),
+        displacement_heading_m: displacement_heading.to_array(),
+        displacement_along_force_heading_m: d.dot(displacement_heading),
         apparent_stiffness_n_per_m: trial.magnitude_n / along_root.abs(),
-        nominal_error_m: dist(&m.ee_pos_root, &m.nominal_pos_root),
+        nominal_error_m: dist(m.ee_pos_root, m.nominal_pos_root),
         pelvis_tilt_deg: m.pelvis_tilt_deg,
         base_drift_m: m.base_drift_m,
         fell: m.fell,

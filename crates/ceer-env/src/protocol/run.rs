@@ -5,6 +5,7 @@ use ceer_sim::batch::{self, Data, State};
 use ceer_sim::dynamics::{self, Workspace};
 use ceer_sim::step::StepConfig;
 use ceer_sim::{BaseKind, Model, g1, scenario};
+use glam::DVec3;
 
 use super::analytic::{identity_base, v3};
 use super::frames::base_rot;
@@ -13,6 +14,7 @@ use super::{
     ControlInput, Controller, EePoint, EeRootCommand, EvalTiming, EvalTrial, Hand, HandCommand,
     Hands, ProtocolConfig, ProtocolError, StepObserver, StepView, StiffnessReport, eval_trials,
 };
+use crate::geometry::mat3;
 
 /// Runs the protocol on the built-in G1 with a `base`.
 pub fn run_g1_stiffness_protocol(
@@ -195,13 +197,9 @@ impl Run<'_> {
     pub(super) fn apply_forces(&self, k: usize, state: &State, data: &mut Data) {
         let scale = self.timing.force_scale(k);
         for (env, trial) in self.trials.iter().enumerate() {
-            let rot_root_world = base_rot(state, env);
-            let force_root = trial.force_root().map(|f| f * scale);
-            let force_world: [f32; 3] = std::array::from_fn(|r| {
-                (0..3)
-                    .map(|c| rot_root_world[r][c] * force_root[c])
-                    .sum::<f64>() as f32
-            });
+            let rot_root_world = mat3(&base_rot(state, env));
+            let force_root = DVec3::from(trial.force_root()) * scale;
+            let force_world = (rot_root_world * force_root).to_array().map(|f| f as f32);
             let p = self.ee.get(trial.hand);
             data.set_external_force(env, p.body, force_world, p.offset.map(|x| x as f32));
         }

@@ -63,7 +63,7 @@ impl Samples {
                         heading,
                     );
                 }
-                add3(&mut self.base_measure[env], pelvis.pos_world);
+                add3(&mut self.base_measure[env], pelvis.pos_world.to_array());
                 self.tilt_measure[env] += pelvis.tilt_deg();
             }
             for (j, q) in self.q_baseline.iter_mut().enumerate() {

@@ -72,14 +72,10 @@ impl Quaternion {
         w: 1.0,
     };
 
-    /// From `[x, y, z, w]`, rounded to 1e-6.
-    pub fn from_xyzw(q: [f64; 4]) -> Self {
-        Self {
-            x: round6(q[0]),
-            y: round6(q[1]),
-            z: round6(q[2]),
-            w: round6(q[3]),
-        }
+    /// From a `(w, x, y, z)` array (the crate's convention), rounded to 1e-6.
+    pub fn from_wxyz(q: [f64; 4]) -> Self {
+        let [w, x, y, z] = q.map(round6);
+        Self { x, y, z, w }
     }
 }
 

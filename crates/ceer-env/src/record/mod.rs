@@ -55,7 +55,8 @@
 //! # Conventions
 //! * Timestamps: the caller's simulation time `t` (s) is both the MCAP log/publish time and every
 //!   message's `timestamp` (`{sec, nsec}`), so the timeline starts at the Unix epoch.
-//! * Quaternions are written `(x, y, z, w)` (Foxglove's order; the simulator stores `(w, x, y, z)`).
+//! * Quaternions are written `(x, y, z, w)` (Foxglove's order; the crate's convention, see
+//!   [`crate::geometry`], is `(w, x, y, z)`: [`Quaternion::from_wxyz`] converts).
 //! * Numbers are rounded to 1e-6 (µm, µrad, µN) to keep the files small.
 //! * Geometry entities have `frame_id` = the body's link name, `frame_locked` = true, lifetime 0,
 //!   and the primitive's pose in the body frame. Capsules (no Foxglove primitive) are a cylinder
@@ -89,7 +90,7 @@ pub use messages::{
 };
 pub use options::{GeometryMode, RecordOptions};
 pub use recorder::Recorder;
-pub use scene::{CommandMarker, quat_from_rot};
+pub use scene::CommandMarker;
 pub use schema::{
     SCHEMA_FRAME_TRANSFORMS, SCHEMA_JOINT_STATES, SCHEMA_SCENE_UPDATE, frame_transforms_schema,
     joint_states_schema, scene_update_schema,

@@ -11,11 +11,10 @@ use super::joints::{joint_states, joint_targets};
 use super::messages::{FrameTransform, FrameTransforms, Quaternion, SceneEntity, SceneUpdate};
 use super::messages::{Time, Vector3};
 use super::options::{GeometryMode, RecordOptions, validate_options};
-use super::scene::{
-    BodyPose, CommandMarker, command_markers, force_arrows, geometry_entities, quat_from_rot,
-};
+use super::scene::{BodyPose, CommandMarker, command_markers, force_arrows, geometry_entities};
 use super::writer::McapJsonWriter;
 use super::{RecordError, WORLD_FRAME};
+use crate::geometry::quat_from_mat;
 
 /// Writes an `.mcap` recording of one environment of a batched simulation (see the module docs).
 ///
@@ -241,7 +240,7 @@ impl Recorder {
                     parent_frame_id: WORLD_FRAME.to_string(),
                     child_frame_id: body.name.clone(),
                     translation: Vector3::from_array(pos),
-                    rotation: Quaternion::from_xyzw(quat_from_rot(&rot)),
+                    rotation: Quaternion::from_wxyz(quat_from_mat(&rot)),
                 }
             })
             .collect();

@@ -3,6 +3,7 @@
 
 use ceer_sim::batch::Data;
 use ceer_sim::model::{Model, Shape};
+use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::WORLD_FRAME;
@@ -11,6 +12,7 @@ use super::messages::{
     SceneEntity, SceneEntityDeletion, SceneUpdate, SpherePrimitive, Time, Vector3, round6,
 };
 use super::options::RecordOptions;
+use crate::geometry::{mat3, norm, quat_from_arc, quat_from_mat};
 
 /// A commanded target drawn as a sphere on `/scene/commands` (e.g. a hand target), in the world
 /// frame.
@@ -53,7 +55,7 @@ pub(super) fn geometry_entities(model: &Model, o: &RecordOptions) -> Vec<SceneEn
         let e = &mut per_body[g.body];
         let pose = FoxPose {
             position: Vector3::from_array(g.pose.pos),
-            orientation: Quaternion::from_xyzw(quat_from_rot(&g.pose.rot)),
+            orientation: Quaternion::from_wxyz(quat_from_mat(&g.pose.rot)),
         };
         match g.shape {
             Shape::Sphere { radius } => e.spheres.push(SpherePrimitive {
@@ -169,15 +171,14 @@ pub(super) fn force_arrows(
         let (rot, pos) = pose(b);
         let mut e = SceneEntity::new(stamp, WORLD_FRAME, &format!("force/{}", body.name));
         e.frame_locked = false;
-        let fm = norm3(f);
+        let fm = norm(f);
         if fm > o.min_magnitude {
-            let point: [f64; 3] =
-                std::array::from_fn(|i| pos[i] + (0..3).map(|k| rot[i][k] * p[k]).sum::<f64>());
+            let point = (DVec3::from(pos) + mat3(&rot) * DVec3::from(p)).to_array();
             e.arrows
                 .push(arrow(point, f, fm * o.force_scale, [0.9, 0.1, 0.1, 1.0]));
             e.metadata.push(kv("force_n", fm));
         }
-        let tm = norm3(tq);
+        let tm = norm(tq);
         if tm > o.min_magnitude {
             e.arrows
                 .push(arrow(pos, tq, tm * o.torque_scale, [0.7, 0.1, 0.8, 1.0]));
@@ -214,7 +215,7 @@ fn arrow(tail: [f64; 3], dir: [f64; 3], length: f64, color: [f64; 4]) -> ArrowPr
     ArrowPrimitive {
         pose: FoxPose {
             position: Vector3::from_array(tail),
-            orientation: Quaternion::from_xyzw(quat_x_to(dir)),
+            orientation: Quaternion::from_wxyz(quat_x_to(dir)),
         },
         shaft_length: round6(length - head),
         shaft_diameter: 0.01,
@@ -224,62 +225,12 @@ fn arrow(tail: [f64; 3], dir: [f64; 3], length: f64, color: [f64; 4]) -> ArrowPr
     }
 }
 
-pub(super) fn norm3(v: [f64; 3]) -> f64 {
-    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
-}
-
-/// The shortest rotation taking +x onto `dir`, `(x, y, z, w)`.
+/// The shortest rotation taking +x (an arrow's axis) onto `dir`, `(w, x, y, z)`; the identity
+/// for a zero or non-finite `dir`.
 fn quat_x_to(dir: [f64; 3]) -> [f64; 4] {
-    let n = norm3(dir);
+    let n = norm(dir);
     if n == 0.0 || !n.is_finite() {
-        return [0.0, 0.0, 0.0, 1.0];
+        return [1.0, 0.0, 0.0, 0.0];
     }
-    let d = dir.map(|c| c / n);
-    if d[0] < -1.0 + 1e-12 {
-        return [0.0, 0.0, 1.0, 0.0];
-    }
-    // q = (x̂ × d, 1 + x̂·d), normalised.
-    let q = [0.0, -d[2], d[1], 1.0 + d[0]];
-    let qn = q.iter().map(|c| c * c).sum::<f64>().sqrt();
-    q.map(|c| c / qn)
-}
-
-/// Unit quaternion `(x, y, z, w)` of a row-major rotation matrix (Shepperd's method).
-pub fn quat_from_rot(r: &[[f64; 3]; 3]) -> [f64; 4] {
-    let tr = r[0][0] + r[1][1] + r[2][2];
-    let q = if tr > 0.0 {
-        let s = (tr + 1.0).sqrt() * 2.0;
-        [
-            (r[2][1] - r[1][2]) / s,
-            (r[0][2] - r[2][0]) / s,
-            (r[1][0] - r[0][1]) / s,
-            0.25 * s,
-        ]
-    } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
-        let s = (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt() * 2.0;
-        [
-            0.25 * s,
-            (r[0][1] + r[1][0]) / s,
-            (r[0][2] + r[2][0]) / s,
-            (r[2][1] - r[1][2]) / s,
-        ]
-    } else if r[1][1] > r[2][2] {
-        let s = (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt() * 2.0;
-        [
-            (r[0][1] + r[1][0]) / s,
-            0.25 * s,
-            (r[1][2] + r[2][1]) / s,
-            (r[0][2] - r[2][0]) / s,
-        ]
-    } else {
-        let s = (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt() * 2.0;
-        [
-            (r[0][2] + r[2][0]) / s,
-            (r[1][2] + r[2][1]) / s,
-            0.25 * s,
-            (r[1][0] - r[0][1]) / s,
-        ]
-    };
-    let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
-    q.map(|c| c / n)
+    quat_from_arc([1.0, 0.0, 0.0], dir.map(|c| c / n))
 }

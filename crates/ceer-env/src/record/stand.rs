@@ -5,12 +5,14 @@ use std::path::Path;
 use ceer_sim::batch::{self, Data, State};
 use ceer_sim::step::StepConfig;
 use ceer_sim::{BaseKind, g1, scenario};
+use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::RecordError;
 use super::options::RecordOptions;
 use super::recorder::Recorder;
-use super::scene::{CommandMarker, norm3};
+use super::scene::CommandMarker;
+use crate::geometry::{mat3, norm};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -53,7 +55,7 @@ impl Default for PerturbedStand {
 /// records it to `path`. The commands topic shows both hands' initial positions as targets, so
 /// the hand's displacement under the push is visible. Returns the number of frames written.
 pub fn record_perturbed_stand(path: &Path, cfg: &PerturbedStand) -> Result<u64, RecordError> {
-    let dir_norm = norm3(cfg.push_dir_world);
+    let dir_norm = norm(cfg.push_dir_world);
     if !(cfg.seconds.is_finite()
         && cfg.seconds > 0.0
         && cfg.push_n.is_finite()
@@ -113,10 +115,9 @@ pub fn record_perturbed_stand(path: &Path, cfg: &PerturbedStand) -> Result<u64, 
 
 /// World position of `point_body` on body `b` of environment 0 from [`Data`]'s kinematics output.
 fn data_point(data: &Data, s: usize, b: usize, point_body: [f64; 3]) -> [f64; 3] {
-    std::array::from_fn(|i| {
-        let p = f64::from(data.body_pos_world[(b * 3 + i) * s]);
-        p + (0..3)
-            .map(|k| f64::from(data.body_rot_world[(b * 9 + i * 3 + k) * s]) * point_body[k])
-            .sum::<f64>()
-    })
+    let origin: [f64; 3] = std::array::from_fn(|i| f64::from(data.body_pos_world[(b * 3 + i) * s]));
+    let rot: [[f64; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|k| f64::from(data.body_rot_world[(b * 9 + i * 3 + k) * s]))
+    });
+    (DVec3::from(origin) + mat3(&rot) * DVec3::from(point_body)).to_array()
 }
