@@ -67,7 +67,7 @@ pub fn random_storage(spec: &BenchSpec, seed: u64) -> RolloutStorage {
     normal(&mut s.rewards);
     s.critic_obs.copy_from_slice(&s.obs);
     for (lp, d) in s.log_prob.iter_mut().zip(s.dones.iter_mut()) {
-        *lp = -0.5 * a as f32 * (1.0 + crate::ppo::HALF_LN_2PI * 2.0);
+        *lp = -0.5 * a as f32 * (1.0 + crate::update_common::HALF_LN_2PI * 2.0);
         *d = if rng.random::<f64>() < 1.0 / 200.0 {
             1.0
         } else {

@@ -23,6 +23,7 @@ pub mod runner;
 pub mod storage;
 pub mod tasks;
 pub mod tensorboard;
+pub mod update_common;
 pub mod vec_env;
 
 pub use config::{

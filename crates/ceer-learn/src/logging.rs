@@ -1,8 +1,7 @@
 //! Progress bar, per-run metrics CSV (with one `reward/<term>` column per reward term), reading
 //! a metrics CSV back, and the learning-curve PNG (drawn by `ceer-plot`).
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
@@ -168,20 +167,6 @@ impl Progress {
     pub fn finish(&self) {
         self.bar.finish_and_clear();
     }
-}
-
-/// Writes a log line to stderr without breaking the bar.
-pub fn log_line(path: Option<&PathBuf>, line: &str) -> Result<()> {
-    eprintln!("{line}");
-    if let Some(p) = path {
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(p)
-            .map_err(|e| LearnError::io(p, e))?;
-        writeln!(f, "{line}").map_err(|e| LearnError::io(p, e))?;
-    }
-    Ok(())
 }
 
 /// A metrics CSV read back: its column names and, per row, each field parsed as a number

@@ -4,7 +4,6 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
 use crate::config::{LrSchedule, PpoConfig, UpdateEngine};
 use crate::fused::{FusedPpo, HostActorCritic, InferenceBuffers, host_from_burn, write_to_burn};
@@ -12,8 +11,8 @@ use crate::policy::{ActorCritic, to_tensor, to_tensor1, to_vec};
 use crate::random::permutation;
 use crate::storage::RolloutStorage;
 
-/// `½·ln(2π)`.
-pub const HALF_LN_2PI: f32 = 0.918_938_5;
+// Shared with the fused engine; re-exported where PPO users look for them.
+pub use crate::update_common::{HALF_LN_2PI, UpdateStats, adapt_learning_rate};
 
 /// Gaussian log-density of `actions` `[B, A]` under `N(mean, exp(log_std)²)`, summed over `A` → `[B]`.
 pub fn gaussian_log_prob(actions: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>) -> Tensor<1> {
@@ -75,45 +74,6 @@ pub fn gaussian_kl(
     let num = old_var + (old_mean - mean).square();
     let kl = (log_std - old_log_std) + num / var.mul_scalar(2.0);
     kl.sub_scalar(0.5).sum_dim(1).mean()
-}
-
-/// rsl_rl's adaptive-KL rule: `lr/f` if `kl > 2·kl*`, `lr·f` if `0 < kl < kl*/2`, clamped to `[min, max]`.
-pub fn adapt_learning_rate(lr: f64, kl: f64, cfg: &PpoConfig) -> f64 {
-    if kl > 2.0 * cfg.desired_kl {
-        (lr / cfg.lr_factor).max(cfg.lr_min)
-    } else if kl < cfg.desired_kl / 2.0 && kl > 0.0 {
-        (lr * cfg.lr_factor).min(cfg.lr_max)
-    } else {
-        lr
-    }
-}
-
-/// Means of the per-minibatch losses of one update.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct UpdateStats {
-    /// Surrogate loss.
-    pub surrogate_loss: f32,
-    /// Value loss.
-    pub value_loss: f32,
-    /// Policy entropy.
-    pub entropy: f32,
-    /// KL(old ‖ new) before each step.
-    pub kl: f32,
-    /// Learning rate after the update.
-    pub learning_rate: f64,
-    /// Minibatch steps skipped because their loss or gradient was not finite (the weights and
-    /// the optimiser state are left as they were; the loss means exclude them).
-    pub skipped_steps: u32,
-}
-
-impl UpdateStats {
-    /// Whether every loss term is finite.
-    pub fn is_finite(&self) -> bool {
-        self.surrogate_loss.is_finite()
-            && self.value_loss.is_finite()
-            && self.entropy.is_finite()
-            && self.kl.is_finite()
-    }
 }
 
 /// One minibatch uploaded to the device.

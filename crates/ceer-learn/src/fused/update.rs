@@ -6,9 +6,9 @@ use serde::{Deserialize, Serialize};
 
 use super::mlp::{Activations, BackwardScratch, DenseMlp};
 use crate::config::{LrSchedule, PpoConfig};
-use crate::ppo::{HALF_LN_2PI, UpdateStats, adapt_learning_rate};
 use crate::random::permutation;
 use crate::storage::RolloutStorage;
+use crate::update_common::{HALF_LN_2PI, UpdateStats, adapt_learning_rate};
 
 /// Actor mean network, log-std and critic on the host.
 #[derive(Debug, Clone, PartialEq)]
