@@ -5,6 +5,7 @@
 //! continuation. `checkpoint slim` writes the ~5 MB rest (weights, optimiser, normalisers,
 //! history): the form to commit, from which a resumed run restarts its environments.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -59,12 +60,21 @@ pub fn run(args: CheckpointArgs) -> Result<()> {
 
 fn info(path: &Path, json: bool) -> Result<()> {
     let s = summarize(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&s)?);
-        return Ok(());
+    let text = if json {
+        serde_json::to_string_pretty(&s)? + "\n"
+    } else {
+        info_text(path, &s)
+    };
+    // A closed pipe (`… | head`) ends the output quietly instead of panicking in `println!`.
+    match std::io::stdout().write_all(text.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
     }
-    println!(
-        "{}: iteration {}, {} env steps, seed {}, {} envs, environment state {}",
+}
+
+fn info_text(path: &Path, s: &ceer_learn::checkpoint::CheckpointSummary) -> String {
+    let mut out = format!(
+        "{}: iteration {}, {} env steps, seed {}, {} envs, environment state {}\n",
         path.display(),
         s.iteration,
         s.env_steps,
@@ -77,7 +87,7 @@ fn info(path: &Path, json: bool) -> Result<()> {
         }
     );
     for (name, bytes) in &s.sections {
-        println!("  {name:<12} {:>10.3} MB", *bytes as f64 / 1e6);
+        out += &format!("  {name:<12} {:>10.3} MB\n", *bytes as f64 / 1e6);
     }
-    Ok(())
+    out
 }

@@ -296,9 +296,13 @@ impl VecEnv for G1VecEnv {
         }
     }
     fn step(&mut self, actions: &[f32]) -> StepResult {
+        self.try_step(actions)
+            .unwrap_or_else(|e| panic!("stage 1 step failed: {e}"))
+    }
+    fn try_step(&mut self, actions: &[f32]) -> Result<StepResult, String> {
         let view = self.view;
-        let out = self.env.step(actions);
-        step_result(out, actor_obs(view, out))
+        let out = self.env.try_step(actions).map_err(|e| e.to_string())?;
+        Ok(step_result(out, actor_obs(view, out)))
     }
     fn reward_term_names(&self) -> Vec<String> {
         EPISODE_REWARD_NAMES.iter().map(|n| n.to_string()).collect()
@@ -313,9 +317,9 @@ impl VecEnv for G1VecEnv {
             Ok(true) => Ok(()),
             Ok(false) => {
                 eprintln!(
-                    "stage1: the env settings differ from the checkpoint's, so the environments \
-                     restart (weights, optimiser and normaliser resume; the run is not an exact \
-                     continuation)"
+                    "stage1: the env settings differ from the checkpoint's (or another version \
+                     wrote its environment state), so the environments restart (weights, \
+                     optimiser and normaliser resume; the run is not an exact continuation)"
                 );
                 Ok(())
             }
@@ -560,7 +564,7 @@ fn ppo_phase(
         if name == "finetune" {
             runner.ppo.actor_frozen = runner.iteration < cfg.critic_warmup_iterations;
         }
-        let m = runner.iterate();
+        let m = runner.iterate()?;
         let logging_start = Instant::now();
         progress.update(&m);
         if runner.iteration.is_multiple_of(10) {
@@ -751,7 +755,7 @@ fn student(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {
     };
     while distiller.iteration() < cfg.iterations.student {
         let t0 = Instant::now();
-        let m = distiller.iterate();
+        let m = distiller.iterate()?;
         let secs = t0.elapsed().as_secs_f64();
         let ret = m.mean_return.map_or(String::new(), |r| format!("{r:.4}"));
         let falls = m.fall_fraction.map_or(String::new(), |f| format!("{f:.3}"));
@@ -828,4 +832,68 @@ fn finetune(cfg: &Stage1Config, args: &Stage1Args) -> Result<()> {
         Runner::from_model(env, cfg.finetune.clone(), policy)?
     };
     ppo_phase("finetune", runner, cfg.iterations.finetune, &args.out, cfg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ceer_sim::backend::{BackendError, StepBackend};
+    use ceer_sim::batch::{Data, State};
+    use ceer_sim::model::Model;
+    use ceer_sim::step::StepConfig;
+
+    /// A physics backend that has lost its device.
+    struct LostDevice;
+
+    impl StepBackend for LostDevice {
+        fn name(&self) -> String {
+            "lost device".into()
+        }
+        fn step(
+            &mut self,
+            _: &Model,
+            _: &StepConfig,
+            _: &mut State,
+            _: &mut Data,
+            _: usize,
+        ) -> std::result::Result<(), BackendError> {
+            Err(BackendError {
+                backend: "wgpu".into(),
+                message: "device lost".into(),
+            })
+        }
+    }
+
+    /// A backend failure inside a training step reaches the trainer as an error naming the
+    /// backend and the iteration (issue 11, point 5), not a panic.
+    #[test]
+    fn a_lost_physics_device_is_a_training_error() {
+        let env_cfg = EnvConfig {
+            num_envs: 2,
+            ..EnvConfig::default()
+        };
+        let mut env = G1Env::new(env_cfg).unwrap();
+        env.set_backend(Box::new(LostDevice));
+        let mut vec_env = G1VecEnv {
+            env,
+            view: ActorView::Privileged,
+        };
+        let actions = vec![0.0; vec_env.num_envs() * vec_env.action_dim()];
+        let err = vec_env.try_step(&actions).unwrap_err();
+        assert!(
+            err.contains("wgpu physics backend failed: device lost"),
+            "{err}"
+        );
+
+        let mut train = ceer_learn::TrainConfig::default();
+        train.runner.num_envs = 2;
+        train.ppo.num_steps_per_env = 4;
+        let mut runner = Runner::new(vec_env, train).unwrap();
+        let err = runner.iterate().unwrap_err().to_string();
+        assert!(
+            err.contains("iteration 1") && err.contains("device lost"),
+            "{err}"
+        );
+        assert!(runner.history.is_empty());
+    }
 }

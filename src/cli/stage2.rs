@@ -363,12 +363,14 @@ impl VecEnv for HierVecEnv {
         self.observations()
     }
     fn step(&mut self, actions: &[f32]) -> StepResult {
-        if let Err(e) = self.env.step(actions) {
-            panic!("stage 2 hierarchy step failed: {e}");
-        }
+        self.try_step(actions)
+            .unwrap_or_else(|e| panic!("stage 2 hierarchy step failed: {e}"))
+    }
+    fn try_step(&mut self, actions: &[f32]) -> Result<StepResult, String> {
+        self.env.step(actions).map_err(|e| e.to_string())?;
         let obs = self.observations();
         let out = self.env.last();
-        StepResult {
+        Ok(StepResult {
             obs,
             rewards: out.rewards.clone(),
             terminated: out.terminated.clone(),
@@ -384,7 +386,7 @@ impl VecEnv for HierVecEnv {
                     reward_terms: e.reward_terms.clone(),
                 })
                 .collect(),
-        }
+        })
     }
     fn reward_term_names(&self) -> Vec<String> {
         self.env
@@ -627,7 +629,7 @@ impl Stage2Run<'_> {
         let metrics = self.out.join("teacher_metrics.csv");
         let tb = self.out.join("tensorboard").join("teacher");
         for _ in 0..left {
-            let m = runner.iterate();
+            let m = runner.iterate()?;
             let logging_start = Instant::now();
             progress.update(&m);
             let stats = runner.env.env.stats();
@@ -742,7 +744,7 @@ impl Stage2Run<'_> {
         );
         while progress.force_head < c.iterations.force_head {
             let start = Instant::now();
-            let m = d.iterate();
+            let m = d.iterate()?;
             progress.force_head += 1;
             let rmse = m.aux_loss.sqrt() * ceer_env::hier::FORCE_OBS_SCALE_N;
             let ret = m.mean_return.map_or(String::new(), |r| format!("{r:.4}"));
@@ -805,7 +807,7 @@ impl Stage2Run<'_> {
             self.resume && progress.student > 0,
         );
         while progress.student < c.iterations.student {
-            let m = d.iterate();
+            let m = d.iterate()?;
             progress.student += 1;
             let ret = m.mean_return.map_or(String::new(), |r| format!("{r:.4}"));
             eprintln!(

@@ -224,9 +224,11 @@ impl<E: VecEnv> Distiller<E> {
         })
     }
 
-    /// One iteration: a student rollout labelled by the teacher, then supervised epochs.
-    pub fn iterate(&mut self) -> DistillMetrics {
-        let (latest, stats) = self.collect();
+    /// One iteration: a student rollout labelled by the teacher, then supervised epochs. A
+    /// failed environment step ([`VecEnv::try_step`]) ends it with [`LearnError::EnvStep`]
+    /// before any update.
+    pub fn iterate(&mut self) -> Result<DistillMetrics> {
+        let (latest, stats) = self.collect()?;
         self.window.push_back(latest);
         while self.window.len() > self.cfg.aggregate_rollouts.max(1) {
             self.window.pop_front();
@@ -248,7 +250,7 @@ impl<E: VecEnv> Distiller<E> {
         }
         self.iteration += 1;
         let k = f64::max(k, 1.0);
-        DistillMetrics {
+        Ok(DistillMetrics {
             iteration: self.iteration,
             action_loss: al / k,
             aux_loss: xl / k,
@@ -256,10 +258,10 @@ impl<E: VecEnv> Distiller<E> {
             mean_return: stats.mean_return,
             teacher_share: stats.teacher_share,
             fall_fraction: stats.fall_fraction,
-        }
+        })
     }
 
-    fn collect(&mut self) -> (Rollout, RolloutStats) {
+    fn collect(&mut self) -> Result<(Rollout, RolloutStats)> {
         // Both networks' widths were checked against the env in `new` (the student is built
         // from them), so `act` cannot fail on shapes.
         const FITS: &str = "network widths checked against the environment in Distiller::new";
@@ -297,7 +299,13 @@ impl<E: VecEnv> Distiller<E> {
                 r.targets.extend(idx.iter().map(|&i| row[i]));
             }
             r.rows += self.env.num_envs();
-            let step = self.env.step(&act);
+            let step = self
+                .env
+                .try_step(&act)
+                .map_err(|message| LearnError::EnvStep {
+                    iteration: self.iteration + 1,
+                    message,
+                })?;
             ended += step.episodes.len();
             sum += step.episodes.iter().map(|e| e.ret).sum::<f64>();
             fell += step.terminated.iter().filter(|t| **t).count();
@@ -308,7 +316,7 @@ impl<E: VecEnv> Distiller<E> {
             teacher_share: beta,
             fall_fraction: (ended > 0).then(|| fell as f64 / ended as f64),
         };
-        (r, stats)
+        Ok((r, stats))
     }
 
     /// One supervised minibatch step; `None` (and no change to the student or the optimiser)
@@ -352,13 +360,16 @@ impl<E: VecEnv> Distiller<E> {
     }
 
     /// Mean squared error of the auxiliary head on a fresh student rollout of `steps` steps
-    /// (`None` without a head); does not train.
-    pub fn aux_error(&mut self, steps: usize) -> Option<f64> {
-        let aux = self.student.aux.as_ref()?.valid();
+    /// (`None` without a head); does not train. A failed environment step is an error.
+    pub fn aux_error(&mut self, steps: usize) -> Result<Option<f64>> {
+        let Some(aux) = self.student.aux.as_ref().map(|a| a.valid()) else {
+            return Ok(None);
+        };
         let saved = self.cfg.num_steps_per_env;
         self.cfg.num_steps_per_env = steps;
-        let (roll, _) = self.collect();
+        let collected = self.collect();
         self.cfg.num_steps_per_env = saved;
+        let (roll, _) = collected?;
         let dev = self.device.clone().inner();
         let na = self.cfg.aux_target_indices.len();
         let pred = to_vec(aux.forward(to_tensor(&roll.obs, roll.rows, self.env.obs_dim(), &dev)));
@@ -367,7 +378,7 @@ impl<E: VecEnv> Distiller<E> {
             .zip(&roll.targets)
             .map(|(p, t)| ((p - t) as f64).powi(2))
             .sum();
-        Some(se / (roll.rows * na) as f64)
+        Ok(Some(se / (roll.rows * na) as f64))
     }
 }
 

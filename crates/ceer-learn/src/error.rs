@@ -22,6 +22,14 @@ pub enum LearnError {
     /// The environment does not match what the trainer expects.
     #[error("environment mismatch: {0}")]
     Env(String),
+    /// An environment step failed (for example its GPU physics backend lost the device).
+    #[error("environment step failed in iteration {iteration}: {message}")]
+    EnvStep {
+        /// The iteration (1-based) whose rollout failed; 0 outside training.
+        iteration: usize,
+        /// The environment's message.
+        message: String,
+    },
     /// I/O failure, with the path involved.
     #[error("I/O error on {path}: {source}")]
     Io {

@@ -102,8 +102,12 @@ impl IterationMetrics {
     }
 
     /// The share of the episodes that ended in this iteration that ended by `cause` (`None`
-    /// when none ended).
+    /// when none ended, or when no cause was recorded: an environment that names none, or a
+    /// history written before causes were logged).
     pub fn episode_end_share(&self, cause: &str) -> Option<f64> {
+        if self.episode_ends.is_empty() {
+            return None;
+        }
         let count = self
             .episode_ends
             .iter()
@@ -252,7 +256,7 @@ impl<E: VecEnv> Runner<E> {
         mut on_iter: impl FnMut(&Self, &IterationMetrics) -> Result<()>,
     ) -> Result<()> {
         for _ in 0..iterations {
-            let m = self.iterate();
+            let m = self.iterate()?;
             let start = std::time::Instant::now();
             on_iter(self, &m)?;
             self.add_logging_time(start.elapsed().as_secs_f64());
@@ -260,10 +264,13 @@ impl<E: VecEnv> Runner<E> {
         Ok(())
     }
 
-    /// One iteration: collect `T × N` transitions, compute returns, update.
-    pub fn iterate(&mut self) -> IterationMetrics {
+    /// One iteration: collect `T × N` transitions, compute returns, update. An environment
+    /// step that fails ([`VecEnv::try_step`]) ends it with [`LearnError::EnvStep`], before the
+    /// update: the model, optimiser and history stay as they were after the last iteration
+    /// (the observation normaliser has seen the failed rollout's steps).
+    pub fn iterate(&mut self) -> Result<IterationMetrics> {
         let start = std::time::Instant::now();
-        let totals = self.collect_rollout();
+        let totals = self.collect_rollout()?;
         let update_start = std::time::Instant::now();
         self.compute_returns();
         let stats = self.ppo.update(&self.storage, &mut self.rng);
@@ -302,7 +309,7 @@ impl<E: VecEnv> Runner<E> {
                 .collect(),
         };
         self.history.push(m.clone());
-        m
+        Ok(m)
     }
 
     fn normalized(&mut self, update: bool) -> (Vec<f32>, Vec<f32>) {
@@ -322,7 +329,7 @@ impl<E: VecEnv> Runner<E> {
         (obs, cobs)
     }
 
-    fn collect_rollout(&mut self) -> EpisodeTotals {
+    fn collect_rollout(&mut self) -> Result<EpisodeTotals> {
         self.ppo.begin_rollout();
         let (n, a) = (self.env.num_envs(), self.env.action_dim());
         let log_std = self.ppo.model.actor.log_std_vec();
@@ -336,7 +343,13 @@ impl<E: VecEnv> Runner<E> {
             let (actions, log_prob) = sample_actions(&mean, &log_std, a, &mut self.rng);
             let env_start = std::time::Instant::now();
             totals.inference_s += (env_start - inference_start).as_secs_f64();
-            let step = self.env.step(&actions);
+            let step = self
+                .env
+                .try_step(&actions)
+                .map_err(|message| LearnError::EnvStep {
+                    iteration: self.iteration + 1,
+                    message,
+                })?;
             totals.env_s += env_start.elapsed().as_secs_f64();
             self.storage.add(
                 &Transition {
@@ -356,7 +369,7 @@ impl<E: VecEnv> Runner<E> {
             self.record_episodes(&step.episodes);
             self.obs = step.obs;
         }
-        totals
+        Ok(totals)
     }
 
     /// Bootstraps the rollout's returns and advantages from the critic's values of the
@@ -433,7 +446,10 @@ pub fn evaluate_policy(
     let mut o = env.reset();
     for _ in 0..max_steps {
         let mean = policy.act(&o.obs)?;
-        let step = env.step(&mean);
+        let step = env.try_step(&mean).map_err(|message| LearnError::EnvStep {
+            iteration: 0,
+            message,
+        })?;
         for ep in &step.episodes {
             returns[ep.env].get_or_insert(ep.ret);
         }

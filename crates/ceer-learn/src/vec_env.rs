@@ -55,7 +55,14 @@ pub trait VecEnv {
     /// Resets every environment and returns the first observations.
     fn reset(&mut self) -> Observations;
     /// Applies `actions` (`[num_envs, action_dim]`, unclipped policy samples) and steps once.
+    /// An environment whose step can fail (a GPU backend that loses its device) may panic here;
+    /// the trainer calls [`VecEnv::try_step`].
     fn step(&mut self, actions: &[f32]) -> StepResult;
+    /// [`VecEnv::step`], with a failure of the environment (e.g. its physics backend) returned
+    /// as a message instead of a panic. The default never fails.
+    fn try_step(&mut self, actions: &[f32]) -> Result<StepResult, String> {
+        Ok(self.step(actions))
+    }
     /// Serialised internal state (for bit-exact resume); `None` if unsupported.
     fn save_state(&self) -> Option<Vec<u8>> {
         None

@@ -60,10 +60,10 @@ fn student_with_history_approaches_teacher_and_aux_error_drops() {
     };
     let env = PendulumVecEnv::new(64, 22, HISTORY);
     let mut d = Distiller::new(env, &teacher.ppo.model, None, &student_cfg, dcfg).unwrap();
-    let aux_before = d.aux_error(24).unwrap();
-    let losses: Vec<f64> = (0..100).map(|_| d.iterate().action_loss).collect();
+    let aux_before = d.aux_error(24).unwrap().unwrap();
+    let losses: Vec<f64> = (0..100).map(|_| d.iterate().unwrap().action_loss).collect();
     let (first, last) = (mean(&losses[..5]), mean(&losses[90..]));
-    let aux_after = d.aux_error(24).unwrap();
+    let aux_after = d.aux_error(24).unwrap().unwrap();
     let mut student = DeterministicPolicy::new(&d.student.policy.valid(), None).unwrap();
     let mut eval = PendulumVecEnv::new(20, 5, HISTORY);
     let student_returns = evaluate_policy(&mut student, &mut eval, 400).unwrap();
@@ -193,7 +193,7 @@ fn non_finite_distillation_steps_are_skipped() {
         let mut d =
             Distiller::new(env, &teacher.ppo.model, None, &student_cfg, dcfg.clone()).unwrap();
         let before = host_from_burn(&d.student.policy.valid());
-        let m = d.iterate();
+        let m = d.iterate().unwrap();
         (before, host_from_burn(&d.student.policy.valid()), m)
     };
     let finite = |h: &ceer_learn::fused::HostActorCritic| {
@@ -217,4 +217,105 @@ fn non_finite_distillation_steps_are_skipped() {
     let (before, after, all) = run((0..8).collect(), true);
     assert_eq!(all.skipped_updates, 20, "{all:?}");
     assert_eq!(before.tensors(), after.tensors(), "weights moved");
+}
+
+/// A pendulum batch whose step fails from its `fail_at`-th call on, as a GPU backend that
+/// loses its device does.
+struct FailingAt {
+    inner: PendulumVecEnv,
+    calls: usize,
+    fail_at: usize,
+}
+
+impl VecEnv for FailingAt {
+    fn num_envs(&self) -> usize {
+        self.inner.num_envs()
+    }
+    fn obs_dim(&self) -> usize {
+        self.inner.obs_dim()
+    }
+    fn critic_obs_dim(&self) -> usize {
+        self.inner.critic_obs_dim()
+    }
+    fn action_dim(&self) -> usize {
+        self.inner.action_dim()
+    }
+    fn reset(&mut self) -> ceer_learn::vec_env::Observations {
+        self.inner.reset()
+    }
+    fn step(&mut self, actions: &[f32]) -> ceer_learn::vec_env::StepResult {
+        self.try_step(actions).expect("device lost")
+    }
+    fn try_step(&mut self, actions: &[f32]) -> Result<ceer_learn::vec_env::StepResult, String> {
+        self.calls += 1;
+        if self.calls >= self.fail_at {
+            return Err("wgpu physics backend failed: device lost".into());
+        }
+        Ok(self.inner.step(actions))
+    }
+}
+
+/// A failing environment step ends PPO and distillation iterations with an error that names
+/// the iteration and the environment's message, never a panic, and before any update: the
+/// weights and the history stay as the last complete iteration left them.
+#[test]
+fn a_failing_environment_step_is_an_error_not_a_panic() {
+    use ceer_learn::LearnError;
+    use ceer_learn::fused::host_from_burn;
+    let mut cfg = anchor_config(4);
+    cfg.runner.num_envs = 8;
+    cfg.ppo.num_steps_per_env = 16;
+    let env = FailingAt {
+        inner: PendulumVecEnv::new(8, 4, PendulumObs::Full),
+        calls: 0,
+        fail_at: 16 + 5,
+    };
+    let mut runner = Runner::new(env, cfg).unwrap();
+    runner.iterate().expect("the first rollout completes");
+    let weights = host_from_burn(&runner.ppo.model.valid());
+    match runner.iterate() {
+        Err(LearnError::EnvStep { iteration, message }) => {
+            assert_eq!(iteration, 2);
+            assert!(message.contains("device lost"), "{message}");
+        }
+        other => panic!("expected an EnvStep error, got {other:?}"),
+    }
+    assert_eq!(runner.iteration, 1);
+    assert_eq!(runner.history.len(), 1);
+    assert_eq!(
+        host_from_burn(&runner.ppo.model.valid()).tensors(),
+        weights.tensors(),
+        "no update after a failed rollout"
+    );
+
+    let student_cfg = PolicyConfig {
+        actor_hidden: vec![16],
+        critic_hidden: vec![16],
+        ..PolicyConfig::default()
+    };
+    let env = FailingAt {
+        inner: PendulumVecEnv::new(8, 4, PendulumObs::Full),
+        calls: 0,
+        fail_at: 3,
+    };
+    let mut d = Distiller::new(
+        env,
+        &runner.ppo.model,
+        None,
+        &student_cfg,
+        DistillConfig::default(),
+    )
+    .unwrap();
+    let before = host_from_burn(&d.student.policy.valid());
+    let err = d.iterate().unwrap_err();
+    assert!(
+        matches!(&err, LearnError::EnvStep { iteration: 1, .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("device lost"), "{err}");
+    assert_eq!(
+        before.tensors(),
+        host_from_burn(&d.student.policy.valid()).tensors()
+    );
+    assert_eq!(d.iteration(), 0);
 }

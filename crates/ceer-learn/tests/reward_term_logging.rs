@@ -179,7 +179,7 @@ fn the_runner_sums_each_term_over_the_episodes_that_ended() {
         sums: vec![[0.0; 2]; n],
     };
     let mut runner = ceer_learn::Runner::new(env, cfg).expect("runner");
-    let m = runner.iterate();
+    let m = runner.iterate().unwrap();
     let names: Vec<&str> = m.reward_term_sums.iter().map(|(n, _)| n.as_str()).collect();
     assert_eq!(names, ["alive", "effort"]);
     // Per env 12 steps: episodes of 5 (2 end), 6 (2 end) or 7 steps (1 ends).
@@ -197,6 +197,12 @@ fn the_runner_sums_each_term_over_the_episodes_that_ended() {
     );
     assert_eq!(m.episode_end_share("fall"), Some(6.0 / 14.0));
     assert_eq!(m.episode_end_share("root_lost"), Some(0.0));
+    // A row without recorded causes (written before they were logged) has empty fields.
+    let old_row = IterationMetrics {
+        episode_ends: Vec::new(),
+        ..m.clone()
+    };
+    assert_eq!(old_row.episode_end_share("fall"), None);
     // The timing columns are filled and within the iteration.
     assert!(m.env_s > 0.0 && m.inference_s > 0.0 && m.update_s > 0.0);
     assert!(m.env_s + m.inference_s + m.update_s <= m.iteration_s);
