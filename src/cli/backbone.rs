@@ -61,6 +61,11 @@ pub struct BackboneArgs {
     /// Command interface of the checkpoint (shorthand for `--set env.commands.interface=…`).
     #[arg(long, value_parser = ["3kp", "5kp"])]
     interface: Option<String>,
+    /// Diagnostic, teachers only: sample each action from the policy's Gaussian (its learned
+    /// std, as in training rollouts) instead of taking the mean, to measure how much a policy
+    /// relies on its exploration noise. Reports say `"actions": "sampled"`.
+    #[arg(long)]
+    sample_actions: bool,
 }
 
 /// The two kinds of Stage-1 policy a checkpoint can hold.
@@ -78,17 +83,31 @@ struct LoadedPolicy {
     input: PolicyInput,
     /// Proprioceptive history length of the environment it was trained in.
     history: usize,
+    /// With `--sample-actions`: the per-action std and the sampling stream.
+    sampling: Option<(Vec<f32>, ceer_learn::random::ChaCha8Rng)>,
 }
 
 /// Loads the checkpoint's policy as a deterministic policy (see [`load_student`]); a teacher is
 /// a `teacher.ckpt` with its normaliser.
-fn load_policy(checkpoint: &Path, cfg: &Stage1Config, kind: PolicyKind) -> Result<LoadedPolicy> {
+fn load_policy(
+    checkpoint: &Path,
+    cfg: &Stage1Config,
+    kind: PolicyKind,
+    sample_seed: Option<u64>,
+) -> Result<LoadedPolicy> {
     match kind {
-        PolicyKind::Student => Ok(LoadedPolicy {
-            policy: load_student(checkpoint, cfg)?,
-            input: PolicyInput::Actor,
-            history: cfg.student_history,
-        }),
+        PolicyKind::Student => {
+            anyhow::ensure!(
+                sample_seed.is_none(),
+                "--sample-actions needs --policy teacher (a student file holds no action std)"
+            );
+            Ok(LoadedPolicy {
+                policy: load_student(checkpoint, cfg)?,
+                input: PolicyInput::Actor,
+                history: cfg.student_history,
+                sampling: None,
+            })
+        }
         PolicyKind::Teacher => {
             let runner = Runner::resume_with_config(
                 teacher_env(cfg)?,
@@ -98,10 +117,19 @@ fn load_policy(checkpoint: &Path, cfg: &Stage1Config, kind: PolicyKind) -> Resul
             .with_context(|| format!("loading the teacher {}", checkpoint.display()))?;
             let policy = DeterministicPolicy::new(&runner.ppo.model, runner.obs_norm.clone())
                 .with_context(|| format!("the teacher in {}", checkpoint.display()))?;
+            let std: Vec<f32> = runner
+                .ppo
+                .model
+                .actor
+                .log_std_vec()
+                .iter()
+                .map(|l| l.exp())
+                .collect();
             Ok(LoadedPolicy {
                 policy,
                 input: PolicyInput::Privileged,
                 history: cfg.env.obs.history,
+                sampling: sample_seed.map(|s| (std, ceer_learn::random::rng_from_seed(s, 7))),
             })
         }
     }
@@ -144,10 +172,21 @@ fn build_env(env_cfg: EnvConfig, cfg: &Stage1Config) -> Result<G1Env> {
 /// The policy behind the environment's policy interface.
 fn as_env_policy<'a>(name: &'a str, loaded: &'a mut LoadedPolicy) -> impl EnvPolicy + 'a {
     let policy = &mut loaded.policy;
+    let sampling = &mut loaded.sampling;
     FnPolicy {
         name: name.to_string(),
         input: loaded.input,
-        f: move |obs: &[f32]| policy.act(obs).map_err(|e| e.to_string()),
+        f: move |obs: &[f32]| {
+            let mut actions = policy.act(obs).map_err(|e| e.to_string())?;
+            if let Some((std, rng)) = sampling.as_mut() {
+                for row in actions.chunks_mut(std.len()) {
+                    for (a, s) in row.iter_mut().zip(std.iter()) {
+                        *a += s * ceer_learn::random::standard_normal(rng) as f32;
+                    }
+                }
+            }
+            Ok(actions)
+        },
     }
 }
 
@@ -339,7 +378,8 @@ pub fn run(args: BackboneArgs) -> Result<()> {
         sets.push(format!("env.commands.interface=\"{interface}\""));
     }
     let cfg = load_stage1_config(&config_path, &sets)?;
-    let mut student = load_policy(&checkpoint, &cfg, args.policy)?;
+    let sample_seed = args.sample_actions.then_some(args.seed);
+    let mut student = load_policy(&checkpoint, &cfg, args.policy, sample_seed)?;
     // Reports name the committed student the same way wherever the repository lies.
     let name = if args.checkpoint.is_none() {
         format!("student:{DEFAULT_STUDENT}")
@@ -354,7 +394,12 @@ pub fn run(args: BackboneArgs) -> Result<()> {
     log(&figures);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let s = summary(&figures, &cfg, args.seed)?;
+    let mut s = summary(&figures, &cfg, args.seed)?;
+    s["actions"] = serde_json::json!(if args.sample_actions {
+        "sampled"
+    } else {
+        "mean"
+    });
     write_json(&args.out.join("backbone.json"), &s)?;
     write_json(&args.out.join("student_report.json"), &figures.student)?;
     write_json(&args.out.join("pd_report.json"), &figures.pd_only)?;

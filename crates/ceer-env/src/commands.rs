@@ -84,6 +84,14 @@ pub struct CommandConfig {
     /// The root position reference (`rewards.root_pos`) stays within this distance of the
     /// pelvis (m).
     pub root_leash_m: f64,
+    /// 0 (off): the root position reference advances in the robot's own heading frame, so a
+    /// robot that turns against its yaw command turns its reference with it. Above 0: a heading
+    /// reference integrates the yaw command, is held within this angle of the robot's heading
+    /// (rad), and the root position reference advances in its frame instead, so that turning
+    /// the wrong way moves the pelvis away from the reference (the official backbone tracks its
+    /// motion's root heading the same way).
+    #[serde(default)]
+    pub heading_leash_rad: f64,
 }
 
 impl Default for CommandConfig {
@@ -109,6 +117,7 @@ impl Default for CommandConfig {
             },
             hand_targets: HandTargets::Box,
             root_leash_m: 0.5,
+            heading_leash_rad: 0.0,
         }
     }
 }

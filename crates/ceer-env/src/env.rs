@@ -39,8 +39,8 @@ use crate::reach::{ARM_DOF, ArmIk, ArmQ, ArmWorkspace, HandFk, ReachError, arm_j
 use crate::residual::CommandResidual;
 use crate::terms::{
     ArmReference, EnvView, GaitClock, GaitConfig, LEG_REFERENCE_JOINTS, ObsTerm, RewardConfig,
-    TermInputs, TerminationConfig, advance_root_reference, mean_hand_error_m, reward_terms,
-    root_error_sq, terminated,
+    TermInputs, TerminationConfig, advance_heading_reference, advance_root_reference,
+    mean_hand_error_m, reward_terms, root_error_sq, terminated,
 };
 
 /// Which PD gains and action scales drive the joints.
@@ -315,6 +315,9 @@ struct EnvSlot {
     hand_error_steps: usize,
     /// The root position reference (world xy, m; `rewards.root_pos`).
     root_ref_xy: [f64; 2],
+    /// The heading reference (world yaw, rad; `commands.heading_leash_rad`).
+    #[serde(default)]
+    root_ref_heading: f64,
 }
 
 /// N batched G1 environments.
@@ -536,6 +539,7 @@ impl G1Env {
                 gait: GaitClock::default(),
                 hand_error_steps: 0,
                 root_ref_xy: [0.0; 2],
+                root_ref_heading: 0.0,
             })
             .collect();
         Ok(Self {
@@ -679,7 +683,12 @@ impl G1Env {
     /// this batch (nothing changed either).
     pub fn load_state(&mut self, bytes: &[u8]) -> Result<bool, EnvError> {
         let bad = |m: String| EnvError::Invalid(format!("environment snapshot: {m}"));
-        let s: EnvSnapshot = serde_json::from_slice(bytes).map_err(|e| bad(e.to_string()))?;
+        // A snapshot this version cannot decode was written by another version of the
+        // environment (the checkpoint's checksum already ruled out corruption): like one of
+        // other settings, it is not loaded and the environments restart.
+        let Ok(s) = serde_json::from_slice::<EnvSnapshot>(bytes) else {
+            return Ok(false);
+        };
         if s.config != self.cfg {
             return Ok(false);
         }
@@ -966,8 +975,9 @@ impl G1Env {
         slot.params = randomize_env(&self.cfg.randomize, &mut slot.rng, &mut self.data, e, nj);
         slot.steps = 0;
         slot.hand_error_steps = 0;
-        // The base starts above the origin (below).
+        // The base starts above the origin, facing +x (below).
         slot.root_ref_xy = [0.0; 2];
+        slot.root_ref_heading = 0.0;
         slot.ret = 0.0;
         slot.term_sums = [0.0; crate::terms::EPISODE_REWARD_NAMES.len()];
         let z0 = standing_base_height(model, &self.default_q);
@@ -1062,6 +1072,8 @@ impl G1Env {
             leg_joints: &self.leg_joints,
             leg_length_m: self.leg_length_m,
             root_ref_xy: self.slots[e].root_ref_xy,
+            root_ref_heading: (self.cfg.commands.heading_leash_rad > 0.0)
+                .then_some(self.slots[e].root_ref_heading),
             arm_feedforward_offset: self.arm_ff.as_ref().map(|ff| {
                 std::array::from_fn(|h| std::array::from_fn(|k| ff.q[e][h][k] - ff.default[h][k]))
             }),
@@ -1175,9 +1187,11 @@ impl G1Env {
         Ok(&self.out)
     }
 
-    /// Moves each env's root position reference by the velocity command it acted on this step.
+    /// Moves each env's root position reference by the velocity command it acted on this step
+    /// (and its heading reference by the yaw command, when there is one).
     fn advance_root_references(&mut self, dt: f64) {
         let leash = self.cfg.commands.root_leash_m;
+        let heading_leash = self.cfg.commands.heading_leash_rad;
         for e in 0..self.slots.len() {
             let v = EnvView {
                 model: &self.model,
@@ -1186,12 +1200,26 @@ impl G1Env {
                 env: e,
             };
             let p = v.base_pos_world();
+            let heading = v.heading();
             let slot = &mut self.slots[e];
+            let command = &self.sent_commands[e];
+            let frame_heading = if heading_leash > 0.0 {
+                slot.root_ref_heading = advance_heading_reference(
+                    slot.root_ref_heading,
+                    heading,
+                    command.yaw_rate,
+                    dt,
+                    heading_leash,
+                );
+                slot.root_ref_heading
+            } else {
+                heading
+            };
             slot.root_ref_xy = advance_root_reference(
                 slot.root_ref_xy,
                 [p[0], p[1]],
-                v.heading(),
-                self.sent_commands[e].lin_vel,
+                frame_heading,
+                command.lin_vel,
                 dt,
                 leash,
             );

@@ -148,6 +148,9 @@ pub enum ObsTerm {
     /// Privileged: the root position reference minus the pelvis position, heading frame, xy
     /// (2, m; see `RewardConfig::root_pos`). Odometry a real G1 does not have.
     RootPosError,
+    /// Privileged: the heading reference minus the robot's heading, wrapped to (−π, π] (1, rad;
+    /// see `CommandConfig::heading_leash_rad`); 0 without a heading reference.
+    RootHeadingError,
 }
 
 /// The arm reference of an environment with reachable hand targets.
@@ -205,6 +208,8 @@ pub struct TermInputs<'a> {
     /// The root position reference (world xy, m): the integral of the commanded planar
     /// velocity, leashed to the robot ([`advance_root_reference`]).
     pub root_ref_xy: [f64; 2],
+    /// The heading reference (world yaw, rad; [`advance_heading_reference`]), `None` without one.
+    pub root_ref_heading: Option<f64>,
 }
 
 /// The gait clock of one environment.
@@ -364,6 +369,7 @@ impl ObsTerm {
             ObsTerm::HandPos => 6,
             ObsTerm::ArmReference | ObsTerm::ArmFeedforward => 2 * ARM_DOF,
             ObsTerm::RootPosError => 2,
+            ObsTerm::RootHeadingError => 1,
         }
     }
 
@@ -433,6 +439,11 @@ impl ObsTerm {
                 let e = root_error_heading(v, t.root_ref_xy);
                 out[0] = e[0] as f32;
                 out[1] = e[1] as f32;
+            }
+            ObsTerm::RootHeadingError => {
+                out[0] = t
+                    .root_ref_heading
+                    .map_or(0.0, |r| wrap_angle(r - v.heading()) as f32);
             }
             ObsTerm::ArmFeedforward => {
                 out[..2 * ARM_DOF].fill(0.0);
@@ -797,9 +808,34 @@ pub fn root_error_heading(v: &EnvView<'_>, root_ref_xy: [f64; 2]) -> [f64; 2] {
     [d[0], d[1]]
 }
 
+/// `angle` wrapped to (−π, π] (rad).
+pub fn wrap_angle(angle: f64) -> f64 {
+    let wrapped = angle.rem_euclid(std::f64::consts::TAU);
+    if wrapped > std::f64::consts::PI {
+        wrapped - std::f64::consts::TAU
+    } else {
+        wrapped
+    }
+}
+
+/// Advances a heading reference (world yaw, rad) by one policy step of `dt` at the commanded
+/// `yaw_rate` (rad/s), then pulls it back to within `leash_rad` of the robot's `heading` (so a
+/// robot that fell behind its turn is not chasing a heading it can never reach). The result is
+/// wrapped to (−π, π].
+pub fn advance_heading_reference(
+    reference: f64,
+    heading: f64,
+    yaw_rate: f64,
+    dt: f64,
+    leash_rad: f64,
+) -> f64 {
+    let error = wrap_angle(reference + yaw_rate * dt - heading);
+    wrap_angle(heading + error.clamp(-leash_rad, leash_rad))
+}
+
 /// Advances a root position reference by one policy step of `dt`: it moves by the commanded
-/// planar velocity `lin_vel_heading` (heading frame) turned into the world by the robot's
-/// current `heading` (rad), then is pulled back to within `leash_m` of the pelvis at `pos_xy`
+/// planar velocity `lin_vel_heading` (heading frame) turned into the world by `heading` (rad:
+/// the robot's, or the heading reference's), then is pulled back to within `leash_m` of the pelvis at `pos_xy`
 /// (so a robot that fell far behind is not chasing a point it can never reach).
 pub fn advance_root_reference(
     root_ref_xy: [f64; 2],

@@ -195,6 +195,11 @@ impl EnvConfig {
             "root_pos_error is privileged (a real G1 has no odometry for it): it belongs in obs.critic",
         )?;
         require(
+            !self.obs.actor.contains(&ObsTerm::RootHeadingError),
+            "obs.actor",
+            "root_heading_error is privileged (a real G1 has no odometry for it): it belongs in obs.critic",
+        )?;
+        require(
             self.terminations.root_error_m == 0.0
                 || self.terminations.root_error_m < self.commands.root_leash_m,
             "terminations.root_error_m",
@@ -238,6 +243,7 @@ impl CommandConfig {
             non_negative("hand_speed", v)?;
         }
         positive("root_leash_m", self.root_leash_m)?;
+        non_negative("heading_leash_rad", self.heading_leash_rad)?;
         box3("left_foot_box", &self.left_foot_box)
     }
 }

@@ -236,6 +236,7 @@ fn tracking_rewards_follow_their_kernels() {
         foot_z_stand: 0.0,
         // The reset base stands above the origin: the reference 0.3 m ahead of it.
         root_ref_xy: [0.3, 0.0],
+        root_ref_heading: None,
     };
     let r = RewardConfig {
         root_pos: 2.0,
@@ -394,6 +395,83 @@ fn root_reference_integrates_the_command_and_its_termination_fires_on_standing()
         .unwrap();
     assert!((20..=35).contains(&first_over), "{first_over}");
     assert_eq!(run(0.15).0, Some(first_over));
+}
+
+/// The heading reference integrates the yaw command and stays on its leash, wrapped to
+/// (−π, π]; with it on, the root position reference advances along the reference's arc (the
+/// analytic integral of a constant-rate turn), and a standing G1Env under a yaw command observes
+/// the heading error grow at the commanded rate up to the leash.
+#[test]
+fn heading_reference_integrates_the_yaw_command_and_turns_the_root_reference() {
+    use ceer_env::commands::Command;
+    use ceer_env::terms::{ObsTerm, advance_heading_reference, advance_root_reference, wrap_angle};
+    use std::f64::consts::PI;
+    assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
+    assert!((wrap_angle(-PI) - PI).abs() < 1e-12, "(−π, π]");
+    // 0.5 rad/s for 1 s with the robot turning along: +0.5 rad, no leash involved.
+    let (mut r, dt) = (0.0, 0.02);
+    for _ in 0..50 {
+        r = advance_heading_reference(r, r, 0.5, dt, 0.3);
+    }
+    assert!((r - 0.5).abs() < 1e-12, "{r}");
+    // A robot that does not turn holds the reference at the leash, on the commanded side.
+    let mut r = 0.0;
+    for _ in 0..200 {
+        r = advance_heading_reference(r, 0.0, -0.5, dt, 0.3);
+    }
+    assert!((r + 0.3).abs() < 1e-12, "{r}");
+    // Across ±π the reference wraps.
+    assert!((advance_heading_reference(3.1, 3.1, 1.0, 0.1, 0.5) - (3.2 - 2.0 * PI)).abs() < 1e-12);
+    // 0.3 m/s along a 0.5 rad/s turn for 2 s. Each step moves along the heading reached at
+    // its end, i.e. the midpoint rule on the arc turned ahead by half a step, ωdt/2:
+    // (v/ω)(sin(ωt + ωdt/2) − sin(ωdt/2), cos(ωdt/2) − cos(ωt + ωdt/2)), to O(dt²).
+    let (mut heading, mut p) = (0.0, [0.0; 2]);
+    for _ in 0..100 {
+        heading = advance_heading_reference(heading, heading, 0.5, dt, 0.3);
+        p = advance_root_reference(p, p, heading, [0.3, 0.0], dt, 9.0);
+    }
+    let (v, w, t) = (0.3f64, 0.5f64, 2.0f64);
+    let half = w * dt / 2.0;
+    let arc = [
+        v / w * ((w * t + half).sin() - half.sin()),
+        v / w * (half.cos() - (w * t + half).cos()),
+    ];
+    assert!(
+        (p[0] - arc[0]).abs() < 1e-5 && (p[1] - arc[1]).abs() < 1e-5,
+        "{p:?} vs {arc:?}"
+    );
+
+    // In a standing G1Env under a 0.5 rad/s command with a 0.4 rad leash, the observed heading
+    // error grows by 0.01 rad per step until it sits at the leash; off, it stays 0.
+    let run = |leash: f64| -> Vec<f32> {
+        let mut cfg = EnvConfig {
+            num_envs: 1,
+            seed: 4,
+            perturb: false,
+            actuation: ActuationKind::Stand,
+            ..EnvConfig::default()
+        };
+        cfg.randomize = RandomizeConfig::none();
+        cfg.commands.heading_leash_rad = leash;
+        cfg.obs.critic = vec![ObsTerm::RootHeadingError];
+        let mut env = G1Env::new(cfg).unwrap();
+        env.set_auto_reset(false);
+        let mut turn: Command = env.commands.nominal.command();
+        turn.yaw_rate = 0.5;
+        env.freeze_commands(Some(vec![turn])).unwrap();
+        env.reset();
+        let zeros = vec![0.0f32; env.action_dim()];
+        (0..60).map(|_| env.step(&zeros).critic_obs[0]).collect()
+    };
+    let on = run(0.4);
+    for (k, e) in on.iter().enumerate() {
+        let expected = (0.01 * (k + 1) as f64).min(0.4);
+        assert!(
+            (*e as f64 - expected).abs() < 2e-3,
+            "step {k}: {e} vs {expected}"
+        );
+    }
+    assert!(run(0.0).iter().all(|e| *e == 0.0));
 }
 
 /// The fixed velocity cases report a fall's upright time and the velocities of the steps before

@@ -154,6 +154,13 @@ pub fn term_info(term: ObsTerm) -> TermInfo {
             "m",
             "privileged: root position reference (the integrated velocity command) minus the pelvis position",
         ),
+        RootHeadingError => info(
+            "root_heading_error",
+            term,
+            "world yaw",
+            "rad",
+            "privileged: heading reference (the integrated yaw command) minus the robot's heading, wrapped to (-pi, pi]",
+        ),
     }
 }
 

@@ -1,7 +1,8 @@
 //! Seeded random numbers (ChaCha8, serialisable for exact resume).
 
 use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+/// The generator every seeded stream of the project uses.
+pub use rand_chacha::ChaCha8Rng;
 
 /// Creates the generator for `seed` and stream `stream` (independent streams per consumer).
 pub fn rng_from_seed(seed: u64, stream: u64) -> ChaCha8Rng {
