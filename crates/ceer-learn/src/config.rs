@@ -122,6 +122,10 @@ pub struct PolicyConfig {
     pub std_kind: StdKind,
     /// Empirical (running mean/var) normalisation of actor and critic observations.
     pub obs_normalization: bool,
+    /// Ceiling of the action std (0: none). Above 0, every PPO update ends by projecting each
+    /// action dimension's std to at most this value: a policy whose exploration noise grows
+    /// learns to rely on it, and its mean action then balances worse than its samples.
+    pub max_std: f32,
 }
 
 impl Default for PolicyConfig {
@@ -132,6 +136,7 @@ impl Default for PolicyConfig {
             init_noise_std: 1.0,
             std_kind: StdKind::PerAction,
             obs_normalization: false,
+            max_std: 0.0,
         }
     }
 }
@@ -350,7 +355,8 @@ impl PolicyConfig {
     pub fn check(&self) -> std::result::Result<(), FieldError> {
         widths("actor_hidden", &self.actor_hidden)?;
         widths("critic_hidden", &self.critic_hidden)?;
-        positive("init_noise_std", f64::from(self.init_noise_std))
+        positive("init_noise_std", f64::from(self.init_noise_std))?;
+        non_negative("max_std", f64::from(self.max_std))
     }
 }
 

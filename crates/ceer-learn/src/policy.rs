@@ -97,6 +97,17 @@ impl GaussianActor {
         *self.mlp.dims().last().expect("non-empty mlp")
     }
 
+    /// Projects every action dimension's std to at most `max_std` (> 0).
+    pub fn cap_std(&mut self, max_std: f32) {
+        let max_log = max_std.ln();
+        // A fresh leaf: the projection is not part of any gradient (the burn engine's
+        // autodiff graph would otherwise hold the clamp as a consumed node).
+        self.log_std = self
+            .log_std
+            .clone()
+            .map(|t| t.clamp_max(max_log).detach().require_grad());
+    }
+
     /// Log-std expanded to one value per action dimension (host copy).
     pub fn log_std_vec(&self) -> Vec<f32> {
         let v = to_vec(self.log_std.val());

@@ -274,6 +274,9 @@ impl<E: VecEnv> Runner<E> {
         let update_start = std::time::Instant::now();
         self.compute_returns();
         let stats = self.ppo.update(&self.storage, &mut self.rng);
+        if self.cfg.policy.max_std > 0.0 {
+            self.ppo.model.actor.cap_std(self.cfg.policy.max_std);
+        }
         let update_s = update_start.elapsed().as_secs_f64();
         self.iteration += 1;
         self.env_steps += self.steps_per_iteration();

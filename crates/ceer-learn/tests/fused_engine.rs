@@ -29,6 +29,7 @@ fn model(std_kind: StdKind, seed: u64) -> ActorCritic {
         init_noise_std: 0.7,
         std_kind,
         obs_normalization: false,
+        max_std: 0.0,
     };
     let mut rng = rng_from_seed(seed, 0);
     ActorCritic::new(&cfg, OBS, CRITIC_OBS, ACTIONS, &mut rng, &device())

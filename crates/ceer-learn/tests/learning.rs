@@ -35,3 +35,43 @@ fn hundred_thousand_steps_beat_a_random_policy() {
     assert!(mean > random + 500.0, "trained {mean} vs random {random}");
     assert!(mean > -500.0, "trained {mean}");
 }
+
+/// `policy.max_std` projects the std after every update: a run that starts at std 1.0 with a
+/// 0.25 ceiling is at 0.25 after its first update (to f32 rounding of the log) and never above
+/// it, on the fused and the burn engine; without a ceiling it stays above 0.5.
+#[test]
+fn max_std_caps_the_action_std_after_every_update() {
+    for engine in [
+        ceer_learn::UpdateEngine::Fused,
+        ceer_learn::UpdateEngine::Burn,
+    ] {
+        let mut cfg = anchor_config(3);
+        cfg.runner.num_envs = 8;
+        cfg.ppo.num_steps_per_env = 16;
+        cfg.ppo.engine = engine;
+        cfg.policy.init_noise_std = 1.0;
+        let free = {
+            let env = PendulumVecEnv::new(8, 3, PendulumObs::Full);
+            let mut r = Runner::new(env, cfg.clone()).unwrap();
+            r.learn(2, |_, _| Ok(())).unwrap();
+            r.ppo.model.actor.log_std_vec()
+        };
+        assert!(free.iter().all(|l| l.exp() > 0.5), "{free:?}");
+        cfg.policy.max_std = 0.25;
+        let env = PendulumVecEnv::new(8, 3, PendulumObs::Full);
+        let mut r = Runner::new(env, cfg).unwrap();
+        r.learn(2, |_, _| Ok(())).unwrap();
+        // The first update would leave the std near 1: it ends at the ceiling. Later updates
+        // may move it below, never above.
+        assert!(
+            (r.history[0].action_std - 0.25).abs() < 1e-6,
+            "{engine:?}: {}",
+            r.history[0].action_std
+        );
+        let capped = r.ppo.model.actor.log_std_vec();
+        assert!(
+            capped.iter().all(|l| l.exp() <= 0.25 + 1e-6),
+            "{engine:?}: {capped:?}"
+        );
+    }
+}

@@ -272,6 +272,7 @@ pub fn anchor_config(seed: u64) -> crate::config::TrainConfig {
             init_noise_std: 1.0,
             std_kind: StdKind::Scalar,
             obs_normalization: false,
+            max_std: 0.0,
         },
         runner: RunnerConfig {
             num_envs: 64,
