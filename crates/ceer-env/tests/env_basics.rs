@@ -310,12 +310,38 @@ fn tracking_termination_ends_the_episode_after_the_grace_time() {
     assert_eq!(run(0.5), None, "an error below the threshold never ends it");
 }
 
+/// One undisturbed G1Env on the stand gains, reset, without auto-reset, whose critic observes
+/// only `term`, with `configure` applied to its config and its command frozen at the nominal
+/// one changed by `command`.
+fn standing_env_under(
+    term: ceer_env::terms::ObsTerm,
+    configure: impl FnOnce(&mut EnvConfig),
+    command: impl FnOnce(&mut ceer_env::commands::Command),
+) -> G1Env {
+    let mut cfg = EnvConfig {
+        num_envs: 1,
+        seed: 4,
+        perturb: false,
+        actuation: ActuationKind::Stand,
+        ..EnvConfig::default()
+    };
+    cfg.randomize = RandomizeConfig::none();
+    cfg.obs.critic = vec![term];
+    configure(&mut cfg);
+    let mut env = G1Env::new(cfg).unwrap();
+    env.set_auto_reset(false);
+    let mut c = env.commands.nominal.command();
+    command(&mut c);
+    env.freeze_commands(Some(vec![c])).unwrap();
+    env.reset();
+    env
+}
+
 /// The root position reference integrates the commanded velocity in the robot's heading frame
 /// and stays on a leash; the root tracking termination ends an episode whose robot stands still
 /// under a walking command once the reference is `root_error_m` ahead, and never when off.
 #[test]
 fn root_reference_integrates_the_command_and_its_termination_fires_on_standing() {
-    use ceer_env::commands::Command;
     use ceer_env::terms::{ObsTerm, advance_root_reference};
     // Analytic: heading +90°, 0.3 m/s forward for 1 s moves the reference +0.3 m in world y;
     // the leash keeps it 0.5 m from a robot that does not move.
@@ -342,22 +368,11 @@ fn root_reference_integrates_the_command_and_its_termination_fires_on_standing()
     // Per step: the observed error and the pelvis's world xy.
     type Trace = Vec<([f32; 2], [f64; 2])>;
     let run = |root_error_m: f64| -> (Option<usize>, Trace) {
-        let mut cfg = EnvConfig {
-            num_envs: 1,
-            seed: 4,
-            perturb: false,
-            actuation: ActuationKind::Stand,
-            ..EnvConfig::default()
-        };
-        cfg.randomize = RandomizeConfig::none();
-        cfg.terminations.root_error_m = root_error_m;
-        cfg.obs.critic = vec![ObsTerm::RootPosError];
-        let mut env = G1Env::new(cfg).unwrap();
-        env.set_auto_reset(false);
-        let mut walk: Command = env.commands.nominal.command();
-        walk.lin_vel = [0.3, 0.0];
-        env.freeze_commands(Some(vec![walk])).unwrap();
-        env.reset();
+        let mut env = standing_env_under(
+            ObsTerm::RootPosError,
+            |cfg| cfg.terminations.root_error_m = root_error_m,
+            |walk| walk.lin_vel = [0.3, 0.0],
+        );
         let zeros = vec![0.0f32; env.action_dim()];
         let mut errors = Vec::new();
         let ended = (0..100).find(|_| {
@@ -403,7 +418,6 @@ fn root_reference_integrates_the_command_and_its_termination_fires_on_standing()
 /// the heading error grow at the commanded rate up to the leash.
 #[test]
 fn heading_reference_integrates_the_yaw_command_and_turns_the_root_reference() {
-    use ceer_env::commands::Command;
     use ceer_env::terms::{ObsTerm, advance_heading_reference, advance_root_reference, wrap_angle};
     use std::f64::consts::PI;
     assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
@@ -444,22 +458,11 @@ fn heading_reference_integrates_the_yaw_command_and_turns_the_root_reference() {
     // In a standing G1Env under a 0.5 rad/s command with a 0.4 rad leash, the observed heading
     // error grows by 0.01 rad per step until it sits at the leash; off, it stays 0.
     let run = |leash: f64| -> Vec<f32> {
-        let mut cfg = EnvConfig {
-            num_envs: 1,
-            seed: 4,
-            perturb: false,
-            actuation: ActuationKind::Stand,
-            ..EnvConfig::default()
-        };
-        cfg.randomize = RandomizeConfig::none();
-        cfg.commands.heading_leash_rad = leash;
-        cfg.obs.critic = vec![ObsTerm::RootHeadingError];
-        let mut env = G1Env::new(cfg).unwrap();
-        env.set_auto_reset(false);
-        let mut turn: Command = env.commands.nominal.command();
-        turn.yaw_rate = 0.5;
-        env.freeze_commands(Some(vec![turn])).unwrap();
-        env.reset();
+        let mut env = standing_env_under(
+            ObsTerm::RootHeadingError,
+            |cfg| cfg.commands.heading_leash_rad = leash,
+            |turn| turn.yaw_rate = 0.5,
+        );
         let zeros = vec![0.0f32; env.action_dim()];
         (0..60).map(|_| env.step(&zeros).critic_obs[0]).collect()
     };
