@@ -18,8 +18,8 @@ use ceer_env::protocol::{
     ProtocolConfig, StiffnessReport, protocol_env_config, run_env_stiffness_protocol,
 };
 use ceer_env::tracking::{
-    FixedCaseResult, TrackingConfig, TrackingReport, fixed_cases, run_fixed_cases, run_tracking,
-    tracking_env_config,
+    FixedCaseResult, FixedCaseTrace, TrackingConfig, TrackingReport, fixed_cases,
+    run_fixed_cases_traced, run_tracking, tracking_env_config,
 };
 use ceer_learn::{DeterministicPolicy, Runner};
 use clap::Args;
@@ -197,6 +197,8 @@ struct Figures {
     tracking: TrackingReport,
     survival: TrackingReport,
     fixed: Vec<FixedCaseResult>,
+    /// Every upright step of the fixed cases (`fixed_cases_trace.csv`).
+    fixed_trace: FixedCaseTrace,
 }
 
 fn measure(
@@ -234,7 +236,7 @@ fn measure(
     let mut fixed_cfg = protocol_env_config(&train, &protocol);
     fixed_cfg.num_envs = cases.len();
     let mut env = build_env(fixed_cfg, cfg)?;
-    let fixed = run_fixed_cases(
+    let (fixed, fixed_trace) = run_fixed_cases_traced(
         &mut env,
         &mut as_env_policy(name, student),
         &cases,
@@ -247,6 +249,7 @@ fn measure(
         tracking,
         survival,
         fixed,
+        fixed_trace,
     })
 }
 
@@ -401,6 +404,9 @@ pub fn run(args: BackboneArgs) -> Result<()> {
         "mean"
     });
     write_json(&args.out.join("backbone.json"), &s)?;
+    let trace_path = args.out.join("fixed_cases_trace.csv");
+    std::fs::write(&trace_path, figures.fixed_trace.to_csv())
+        .with_context(|| format!("writing {}", trace_path.display()))?;
     write_json(&args.out.join("student_report.json"), &figures.student)?;
     write_json(&args.out.join("pd_report.json"), &figures.pd_only)?;
     write_json(

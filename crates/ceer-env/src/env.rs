@@ -318,6 +318,9 @@ struct EnvSlot {
     /// The heading reference (world yaw, rad; `commands.heading_leash_rad`).
     #[serde(default)]
     root_ref_heading: f64,
+    /// Per foot, the time since it last carried a normal force (s; `rewards.feet_air_time`).
+    #[serde(default)]
+    foot_air_s: [f64; 2],
 }
 
 /// N batched G1 environments.
@@ -536,6 +539,7 @@ impl G1Env {
                         ^ (e as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
                 ),
                 foot_prev: [[0.0; 3]; 2],
+                foot_air_s: [0.0; 2],
                 gait: GaitClock::default(),
                 hand_error_steps: 0,
                 root_ref_xy: [0.0; 2],
@@ -757,6 +761,26 @@ impl G1Env {
     /// Frame indices of the hands' EE points `[left, right]`.
     pub fn hand_frames(&self) -> [usize; 2] {
         self.hand_frames
+    }
+
+    /// Frame indices of the feet's sole points `[left, right]`.
+    pub fn foot_frames(&self) -> [usize; 2] {
+        self.foot_frames
+    }
+
+    /// Whether foot `f` (0 left, 1 right) of env `e` carries a normal force now.
+    pub fn foot_in_contact(&self, e: usize, f: usize) -> bool {
+        crate::terms::foot_in_contact(&self.view(e), &self.foot_candidates[f])
+    }
+
+    /// The gait clock's phase of env `e` (cycles, 0 while standing).
+    pub fn gait_phase(&self, e: usize) -> f64 {
+        self.slots[e].gait.phase
+    }
+
+    /// The heading reference of env `e` (world yaw, rad; `commands.heading_leash_rad`).
+    pub fn heading_reference(&self, e: usize) -> f64 {
+        self.slots[e].root_ref_heading
     }
 
     /// Resets the environments flagged in `done` (one flag per environment) after a step taken
@@ -1039,6 +1063,7 @@ impl G1Env {
                 env: e,
             };
             self.slots[e].foot_prev = self.foot_frames.map(|f| v.frame_pos_world(f));
+            self.slots[e].foot_air_s = [0.0; 2];
             let fd = self.frame_dim;
             let h = self.cfg.obs.history;
             let mut frame_buf = vec![0.0; fd];
@@ -1050,6 +1075,15 @@ impl G1Env {
     }
 
     fn term_inputs<'a>(&'a self, e: usize, foot_speed_sq: [f64; 2]) -> TermInputs<'a> {
+        self.term_inputs_with_touchdowns(e, foot_speed_sq, [None; 2])
+    }
+
+    fn term_inputs_with_touchdowns<'a>(
+        &'a self,
+        e: usize,
+        foot_speed_sq: [f64; 2],
+        touchdown_air_s: [Option<f64>; 2],
+    ) -> TermInputs<'a> {
         let nj = self.model.n_joints();
         let p = &self.slots[e].params;
         TermInputs {
@@ -1067,6 +1101,7 @@ impl G1Env {
             friction: p.friction,
             payload: p.payload,
             foot_speed_sq,
+            touchdown_air_s,
             foot_candidates: [&self.foot_candidates[0], &self.foot_candidates[1]],
             waist_joints: &self.waist_joints,
             leg_joints: &self.leg_joints,
@@ -1349,7 +1384,8 @@ impl G1Env {
             let root_lost = self.cfg.terminations.root_error_m > 0.0
                 && root_error_sq(&v, self.slots[e].root_ref_xy).sqrt()
                     > self.cfg.terminations.root_error_m;
-            let t = self.term_inputs(e, speed_sq);
+            let (touchdowns, air_next) = self.touchdowns(e, dt);
+            let t = self.term_inputs_with_touchdowns(e, speed_sq, touchdowns);
             let terms = reward_terms(&self.cfg.rewards, &v, &t, &torques);
             let mut r = terms.iter().sum::<f64>() * dt;
             let ended = fell || lost || root_lost;
@@ -1367,6 +1403,7 @@ impl G1Env {
             };
             crate::terms::add_episode_terms(&mut slot.term_sums, step_terms, dt, extra);
             slot.foot_prev = feet;
+            slot.foot_air_s = air_next;
             slot.steps += 1;
             slot.ret += r;
             let timeout = !ended && slot.steps >= episode_steps;
@@ -1384,6 +1421,16 @@ impl G1Env {
                 });
             }
         }
+    }
+
+    /// Per foot of env `e` after a policy step of `dt`: its air time if it touched down in this
+    /// step (in contact now, not before), and its air time from now on (0 in contact).
+    fn touchdowns(&self, e: usize, dt: f64) -> ([Option<f64>; 2], [f64; 2]) {
+        let air = self.slots[e].foot_air_s;
+        let contact = [0, 1].map(|f| self.foot_in_contact(e, f));
+        let touchdown = [0, 1].map(|f| (contact[f] && air[f] > 0.0).then_some(air[f]));
+        let next = [0, 1].map(|f| if contact[f] { 0.0 } else { air[f] + dt });
+        (touchdown, next)
     }
 
     /// The PD torques the actuators currently produce in env `e` (for the torque penalty).

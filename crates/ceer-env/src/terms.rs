@@ -193,6 +193,9 @@ pub struct TermInputs<'a> {
     pub payload: [f64; 4],
     /// Horizontal speed² of each foot over the last policy step (m/s)², by finite differences.
     pub foot_speed_sq: [f64; 2],
+    /// Per foot, the time it was in the air before touching down in this policy step (s), or
+    /// `None` if it did not touch down now ([`RewardConfig::feet_air_time`]).
+    pub touchdown_air_s: [Option<f64>; 2],
     /// Contact candidates of each foot (indices into `data.candidates`).
     pub foot_candidates: [&'a [usize]; 2],
     /// The arm reference (reachable hand targets only).
@@ -524,6 +527,13 @@ pub struct RewardConfig {
     pub joint_vel: f64,
     /// Penalty on termination (not on time-out).
     pub termination: f64,
+    /// Per touchdown while walking, `min(t_air, 2 t*) − t*` with t* =
+    /// `feet_air_time_target_s` (the legged_gym / official CEER2 feet-air-time term, saturated):
+    /// a foot that skims the ground makes many short "steps", each costing about t*, and a real
+    /// swing of t* or longer pays. The official backbone weights it 10.
+    pub feet_air_time: f64,
+    /// t* of [`Self::feet_air_time`] (s).
+    pub feet_air_time_target_s: f64,
     /// mean_j exp(−(q_j − q_ref,j)² / σ²) over the 14 arm joints, towards the arm reference of
     /// reachable hand targets (0 without one).
     pub arm_joint_pos: f64,
@@ -582,6 +592,8 @@ impl Default for RewardConfig {
             orientation: 0.0,
             joint_vel: 0.0,
             termination: -10.0,
+            feet_air_time: 0.0,
+            feet_air_time_target_s: 0.3,
             arm_joint_pos: 0.0,
             arm_joint_pos_sigma: 0.3,
             waist_joint_pos: 0.0,
@@ -618,10 +630,11 @@ pub const REWARD_NAMES: [&str; N_REWARD_TERMS] = [
     "waist_joint_pos",
     "leg_gait_ref",
     "root_pos",
+    "feet_air_time",
 ];
 
 /// Number of reward terms.
-pub const N_REWARD_TERMS: usize = 22;
+pub const N_REWARD_TERMS: usize = 23;
 
 /// The per-episode reward sums an ended [`crate::env::Episode`] reports: the terms of
 /// [`REWARD_NAMES`] (each × the policy dt, as in the reward), then `termination` (the termination
@@ -792,7 +805,22 @@ pub fn reward_terms(
         cfg.waist_joint_pos * waist,
         cfg.leg_gait_ref * leg_gait_ref,
         cfg.root_pos * kernel(root_error_sq(v, t.root_ref_xy), cfg.root_pos_sigma),
+        cfg.feet_air_time * feet_air_time(cfg, t),
     ]
+}
+
+/// Σ over feet touching down now of `min(t_air, 2 t*) − t*`, 0 while standing
+/// ([`RewardConfig::feet_air_time`]).
+fn feet_air_time(cfg: &RewardConfig, t: &TermInputs<'_>) -> f64 {
+    if !t.gait.walking {
+        return 0.0;
+    }
+    let target = cfg.feet_air_time_target_s;
+    t.touchdown_air_s
+        .iter()
+        .flatten()
+        .map(|air| air.min(2.0 * target) - target)
+        .sum()
 }
 
 /// ‖p_ref − p_root‖² in the plane (m²).

@@ -296,6 +296,104 @@ pub fn run_fixed_cases(
     duration_s: f64,
     measure_s: f64,
 ) -> Result<Vec<FixedCaseResult>, TrackingError> {
+    run_fixed_cases_traced(env, policy, cases, duration_s, measure_s).map(|(r, _)| r)
+}
+
+/// Per-step record of [`run_fixed_cases_traced`]: one row per environment and policy step
+/// while it is upright, the columns named in `columns`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FixedCaseTrace {
+    /// Column names, with units.
+    pub columns: Vec<String>,
+    /// Rows (`columns.len()` values each).
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl FixedCaseTrace {
+    /// The trace as CSV text (header line, one line per row).
+    pub fn to_csv(&self) -> String {
+        let mut out = self.columns.join(",");
+        out.push('\n');
+        for row in &self.rows {
+            let cells: Vec<String> = row.iter().map(|x| format!("{x:.6}")).collect();
+            out.push_str(&cells.join(","));
+            out.push('\n');
+        }
+        out
+    }
+}
+
+/// The columns of a [`FixedCaseTrace`] for `env`'s joints.
+fn trace_columns(env: &G1Env) -> Vec<String> {
+    let mut columns: Vec<String> = [
+        "case",
+        "t_s",
+        "x_m",
+        "y_m",
+        "z_m",
+        "heading_rad",
+        "heading_ref_rad",
+        "v_fwd_mps",
+        "v_lat_mps",
+        "yaw_rate_radps",
+        "gait_phase",
+        "contact_left",
+        "contact_right",
+        "foot_yaw_left_rad",
+        "foot_yaw_right_rad",
+    ]
+    .map(String::from)
+    .to_vec();
+    let names: Vec<String> = env.model.joints.iter().map(|j| j.name.clone()).collect();
+    columns.extend(names.iter().map(|n| format!("q/{n}")));
+    columns.extend(names.iter().map(|n| format!("action/{n}")));
+    columns
+}
+
+/// One trace row of env `e` at time `t_s`.
+fn trace_row(env: &G1Env, case: usize, e: usize, t_s: f64) -> Vec<f64> {
+    let v = env.view(e);
+    let p = v.base_pos_world();
+    let (lin, yaw_rate) = base_velocity(&v);
+    let foot_yaw = |f: usize| {
+        let r = v.body_rot(env.model.frames[env.foot_frames()[f]].body);
+        r[1][0].atan2(r[0][0])
+    };
+    let flag = |b: bool| if b { 1.0 } else { 0.0 };
+    let mut row = vec![
+        case as f64,
+        t_s,
+        p[0],
+        p[1],
+        p[2],
+        v.heading(),
+        env.heading_reference(e),
+        lin[0],
+        lin[1],
+        yaw_rate,
+        env.gait_phase(e),
+        flag(env.foot_in_contact(e, 0)),
+        flag(env.foot_in_contact(e, 1)),
+        foot_yaw(0),
+        foot_yaw(1),
+    ];
+    let nj = env.model.n_joints();
+    row.extend((0..nj).map(|j| v.q(j)));
+    let na = env.action_dim();
+    let actions = &env.last_sent_actions()[e * na..(e + 1) * na];
+    row.extend((0..nj).map(|j| actions.get(j).map_or(0.0, |&a| a as f64)));
+    row
+}
+
+/// [`run_fixed_cases`], also recording every upright step of every case ([`FixedCaseTrace`]):
+/// pose, heading-frame velocity, gait phase, foot contacts and yaws, joint positions and actions.
+pub fn run_fixed_cases_traced(
+    env: &mut G1Env,
+    policy: &mut dyn EnvPolicy,
+    cases: &[FixedCase],
+    duration_s: f64,
+    measure_s: f64,
+) -> Result<(Vec<FixedCaseResult>, FixedCaseTrace), TrackingError> {
     let n = env.num_envs();
     if n != cases.len() {
         return Err(TrackingError::Invalid(format!(
@@ -319,6 +417,10 @@ pub fn run_fixed_cases(
     let mut fell = vec![false; n];
     // Per env, the velocities of every upright step: the mean is over the last `window` of them.
     let mut upright: Vec<Vec<([f64; 2], f64)>> = vec![Vec::new(); n];
+    let mut trace = FixedCaseTrace {
+        columns: trace_columns(env),
+        rows: Vec::new(),
+    };
     for k in 0..steps {
         let out = env.try_step(&actions)?;
         for (f, t) in fell.iter_mut().zip(&out.terminated) {
@@ -336,9 +438,13 @@ pub fn run_fixed_cases(
             };
             upright[e].push(base_velocity(&v));
         }
+        let t_s = (k + 1) as f64 * env.policy_dt();
+        for e in (0..n).filter(|&e| !fell[e]) {
+            trace.rows.push(trace_row(env, e, e, t_s));
+        }
     }
     let dt = env.policy_dt();
-    Ok(cases
+    let results = cases
         .iter()
         .zip(upright)
         .zip(fell)
@@ -357,5 +463,6 @@ pub fn run_fixed_cases(
                 upright_s: samples.len() as f64 * dt,
             }
         })
-        .collect())
+        .collect();
+    Ok((results, trace))
 }

@@ -225,6 +225,7 @@ fn tracking_rewards_follow_their_kernels() {
         friction: 1.0,
         payload: [0.0; 4],
         foot_speed_sq: [0.0; 2],
+        touchdown_air_s: [Some(0.5), Some(0.05)],
         foot_candidates: [&[], &[]],
         arm_reference: None,
         waist_joints: &[],
@@ -240,9 +241,34 @@ fn tracking_rewards_follow_their_kernels() {
     };
     let r = RewardConfig {
         root_pos: 2.0,
+        feet_air_time: 10.0,
         ..RewardConfig::default()
     };
     let terms = reward_terms(&r, &v, &t, &zeros);
+    // Feet air time: nothing while standing (the default gait clock), whatever touches down.
+    let air_term = |terms: &[f64]| {
+        terms[REWARD_NAMES
+            .iter()
+            .position(|n| *n == "feet_air_time")
+            .unwrap()]
+    };
+    assert_eq!(air_term(&terms), 0.0);
+    // Walking, t* = 0.3 s: touchdowns after 0.5 s and 0.05 s pay 10 · (0.2 − 0.25); a swing of
+    // 1 s saturates at t*.
+    let walking = TermInputs {
+        gait: ceer_env::terms::GaitClock {
+            walking: true,
+            phase: 0.1,
+        },
+        ..t
+    };
+    let walk_terms = reward_terms(&r, &v, &walking, &zeros);
+    assert!((air_term(&walk_terms) - 10.0 * (0.2 - 0.25)).abs() < 1e-12);
+    let long = TermInputs {
+        touchdown_air_s: [Some(1.0), None],
+        ..walking
+    };
+    assert!((air_term(&reward_terms(&r, &v, &long, &zeros)) - 3.0).abs() < 1e-12);
     let term = |name: &str| terms[REWARD_NAMES.iter().position(|n| *n == name).unwrap()];
     let expected = r.hand_pos * 0.5 * (1.0 + (-1.0f64).exp());
     assert!(
