@@ -120,8 +120,13 @@ fn three_then_resume_to_six_equals_six() {
 fn sigkill_while_checkpointing_leaves_a_checkpoint_that_resumes() {
     let dir = scratch("sigkill");
     let out = dir.to_str().unwrap();
-    // A checkpoint every iteration, so a kill lands in or near a write.
-    for delay_ms in [1500u64, 2300] {
+    // A checkpoint every iteration, so a kill lands in or near a write. Each kill waits for a
+    // checkpoint newer than the last one first, so a loaded machine delays it instead of killing
+    // the run before it wrote anything.
+    let ckpt = dir.join("teacher.ckpt");
+    let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    for delay_ms in [300u64, 700] {
+        let before = modified(&ckpt);
         let mut child = Command::new(env!("CARGO_BIN_EXE_ceer"))
             .args(BASE)
             .args(["--phase", "teacher"])
@@ -141,6 +146,13 @@ fn sigkill_while_checkpointing_leaves_a_checkpoint_that_resumes() {
             .stderr(Stdio::null())
             .spawn()
             .unwrap();
+        while modified(&ckpt) == before {
+            assert!(
+                child.try_wait().unwrap().is_none(),
+                "training exited before its first checkpoint"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
         std::thread::sleep(std::time::Duration::from_millis(delay_ms));
         child.kill().unwrap(); // SIGKILL
         child.wait().unwrap();

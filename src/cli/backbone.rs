@@ -337,7 +337,7 @@ fn log(f: &Figures) {
     for c in &f.fixed {
         eprintln!(
             "fixed {}: commanded ({:.2}, {:.2}) m/s, {:.2} rad/s; achieved ({:.3}, {:.3}) m/s, \
-             {:.3} rad/s{}",
+             {:.3} rad/s; feet loaded {:.0} % / {:.0} %, action change {:.2}{}",
             c.case.name,
             c.case.lin_vel_mps[0],
             c.case.lin_vel_mps[1],
@@ -345,6 +345,9 @@ fn log(f: &Figures) {
             c.achieved_lin_vel_mps[0],
             c.achieved_lin_vel_mps[1],
             c.achieved_yaw_rate_radps,
+            100.0 * c.foot_load_fraction[0],
+            100.0 * c.foot_load_fraction[1],
+            c.action_change_sq,
             if c.fell {
                 format!(
                     " (fell after {:.1} s; means over its last upright steps)",

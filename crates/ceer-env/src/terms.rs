@@ -534,6 +534,14 @@ pub struct RewardConfig {
     pub feet_air_time: f64,
     /// t* of [`Self::feet_air_time`] (s).
     pub feet_air_time_target_s: f64,
+    /// While walking, mean over the feet of exp(−(z_f − z_ref,f)² / σ²), with z_ref the
+    /// standing foot height plus `gait.swing_height_m` × the clock's swing bump (0 in stance):
+    /// a foot height reference from the gait clock. Unlike `swing_height` (which only sees feet
+    /// already off the ground) it pays nothing for a foot that stays down through its swing, so
+    /// a skating gait cannot collect it.
+    pub foot_height_ref: f64,
+    /// σ of [`Self::foot_height_ref`] (m).
+    pub foot_height_ref_sigma: f64,
     /// mean_j exp(−(q_j − q_ref,j)² / σ²) over the 14 arm joints, towards the arm reference of
     /// reachable hand targets (0 without one).
     pub arm_joint_pos: f64,
@@ -594,6 +602,8 @@ impl Default for RewardConfig {
             termination: -10.0,
             feet_air_time: 0.0,
             feet_air_time_target_s: 0.3,
+            foot_height_ref: 0.0,
+            foot_height_ref_sigma: 0.03,
             arm_joint_pos: 0.0,
             arm_joint_pos_sigma: 0.3,
             waist_joint_pos: 0.0,
@@ -631,10 +641,11 @@ pub const REWARD_NAMES: [&str; N_REWARD_TERMS] = [
     "leg_gait_ref",
     "root_pos",
     "feet_air_time",
+    "foot_height_ref",
 ];
 
 /// Number of reward terms.
-pub const N_REWARD_TERMS: usize = 23;
+pub const N_REWARD_TERMS: usize = 24;
 
 /// The per-episode reward sums an ended [`crate::env::Episode`] reports: the terms of
 /// [`REWARD_NAMES`] (each × the policy dt, as in the reward), then `termination` (the termination
@@ -806,6 +817,7 @@ pub fn reward_terms(
         cfg.leg_gait_ref * leg_gait_ref,
         cfg.root_pos * kernel(root_error_sq(v, t.root_ref_xy), cfg.root_pos_sigma),
         cfg.feet_air_time * feet_air_time(cfg, t),
+        cfg.foot_height_ref * foot_height_ref(cfg, v, t),
     ]
 }
 
@@ -820,6 +832,22 @@ fn feet_air_time(cfg: &RewardConfig, t: &TermInputs<'_>) -> f64 {
         .iter()
         .flatten()
         .map(|air| air.min(2.0 * target) - target)
+        .sum()
+}
+
+/// Mean over the feet of exp(−(z_f − z_ref,f)² / σ²) while walking, 0 while standing
+/// ([`RewardConfig::foot_height_ref`]).
+fn foot_height_ref(cfg: &RewardConfig, v: &EnvView<'_>, t: &TermInputs<'_>) -> f64 {
+    if !t.gait.walking {
+        return 0.0;
+    }
+    (0..2)
+        .map(|f| {
+            let z = v.frame_pos_world(t.foot_frames[f])[2];
+            let z_ref =
+                t.foot_z_stand + t.gait_cfg.swing_height_m * t.gait.swing_bump(t.gait_cfg, f);
+            0.5 * kernel((z - z_ref).powi(2), cfg.foot_height_ref_sigma)
+        })
         .sum()
 }
 

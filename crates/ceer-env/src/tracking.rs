@@ -283,6 +283,24 @@ pub struct FixedCaseResult {
     pub fell: bool,
     /// Time upright (s): the whole duration unless it fell.
     pub upright_s: f64,
+    /// Share of the window's steps in which each foot (left, right) carries load: a walking
+    /// gait leaves each foot about the gait clock's swing share in the air, a foot that slides
+    /// instead of stepping stays near 1.
+    #[serde(default)]
+    pub foot_load_fraction: [f64; 2],
+    /// Mean over the window of Σ_j (a_j,t − a_j,t−1)² of the policy's actions: a smooth
+    /// policy is near 0, one that vibrates to move is far above.
+    #[serde(default)]
+    pub action_change_sq: f64,
+}
+
+/// What one upright step of a fixed case contributes to its window means.
+#[derive(Clone, Copy, Debug)]
+struct FixedSample {
+    lin: [f64; 2],
+    yaw_rate: f64,
+    load: [bool; 2],
+    action_change_sq: f64,
 }
 
 /// Runs each of `cases` in one environment of `env` (`cases.len()` environments; build it
@@ -416,7 +434,9 @@ pub fn run_fixed_cases_traced(
     let mut actions = policy.act(env.reset(), n)?;
     let mut fell = vec![false; n];
     // Per env, the velocities of every upright step: the mean is over the last `window` of them.
-    let mut upright: Vec<Vec<([f64; 2], f64)>> = vec![Vec::new(); n];
+    let mut upright: Vec<Vec<FixedSample>> = vec![Vec::new(); n];
+    let na = env.action_dim();
+    let mut prev_actions = env.last_sent_actions().to_vec();
     let mut trace = FixedCaseTrace {
         columns: trace_columns(env),
         rows: Vec::new(),
@@ -436,8 +456,21 @@ pub fn run_fixed_cases_traced(
                 data: &env.data,
                 env: e,
             };
-            upright[e].push(base_velocity(&v));
+            let (lin, yaw_rate) = base_velocity(&v);
+            let sent = &env.last_sent_actions()[e * na..(e + 1) * na];
+            let change: f64 = sent
+                .iter()
+                .zip(&prev_actions[e * na..(e + 1) * na])
+                .map(|(a, b)| f64::from(a - b).powi(2))
+                .sum();
+            upright[e].push(FixedSample {
+                lin,
+                yaw_rate,
+                load: [env.foot_in_contact(e, 0), env.foot_in_contact(e, 1)],
+                action_change_sq: change,
+            });
         }
+        prev_actions.copy_from_slice(env.last_sent_actions());
         let t_s = (k + 1) as f64 * env.policy_dt();
         for e in (0..n).filter(|&e| !fell[e]) {
             trace.rows.push(trace_row(env, e, e, t_s));
@@ -450,16 +483,16 @@ pub fn run_fixed_cases_traced(
         .zip(fell)
         .map(|((case, samples), fell)| {
             let last = &samples[samples.len().saturating_sub(window)..];
-            let m = last.len() as f64;
-            let lin = last
-                .iter()
-                .fold([0.0; 2], |a, (l, _)| [a[0] + l[0], a[1] + l[1]]);
-            let yaw: f64 = last.iter().map(|(_, w)| w).sum();
+            let m = last.len().max(1) as f64;
+            let mean = |f: &dyn Fn(&FixedSample) -> f64| last.iter().map(f).sum::<f64>() / m;
+            let share = |b: bool| if b { 1.0 } else { 0.0 };
             FixedCaseResult {
                 case: case.clone(),
-                achieved_lin_vel_mps: [lin[0] / m, lin[1] / m],
-                achieved_yaw_rate_radps: yaw / m,
+                achieved_lin_vel_mps: [mean(&|x| x.lin[0]), mean(&|x| x.lin[1])],
+                achieved_yaw_rate_radps: mean(&|x| x.yaw_rate),
                 fell,
+                foot_load_fraction: [mean(&|x| share(x.load[0])), mean(&|x| share(x.load[1]))],
+                action_change_sq: mean(&|x| x.action_change_sq),
                 upright_s: samples.len() as f64 * dt,
             }
         })

@@ -269,6 +269,41 @@ fn tracking_rewards_follow_their_kernels() {
         ..walking
     };
     assert!((air_term(&reward_terms(&r, &v, &long, &zeros)) - 3.0).abs() < 1e-12);
+    // Foot height reference: the standing pose's feet at z_stand, the left foot at mid-swing
+    // (phase 0.55 + 0.45 / 2): its reference is 0.08 m higher, the right foot's (phase 0.275,
+    // stance) is its own height: 0.5 e^{-(0.08 / 0.03)^2} + 0.5; nothing while standing.
+    let height_term = |terms: &[f64]| {
+        terms[REWARD_NAMES
+            .iter()
+            .position(|n| *n == "foot_height_ref")
+            .unwrap()]
+    };
+    let r = RewardConfig {
+        foot_height_ref: 1.0,
+        ..r
+    };
+    let z_left = v.frame_pos_world(feet[0])[2];
+    let z_right = v.frame_pos_world(feet[1])[2];
+    assert!((z_left - z_right).abs() < 1e-9, "a symmetric standing pose");
+    let mid_swing = TermInputs {
+        gait: ceer_env::terms::GaitClock {
+            walking: true,
+            phase: 0.55 + 0.45 / 2.0,
+        },
+        foot_z_stand: z_left,
+        ..long
+    };
+    let expected = 0.5 * (-(0.08f64 / 0.03).powi(2)).exp() + 0.5;
+    let got = height_term(&reward_terms(&r, &v, &mid_swing, &zeros));
+    assert!(
+        (got - expected).abs() < 1e-9,
+        "foot_height_ref {got} vs {expected}"
+    );
+    let standing = TermInputs {
+        gait: Default::default(),
+        ..mid_swing
+    };
+    assert_eq!(height_term(&reward_terms(&r, &v, &standing, &zeros)), 0.0);
     let term = |name: &str| terms[REWARD_NAMES.iter().position(|n| *n == name).unwrap()];
     let expected = r.hand_pos * 0.5 * (1.0 + (-1.0f64).exp());
     assert!(
@@ -531,6 +566,9 @@ fn fixed_cases_report_upright_time_and_the_velocity_before_a_fall() {
             } else {
                 assert!((r.upright_s - 6.0).abs() < 1e-9, "{r:?}");
                 assert!(r.achieved_lin_vel_mps[0].abs() < 0.05, "{r:?}");
+                // Standing on both feet with constant (zero) actions.
+                assert_eq!(r.foot_load_fraction, [1.0, 1.0], "{r:?}");
+                assert_eq!(r.action_change_sq, 0.0, "{r:?}");
             }
         }
     }

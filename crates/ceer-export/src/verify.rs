@@ -51,7 +51,7 @@ fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let bytes = crate::error::read(path)?;
     serde_json::from_slice(&bytes).map_err(|source| ExportError::Json {
         path: path.to_path_buf(),
-        source,
+        cause: source,
     })
 }
 

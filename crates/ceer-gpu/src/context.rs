@@ -14,13 +14,12 @@ pub enum GpuError {
         reason: String,
     },
     /// The adapter refused to create a device.
-    #[error("adapter {adapter} could not create a device: {source}")]
+    #[error("adapter {adapter} could not create a device: {cause}")]
     Device {
         /// Adapter name.
         adapter: String,
         /// wgpu's error.
-        #[source]
-        source: wgpu::RequestDeviceError,
+        cause: wgpu::RequestDeviceError,
     },
     /// A kernel failed to compile or a pipeline failed validation.
     #[error("shader/pipeline error in {stage}: {message}")]
@@ -88,7 +87,7 @@ impl GpuContext {
         }))
         .map_err(|source| GpuError::Device {
             adapter: info.name.clone(),
-            source,
+            cause: source,
         })?;
         Ok(GpuContext {
             device,

@@ -31,12 +31,12 @@ pub enum LearnError {
         message: String,
     },
     /// I/O failure, with the path involved.
-    #[error("I/O error on {path}: {source}")]
+    #[error("I/O error on {path}: {cause}")]
     Io {
         /// Path being read or written.
         path: PathBuf,
         /// Underlying error.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// A checkpoint is truncated, corrupt, or of another version.
     #[error("corrupt checkpoint {path}: {message}")]
@@ -70,7 +70,7 @@ impl LearnError {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Self::Io {
             path: path.into(),
-            source,
+            cause: source,
         }
     }
 }

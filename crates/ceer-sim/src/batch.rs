@@ -159,124 +159,65 @@ struct Scratch {
     ws: Workspace<L>,
 }
 
-/// What of [`Data`] persists from one step to the next (inputs set by the environment layer and
-/// the last step's contact forces), for an exact snapshot of a batch; the rest (kinematics,
-/// accelerations, scratch) is recomputed from [`State`] by [`kinematics`] and the next step.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct DataSnapshot {
-    tau: Vec<f32>,
-    ext_force_world: Vec<f32>,
-    ext_point_body: Vec<f32>,
-    ext_torque_world: Vec<f32>,
-    ext_used: Vec<bool>,
-    qdd: Vec<f32>,
-    q_target: Vec<f32>,
-    kp: Vec<f32>,
-    kd: Vec<f32>,
-    friction: Vec<f32>,
-    nonfinite: Vec<bool>,
-    payload_mass: Vec<f32>,
-    payload_pos_body: Vec<f32>,
-    com_shift_body: Vec<f32>,
-    armature_scale: Vec<f32>,
-    contact_normal_force: Vec<f32>,
-    contact_tangent_force: Vec<f32>,
-}
-
-impl Data {
-    /// The persistent part of this batch's data.
-    pub fn snapshot(&self) -> DataSnapshot {
-        DataSnapshot {
-            tau: self.tau.clone(),
-            ext_force_world: self.ext_force_world.clone(),
-            ext_point_body: self.ext_point_body.clone(),
-            ext_torque_world: self.ext_torque_world.clone(),
-            ext_used: self.ext_used.clone(),
-            qdd: self.qdd.clone(),
-            q_target: self.q_target.clone(),
-            kp: self.kp.clone(),
-            kd: self.kd.clone(),
-            friction: self.friction.clone(),
-            nonfinite: self.nonfinite.clone(),
-            payload_mass: self.payload_mass.clone(),
-            payload_pos_body: self.payload_pos_body.clone(),
-            com_shift_body: self.com_shift_body.clone(),
-            armature_scale: self.armature_scale.clone(),
-            contact_normal_force: self.contact_normal_force.clone(),
-            contact_tangent_force: self.contact_tangent_force.clone(),
+/// Declares [`DataSnapshot`] and [`Data::snapshot`] / [`Data::restore`] from one list of the
+/// persistent buffers, so the three cannot disagree on which buffers a snapshot holds.
+macro_rules! persistent_data {
+    ($($f:ident: $t:ty),* $(,)?) => {
+        /// What of [`Data`] persists from one step to the next (inputs set by the environment
+        /// layer and the last step's contact forces), for an exact snapshot of a batch; the rest
+        /// (kinematics, accelerations, scratch) is recomputed from [`State`] by [`kinematics`]
+        /// and the next step.
+        #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+        pub struct DataSnapshot {
+            $($f: Vec<$t>,)*
         }
-    }
 
-    /// Restores a [`DataSnapshot`] of a batch of the same model and size (an error naming the
-    /// first buffer whose length differs; nothing is changed then).
-    pub fn restore(&mut self, s: &DataSnapshot) -> Result<(), String> {
-        let f32s: [(&str, &[f32], &[f32]); 15] = [
-            ("tau", &s.tau, &self.tau),
-            ("ext_force_world", &s.ext_force_world, &self.ext_force_world),
-            ("ext_point_body", &s.ext_point_body, &self.ext_point_body),
-            (
-                "ext_torque_world",
-                &s.ext_torque_world,
-                &self.ext_torque_world,
-            ),
-            ("qdd", &s.qdd, &self.qdd),
-            ("q_target", &s.q_target, &self.q_target),
-            ("kp", &s.kp, &self.kp),
-            ("kd", &s.kd, &self.kd),
-            ("friction", &s.friction, &self.friction),
-            ("payload_mass", &s.payload_mass, &self.payload_mass),
-            (
-                "payload_pos_body",
-                &s.payload_pos_body,
-                &self.payload_pos_body,
-            ),
-            ("com_shift_body", &s.com_shift_body, &self.com_shift_body),
-            ("armature_scale", &s.armature_scale, &self.armature_scale),
-            (
-                "contact_normal_force",
-                &s.contact_normal_force,
-                &self.contact_normal_force,
-            ),
-            (
-                "contact_tangent_force",
-                &s.contact_tangent_force,
-                &self.contact_tangent_force,
-            ),
-        ];
-        for (name, saved, mine) in f32s {
-            if saved.len() != mine.len() {
-                return Err(format!(
-                    "snapshot buffer {name} holds {} values, this batch {}",
-                    saved.len(),
-                    mine.len()
-                ));
+        impl Data {
+            /// The persistent part of this batch's data.
+            pub fn snapshot(&self) -> DataSnapshot {
+                DataSnapshot {
+                    $($f: self.$f.clone(),)*
+                }
+            }
+
+            /// Restores a [`DataSnapshot`] of a batch of the same model and size (an error
+            /// naming the first buffer whose length differs; nothing is changed then).
+            pub fn restore(&mut self, s: &DataSnapshot) -> Result<(), String> {
+                let lengths = [
+                    $((stringify!($f), s.$f.len(), self.$f.len()),)*
+                ];
+                if let Some((name, saved, mine)) = lengths.iter().find(|(_, a, b)| a != b) {
+                    return Err(format!(
+                        "snapshot buffer {name} holds {saved} values, this batch {mine}"
+                    ));
+                }
+                $(self.$f.copy_from_slice(&s.$f);)*
+                Ok(())
             }
         }
-        if s.ext_used.len() != self.ext_used.len() || s.nonfinite.len() != self.nonfinite.len() {
-            return Err("snapshot flags do not fit this batch".into());
-        }
-        self.tau.copy_from_slice(&s.tau);
-        self.ext_force_world.copy_from_slice(&s.ext_force_world);
-        self.ext_point_body.copy_from_slice(&s.ext_point_body);
-        self.ext_torque_world.copy_from_slice(&s.ext_torque_world);
-        self.ext_used.copy_from_slice(&s.ext_used);
-        self.qdd.copy_from_slice(&s.qdd);
-        self.q_target.copy_from_slice(&s.q_target);
-        self.kp.copy_from_slice(&s.kp);
-        self.kd.copy_from_slice(&s.kd);
-        self.friction.copy_from_slice(&s.friction);
-        self.nonfinite.copy_from_slice(&s.nonfinite);
-        self.payload_mass.copy_from_slice(&s.payload_mass);
-        self.payload_pos_body.copy_from_slice(&s.payload_pos_body);
-        self.com_shift_body.copy_from_slice(&s.com_shift_body);
-        self.armature_scale.copy_from_slice(&s.armature_scale);
-        self.contact_normal_force
-            .copy_from_slice(&s.contact_normal_force);
-        self.contact_tangent_force
-            .copy_from_slice(&s.contact_tangent_force);
-        Ok(())
-    }
+    };
 }
+
+// In the order of the serialised snapshot (checkpoints written before this list keep loading).
+persistent_data!(
+    tau: f32,
+    ext_force_world: f32,
+    ext_point_body: f32,
+    ext_torque_world: f32,
+    ext_used: bool,
+    qdd: f32,
+    q_target: f32,
+    kp: f32,
+    kd: f32,
+    friction: f32,
+    nonfinite: bool,
+    payload_mass: f32,
+    payload_pos_body: f32,
+    com_shift_body: f32,
+    armature_scale: f32,
+    contact_normal_force: f32,
+    contact_tangent_force: f32,
+);
 
 impl Data {
     /// Buffers for `state`'s environments.

@@ -12,12 +12,12 @@ use crate::model::{
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     /// The file could not be read.
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}: {cause}")]
     Io {
         /// File path.
         path: String,
         /// Cause.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// The XML is not a valid URDF.
     #[error("invalid URDF: {0}")]
@@ -109,7 +109,7 @@ pub struct LoadOptions {
 pub fn load_urdf_file(path: &Path, opts: &LoadOptions) -> Result<Model, ModelError> {
     let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
         path: path.display().to_string(),
-        source,
+        cause: source,
     })?;
     load_urdf_str(&text, opts)
 }

@@ -1026,3 +1026,21 @@ fn g1_model_structure() {
     assert_eq!(fixed.n_bodies(), 30);
     assert_eq!(fixed.joint_names(), G1_JOINTS);
 }
+
+/// A missing URDF names the file and the OS error once, also when the error is printed with its
+/// whole source chain (as the CLI prints errors).
+#[test]
+fn a_missing_urdf_names_the_file_and_the_os_error_once() {
+    let path = std::path::Path::new("/nonexistent/ceer/robot.urdf");
+    let err = load_urdf_file(path, &LoadOptions::default()).unwrap_err();
+    assert!(matches!(err, ModelError::Io { .. }));
+    let mut chain = err.to_string();
+    let mut source = std::error::Error::source(&err);
+    while let Some(s) = source {
+        chain.push_str(&format!(": {s}"));
+        source = s.source();
+    }
+    assert!(chain.contains("/nonexistent/ceer/robot.urdf"), "{chain}");
+    let os_text = std::fs::read(path).unwrap_err().to_string();
+    assert_eq!(chain.matches(&os_text).count(), 1, "{chain}");
+}

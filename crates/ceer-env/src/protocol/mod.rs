@@ -114,12 +114,12 @@ pub enum ProtocolError {
     #[error("step observer: {0}")]
     Observer(#[source] Box<dyn std::error::Error + Send + Sync>),
     /// A file could not be written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {cause}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// JSON encoding failed.
     #[error("JSON: {0}")]

@@ -90,7 +90,10 @@ impl StiffnessReport {
     pub fn write_outputs(&self, dir: &Path) -> Result<OutputFiles, ProtocolError> {
         let io = |path: &Path| {
             let path = path.to_path_buf();
-            move |source| ProtocolError::Io { path, source }
+            move |source| ProtocolError::Io {
+                path,
+                cause: source,
+            }
         };
         std::fs::create_dir_all(dir).map_err(io(dir))?;
         let files = OutputFiles {

@@ -116,12 +116,12 @@ pub const WORLD_FRAME: &str = "world";
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// The output file could not be created.
-    #[error("cannot create recording {path}: {source}")]
+    #[error("cannot create recording {path}: {cause}")]
     Create {
         /// The path asked for.
         path: PathBuf,
         /// The I/O error.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// An I/O error while writing or flushing.
     #[error("writing the recording: {0}")]

@@ -49,7 +49,7 @@ impl McapJsonWriter {
     pub fn create(path: &Path, model: &Model, compress: bool) -> Result<Self, RecordError> {
         let file = File::create(path).map_err(|source| RecordError::Create {
             path: path.to_path_buf(),
-            source,
+            cause: source,
         })?;
         let compression = compress.then_some(mcap::Compression::Zstd);
         let mut w = mcap::WriteOptions::new()
