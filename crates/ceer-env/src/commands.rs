@@ -259,6 +259,15 @@ impl CommandGenerator {
 
     /// Restores a [`CommandSnapshot`] of as many environments.
     pub fn restore(&mut self, s: CommandSnapshot) -> Result<(), String> {
+        self.check_fits(&s)?;
+        self.envs = s.envs;
+        self.frozen = s.frozen;
+        Ok(())
+    }
+
+    /// Whether a [`CommandSnapshot`] fits this generator (what [`Self::restore`] checks
+    /// before it changes anything).
+    pub fn check_fits(&self, s: &CommandSnapshot) -> Result<(), String> {
         if s.envs.len() != self.envs.len() {
             return Err(format!(
                 "the command snapshot holds {} environments, this generator {}",
@@ -266,8 +275,6 @@ impl CommandGenerator {
                 self.envs.len()
             ));
         }
-        self.envs = s.envs;
-        self.frozen = s.frozen;
         Ok(())
     }
 }

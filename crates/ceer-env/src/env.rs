@@ -707,25 +707,22 @@ impl G1Env {
         if !fits {
             return Err(bad("its shapes do not fit this batch".into()));
         }
-        // The fallible parts first; a failure rolls back what was restored before it.
-        let data_before = self.data.snapshot();
-        let commands_before = self.commands.snapshot();
-        self.data.restore(&s.data).map_err(bad)?;
-        if let Err(e) = self.commands.restore(s.commands) {
-            self.data
-                .restore(&data_before)
-                .expect("the batch's own data fits");
-            return Err(bad(e));
-        }
-        if let Err(e) = self.perturbations.restore(s.perturbations) {
-            self.data
-                .restore(&data_before)
-                .expect("the batch's own data fits");
-            self.commands
-                .restore(commands_before)
-                .expect("the batch's own commands fit");
-            return Err(bad(e));
-        }
+        // Every part is checked before any is restored, so a snapshot that does not fit
+        // changes nothing.
+        self.data.check_fits(&s.data).map_err(bad)?;
+        self.commands.check_fits(&s.commands).map_err(bad)?;
+        self.perturbations
+            .check_fits(&s.perturbations)
+            .map_err(bad)?;
+        self.data
+            .restore(&s.data)
+            .expect("the data snapshot was checked");
+        self.commands
+            .restore(s.commands)
+            .expect("the command snapshot was checked");
+        self.perturbations
+            .restore(s.perturbations)
+            .expect("the perturbation snapshot was checked");
         self.state = s.state;
         self.slots = s.slots;
         self.filtered_action = s.filtered_action;

@@ -319,16 +319,23 @@ impl PerturbationScheduler {
 
     /// Restores a [`SchedulerSnapshot`] taken from a scheduler of the same shape.
     pub fn restore(&mut self, s: SchedulerSnapshot) -> Result<(), String> {
+        self.check_fits(&s)?;
+        self.slots = s.slots;
+        self.rngs = s.rngs;
+        self.curriculum_scale = s.curriculum_scale;
+        self.forces_world = s.forces_world;
+        Ok(())
+    }
+
+    /// Whether a [`SchedulerSnapshot`] fits this scheduler (what [`Self::restore`] checks
+    /// before it changes anything).
+    pub fn check_fits(&self, s: &SchedulerSnapshot) -> Result<(), String> {
         if s.slots.len() != self.slots.len()
             || s.rngs.len() != self.rngs.len()
             || s.forces_world.len() != self.forces_world.len()
         {
             return Err("the perturbation snapshot does not fit this scheduler".into());
         }
-        self.slots = s.slots;
-        self.rngs = s.rngs;
-        self.curriculum_scale = s.curriculum_scale;
-        self.forces_world = s.forces_world;
         Ok(())
     }
 

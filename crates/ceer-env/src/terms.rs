@@ -240,6 +240,11 @@ pub struct GaitConfig {
     /// Peak hip-pitch flexion A (rad) of the swing-leg reference of [`RewardConfig::leg_gait_ref`]:
     /// hip −A, knee +2A, ankle −A at mid-swing, which lifts the foot with its sole level.
     pub swing_joint_amplitude: f64,
+    /// Whether the clock also runs under standing commands (the robot marches in place), as in
+    /// legged_gym-style humanoid recipes: stepping is then the basic skill every command
+    /// trains, instead of a separate one that only walking commands ask for.
+    #[serde(default)]
+    pub step_in_place: bool,
     /// Whether the leg reference also sweeps the feet with the commanded velocity
     /// ([`GaitClock::leg_reference`]): forward/back (hip and ankle pitch), sideways (hip and
     /// ankle roll) and about z (hip yaw), by the distance the pelvis covers during a stance.
@@ -266,6 +271,7 @@ impl Default for GaitConfig {
             command_threshold: 0.05,
             swing_joint_amplitude: 0.3,
             velocity_sweep: false,
+            step_in_place: false,
         }
     }
 }
@@ -274,8 +280,9 @@ impl GaitClock {
     /// Advances the clock by `dt` under `command`: restarts at 0 while standing.
     pub fn advance(&mut self, cfg: &GaitConfig, command: &Command, dt: f64) {
         let speed = command.lin_vel[0].hypot(command.lin_vel[1]);
-        self.walking =
-            speed > cfg.command_threshold || command.yaw_rate.abs() > cfg.command_threshold;
+        self.walking = cfg.step_in_place
+            || speed > cfg.command_threshold
+            || command.yaw_rate.abs() > cfg.command_threshold;
         self.phase = if self.walking {
             (self.phase + dt / cfg.period_s).fract()
         } else {

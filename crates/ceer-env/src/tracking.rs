@@ -16,7 +16,11 @@
 //! # Fixed commands ([`run_fixed_cases`])
 //! Stand, 0.3 m/s forward, 0.2 m/s lateral and 0.5 rad/s yaw, one environment each, commands
 //! held (hands and height nominal); the achieved heading-frame velocity and yaw rate are averaged
-//! over the last `measure_s`.
+//! over the last `measure_s`, with each foot's loaded share and the mean squared action change
+//! (a gait that slides its feet, or vibrates to move, shows in them).
+//! [`run_fixed_cases_traced`] also returns every upright step ([`FixedCaseTrace`]: pose,
+//! heading reference, velocities, gait phase, foot contacts, yaws and heights, joint positions
+//! and actions), which `ceer eval backbone` writes as `fixed_cases_trace.csv`.
 
 use ceer_sim::g1;
 use serde::{Deserialize, Serialize};
@@ -359,6 +363,8 @@ fn trace_columns(env: &G1Env) -> Vec<String> {
         "contact_right",
         "foot_yaw_left_rad",
         "foot_yaw_right_rad",
+        "foot_z_left_m",
+        "foot_z_right_m",
     ]
     .map(String::from)
     .to_vec();
@@ -394,6 +400,8 @@ fn trace_row(env: &G1Env, case: usize, e: usize, t_s: f64) -> Vec<f64> {
         flag(env.foot_in_contact(e, 1)),
         foot_yaw(0),
         foot_yaw(1),
+        v.frame_pos_world(env.foot_frames()[0])[2],
+        v.frame_pos_world(env.foot_frames()[1])[2],
     ];
     let nj = env.model.n_joints();
     row.extend((0..nj).map(|j| v.q(j)));

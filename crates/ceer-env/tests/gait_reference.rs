@@ -167,3 +167,50 @@ fn velocity_sweep_places_the_foot_by_the_commanded_travel() {
         "sole yaw {yaw} rad, expected {want_yaw}"
     );
 }
+
+/// `step_in_place`: the clock runs under a standing command (one full period comes back to the
+/// same phase, each foot swings once), and without it a standing command holds phase 0.
+#[test]
+fn step_in_place_runs_the_clock_under_a_standing_command() {
+    let stand = ceer_env::commands::Command {
+        lin_vel: [0.0; 2],
+        yaw_rate: 0.0,
+        height: 0.75,
+        hand_pos: [[0.0; 3]; 2],
+        hand_quat: [[1.0, 0.0, 0.0, 0.0]; 2],
+        foot_pos: [[0.0; 3]; 2],
+    };
+    let dt = 0.02;
+    let marching = GaitConfig {
+        step_in_place: true,
+        ..GaitConfig::default()
+    };
+    let steps = (marching.period_s / dt).round() as usize;
+    let mut clock = GaitClock::default();
+    let mut swing_steps = [0usize; 2];
+    for _ in 0..steps {
+        clock.advance(&marching, &stand, dt);
+        assert!(clock.walking);
+        for (f, n) in swing_steps.iter_mut().enumerate() {
+            *n += usize::from(!clock.stance(&marching, f));
+        }
+    }
+    assert!(
+        clock.phase < 1e-9 || (1.0 - clock.phase) < 1e-9,
+        "{}",
+        clock.phase
+    );
+    let expected = ((1.0 - marching.stance_fraction) * steps as f64).round() as usize;
+    for n in swing_steps {
+        assert!(
+            n.abs_diff(expected) <= 1,
+            "{n} swing steps, expected {expected}"
+        );
+    }
+    let still = GaitConfig::default();
+    let mut clock = GaitClock::default();
+    for _ in 0..steps {
+        clock.advance(&still, &stand, dt);
+        assert!(!clock.walking && clock.phase == 0.0);
+    }
+}

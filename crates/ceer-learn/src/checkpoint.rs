@@ -66,6 +66,15 @@ impl Sections {
             .map(|(_, d)| d.as_slice())
     }
 
+    /// The data of section `name`, or the error that names the checkpoint at `path` and the
+    /// missing section.
+    pub fn require(&self, name: &str, path: &Path) -> Result<&[u8]> {
+        self.get(name).ok_or_else(|| LearnError::CorruptCheckpoint {
+            path: path.to_path_buf(),
+            message: format!("missing section `{name}`"),
+        })
+    }
+
     /// Serialises with the trailing checksum.
     pub fn encode(&self) -> Vec<u8> {
         let mut out = MAGIC.to_vec();
@@ -342,16 +351,10 @@ impl<E: VecEnv> Runner<E> {
                 message: format!("checkpoint {:?}, this run {:?}", header.shape, mine),
             });
         }
-        let section = |n: &str| {
-            sections
-                .get(n)
-                .ok_or_else(|| LearnError::CorruptCheckpoint {
-                    path: path.to_path_buf(),
-                    message: format!("missing section `{n}`"),
-                })
-        };
-        let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(section("model")?.to_vec()))
-            .map_err(record_err)?;
+        let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(
+            sections.require("model", path)?.to_vec(),
+        ))
+        .map_err(record_err)?;
         self.ppo.model = self
             .ppo
             .model
@@ -361,13 +364,13 @@ impl<E: VecEnv> Runner<E> {
                 path: path.to_path_buf(),
                 message: e.to_string(),
             })?;
-        let optim_bytes = Bytes::from_bytes_vec(section("optim")?.to_vec());
+        let optim_bytes = Bytes::from_bytes_vec(sections.require("optim", path)?.to_vec());
         self.ppo.optim = adam(&self.cfg.ppo)
             .from_bytes(optim_bytes)
             .map_err(record_err)?;
         self.restore_fused(sections, header.iteration, path)?;
-        self.obs.obs = bytes_f32(section("obs")?);
-        self.obs.critic_obs = bytes_f32(section("critic_obs")?);
+        self.obs.obs = bytes_f32(sections.require("obs", path)?);
+        self.obs.critic_obs = bytes_f32(sections.require("critic_obs", path)?);
         if let Some(env) = sections.get(ENV_SECTION) {
             self.env.load_state(env).map_err(LearnError::Env)?;
         }
@@ -471,12 +474,7 @@ pub fn write_without_environment(src: &Path, dst: &Path) -> Result<(usize, usize
 
 /// Parses the JSON header section.
 pub fn read_header(sections: &Sections, path: &Path) -> Result<CheckpointHeader> {
-    let raw = sections
-        .get("header")
-        .ok_or_else(|| LearnError::CorruptCheckpoint {
-            path: path.to_path_buf(),
-            message: "missing header".into(),
-        })?;
+    let raw = sections.require("header", path)?;
     serde_json::from_slice(raw).map_err(|e| LearnError::CorruptCheckpoint {
         path: path.to_path_buf(),
         message: format!("bad header: {e}"),
@@ -500,12 +498,7 @@ pub fn model_from_checkpoint(
         &mut crate::random::rng_from_seed(0, 0),
         device,
     );
-    let bytes = sections
-        .get("model")
-        .ok_or_else(|| LearnError::CorruptCheckpoint {
-            path: path.to_path_buf(),
-            message: "missing section `model`".into(),
-        })?;
+    let bytes = sections.require("model", path)?;
     let record =
         ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec())).map_err(record_err)?;
     template

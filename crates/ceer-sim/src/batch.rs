@@ -183,6 +183,14 @@ macro_rules! persistent_data {
             /// Restores a [`DataSnapshot`] of a batch of the same model and size (an error
             /// naming the first buffer whose length differs; nothing is changed then).
             pub fn restore(&mut self, s: &DataSnapshot) -> Result<(), String> {
+                self.check_fits(s)?;
+                $(self.$f.copy_from_slice(&s.$f);)*
+                Ok(())
+            }
+
+            /// Whether a [`DataSnapshot`] fits this batch (what [`Data::restore`] checks before
+            /// it changes anything): an error naming the first buffer whose length differs.
+            pub fn check_fits(&self, s: &DataSnapshot) -> Result<(), String> {
                 let lengths = [
                     $((stringify!($f), s.$f.len(), self.$f.len()),)*
                 ];
@@ -191,7 +199,6 @@ macro_rules! persistent_data {
                         "snapshot buffer {name} holds {saved} values, this batch {mine}"
                     ));
                 }
-                $(self.$f.copy_from_slice(&s.$f);)*
                 Ok(())
             }
         }
