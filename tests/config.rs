@@ -229,7 +229,7 @@ fn bad_overrides_name_the_key_and_write_nothing() {
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("run");
     let out_arg = out.to_str().unwrap().to_string();
-    let sets: [(&str, &str); 9] = [
+    let sets: [(&str, &str); 10] = [
         ("env.num_env=8", "env.num_env"),
         ("env.num_envs=0", "env.num_envs"),
         ("env.num_envs=-3", "env.num_envs"),
@@ -245,6 +245,10 @@ fn bad_overrides_name_the_key_and_write_nothing() {
         ),
         ("env.physics.dt=0", "env.physics.dt"),
         ("teacher.runner.num_envs=8", "teacher.runner.num_envs"),
+        (
+            "env.rewards.foot_height_ref_sigma=0",
+            "env.rewards.foot_height_ref_sigma",
+        ),
     ];
     for (set, key) in sets {
         let show = assert_fails(

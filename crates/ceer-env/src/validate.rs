@@ -281,6 +281,8 @@ impl RewardConfig {
             ("waist_joint_pos_sigma", self.waist_joint_pos_sigma),
             ("leg_gait_ref_sigma", self.leg_gait_ref_sigma),
             ("root_pos_sigma", self.root_pos_sigma),
+            ("foot_height_ref_sigma", self.foot_height_ref_sigma),
+            ("feet_air_time_target_s", self.feet_air_time_target_s),
         ] {
             positive(key, sigma)?;
         }
@@ -308,6 +310,8 @@ impl RewardConfig {
             ("waist_joint_pos", self.waist_joint_pos),
             ("leg_gait_ref", self.leg_gait_ref),
             ("root_pos", self.root_pos),
+            ("feet_air_time", self.feet_air_time),
+            ("foot_height_ref", self.foot_height_ref),
         ] {
             finite(key, weight)?;
         }
