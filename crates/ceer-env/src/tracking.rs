@@ -477,12 +477,11 @@ pub fn run_fixed_cases_traced(
                 load: [env.foot_in_contact(e, 0), env.foot_in_contact(e, 1)],
                 action_change_sq: change,
             });
+            trace
+                .rows
+                .push(trace_row(env, e, e, (k + 1) as f64 * env.policy_dt()));
         }
         prev_actions.copy_from_slice(env.last_sent_actions());
-        let t_s = (k + 1) as f64 * env.policy_dt();
-        for e in (0..n).filter(|&e| !fell[e]) {
-            trace.rows.push(trace_row(env, e, e, t_s));
-        }
     }
     let dt = env.policy_dt();
     let results = cases
