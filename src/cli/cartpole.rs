@@ -25,8 +25,8 @@ pub struct CartPoleArgs {
     /// Output folder; default `runs/cartpole-seed{S}`.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// CPU threads.
-    #[arg(long, default_value_t = 1)]
+    /// CPU threads (0: every core).
+    #[arg(long, default_value_t = 0)]
     threads: usize,
     /// Overrides of the PPO config (`ppo.…`, `policy.…`, `runner.…`).
     #[command(flatten)]

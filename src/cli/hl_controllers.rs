@@ -52,8 +52,8 @@ pub(crate) struct ControllerArgs {
     /// pose's, as the backbone was trained around).
     #[arg(long, value_enum, default_value_t = OrientationArg::Identity)]
     pub hand_orientation: OrientationArg,
-    /// CPU threads.
-    #[arg(long, default_value_t = 2)]
+    /// CPU threads (0: every core).
+    #[arg(long, default_value_t = 0)]
     pub threads: usize,
 }
 

@@ -54,8 +54,8 @@ pub struct RootArgs {
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     json: bool,
-    /// CPU threads.
-    #[arg(long, default_value_t = 2)]
+    /// CPU threads (0: every core).
+    #[arg(long, default_value_t = 0)]
     threads: usize,
 }
 

@@ -142,8 +142,8 @@ enum SimCommand {
         /// Number of environments.
         #[arg(long, default_value_t = 4096)]
         envs: usize,
-        /// Worker threads.
-        #[arg(long, default_value_t = 1)]
+        /// Worker threads (0: every core).
+        #[arg(long, default_value_t = 0)]
         threads: usize,
         /// Seconds to run.
         #[arg(long, default_value_t = 3.0)]
@@ -233,10 +233,8 @@ pub fn run(args: SimArgs) -> Result<()> {
             physics,
             backend,
         } => {
-            anyhow::ensure!(
-                envs > 0 && threads > 0,
-                "--envs and --threads must be positive"
-            );
+            anyhow::ensure!(envs > 0, "--envs must be positive");
+            let threads = ceer_learn::device::resolve_threads(threads);
             let model = model.load()?;
             let (line, value) = match stage {
                 Stage::ForwardDynamics if matches!(backend, BackendArg::Wgpu) => {

@@ -98,8 +98,8 @@ pub struct Stage1Args {
     /// phase (overrides the config's `env.seed`, `*.runner.seed` and `distill.seed`).
     #[arg(long)]
     seed: Option<u64>,
-    /// CPU threads.
-    #[arg(long, default_value_t = 2)]
+    /// CPU threads (0: every core).
+    #[arg(long, default_value_t = 0)]
     threads: usize,
     /// Physics backend of the environments (shorthand for `--set backend=…`).
     #[arg(long, value_enum)]

@@ -94,8 +94,8 @@ pub struct Stage2Args {
     config: Option<PathBuf>,
     #[command(flatten)]
     overrides: Overrides,
-    /// CPU threads.
-    #[arg(long, default_value_t = 2)]
+    /// CPU threads (0: every core).
+    #[arg(long, default_value_t = 0)]
     threads: usize,
 }
 

@@ -55,8 +55,8 @@ struct PendulumArgs {
     /// Continue from `OUT/checkpoint.ckpt`.
     #[arg(long)]
     resume: bool,
-    /// CPU threads.
-    #[arg(long, default_value_t = 1)]
+    /// CPU threads (0: every core).
+    #[arg(long, default_value_t = 0)]
     threads: usize,
     /// Backend (`ndarray`, or `flex` if compiled in); overrides the config.
     #[arg(long)]
@@ -84,8 +84,8 @@ struct BenchArgs {
     /// Steps per environment.
     #[arg(long, default_value_t = 24)]
     steps: usize,
-    /// CPU threads.
-    #[arg(long, default_value_t = 1)]
+    /// CPU threads (0: every core).
+    #[arg(long, default_value_t = 0)]
     threads: usize,
     /// Timed updates after one warm-up.
     #[arg(long, default_value_t = 3)]
@@ -236,7 +236,7 @@ fn finish_pendulum(
 }
 
 fn bench(a: BenchArgs) -> anyhow::Result<()> {
-    init_threads(a.threads);
+    let threads = init_threads(a.threads);
     let tuned = tune_allocator();
     let spec = BenchSpec {
         hidden: a.hidden,
@@ -250,7 +250,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
     };
     let r = bench_update(&spec)?;
     eprintln!(
-        "bench-update {:?} ({:?}) obs {} act {} batch {}×{}: median {:.3} s/update → {:.0} samples/s ({} threads)",
+        "bench-update {:?} ({:?}) obs {} act {} batch {}×{}: median {:.3} s/update → {:.0} samples/s, {:.1} GFLOP/s = {:.0} % of a {}² GEMM's {:.1} GFLOP/s ({} threads)",
         spec.hidden,
         spec.engine,
         spec.obs_dim,
@@ -259,11 +259,15 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
         spec.num_steps,
         r.median_update_s,
         r.samples_per_s,
-        a.threads
+        r.gflops,
+        100.0 * r.gemm_fraction,
+        r.gemm_reference_n,
+        r.gemm_reference_gflops,
+        threads
     );
     if a.json {
         let mut v = serde_json::to_value(&r)?;
-        v["threads"] = a.threads.into();
+        v["threads"] = threads.into();
         v["allocator_tuned"] = tuned.into();
         println!("{v}");
     }

@@ -359,6 +359,8 @@ pub struct G1Env {
     /// The new action's joint targets, in the simulator's layout `[nj * stride]`, until they
     /// reach the actuators after the env's delay.
     target_pending: Vec<f32>,
+    /// Env-major scratch of the action map's new targets (`[num_envs, n_joints]`).
+    target_scratch: Vec<f32>,
     /// Whether ended environments are reset inside `step` (training); off for evaluation.
     auto_reset: bool,
     history: Vec<f32>,
@@ -574,6 +576,7 @@ impl G1Env {
             last_action: vec![0.0; n * nj],
             last_last_action: vec![0.0; n * nj],
             target_pending: vec![0.0; nj * stride],
+            target_scratch: Vec::new(),
             residuals: vec![CommandResidual::default(); n],
             sent_commands,
             auto_reset: true,
@@ -1264,49 +1267,74 @@ impl G1Env {
         let nj = self.model.n_joints();
         let stride = self.data.stride;
         self.last_last_action.copy_from_slice(&self.last_action);
-        for (e, slot) in self.slots.iter_mut().enumerate() {
-            let nominal = slot.params.action_filter.unwrap_or(self.cfg.action_filter);
-            let jitter = self.cfg.randomize.action_filter_jitter;
-            let alpha = if jitter > 0.0 {
-                (nominal + slot.rng.range(-jitter, jitter)).clamp(0.0, 1.0)
-            } else {
-                nominal
-            } as f32;
-            let p = &slot.params;
-            let mut base = self.default_q.clone();
-            if let Some(ff) = &self.arm_ff {
-                for h in 0..2 {
-                    for k in 0..ARM_DOF {
-                        base[ff.joints[h][k]] = ff.q[e][h][k];
+        // Per env in parallel (each env's filter draw comes from its own stream), into an
+        // env-major buffer that is then scattered into the joint-major actuator layout.
+        let mut targets = std::mem::take(&mut self.target_scratch);
+        targets.resize(self.slots.len() * nj, 0.0);
+        {
+            let cfg = &self.cfg;
+            let model = &self.model;
+            let default_q = &self.default_q;
+            let arm_ff = self.arm_ff.as_ref();
+            let leg_joints = &self.leg_joints;
+            let sent_commands = &self.sent_commands;
+            let leg_length_m = self.leg_length_m;
+            let action_scale = &self.action_scale;
+            self.slots
+                .par_iter_mut()
+                .zip(self.last_action.par_chunks_mut(nj))
+                .zip(self.filtered_action.par_chunks_mut(nj))
+                .zip(targets.par_chunks_mut(nj))
+                .enumerate()
+                .for_each(|(e, (((slot, last), filtered), target))| {
+                    let nominal = slot.params.action_filter.unwrap_or(cfg.action_filter);
+                    let jitter = cfg.randomize.action_filter_jitter;
+                    let alpha = if jitter > 0.0 {
+                        (nominal + slot.rng.range(-jitter, jitter)).clamp(0.0, 1.0)
+                    } else {
+                        nominal
+                    } as f32;
+                    let mut base = default_q.clone();
+                    if let Some(ff) = arm_ff {
+                        for h in 0..2 {
+                            for k in 0..ARM_DOF {
+                                base[ff.joints[h][k]] = ff.q[e][h][k];
+                            }
+                        }
                     }
-                }
-            }
-            if self.cfg.leg_feedforward {
-                // The clock the policy observed when it chose this action.
-                for (f, joints) in self.leg_joints.iter().enumerate() {
-                    let offsets = slot.gait.leg_reference(
-                        &self.cfg.gait,
-                        f,
-                        &self.sent_commands[e],
-                        self.leg_length_m,
-                    );
-                    for (&j, d) in joints.iter().zip(offsets) {
-                        base[j] += d;
+                    if cfg.leg_feedforward {
+                        // The clock the policy observed when it chose this action.
+                        for (f, joints) in leg_joints.iter().enumerate() {
+                            let offsets = slot.gait.leg_reference(
+                                &cfg.gait,
+                                f,
+                                &sent_commands[e],
+                                leg_length_m,
+                            );
+                            for (&j, d) in joints.iter().zip(offsets) {
+                                base[j] += d;
+                            }
+                        }
                     }
-                }
-            }
-            for j in 0..nj {
-                let i = e * nj + j;
-                let a = actions[i];
-                let a = if a.is_finite() { a } else { 0.0 };
-                self.last_action[i] = a;
-                let filtered = alpha * a + (1.0 - alpha) * self.filtered_action[i];
-                self.filtered_action[i] = filtered;
-                let target = base[j] + p.joint_offset[j] + self.action_scale[j] * filtered as f64;
-                let joint = &self.model.joints[j];
-                self.target_pending[j * stride + e] = target.clamp(joint.lower, joint.upper) as f32;
+                    let p = &slot.params;
+                    for j in 0..nj {
+                        let a = actions[e * nj + j];
+                        let a = if a.is_finite() { a } else { 0.0 };
+                        last[j] = a;
+                        let f = alpha * a + (1.0 - alpha) * filtered[j];
+                        filtered[j] = f;
+                        let t = base[j] + p.joint_offset[j] + action_scale[j] * f as f64;
+                        let joint = &model.joints[j];
+                        target[j] = t.clamp(joint.lower, joint.upper) as f32;
+                    }
+                });
+        }
+        for (e, target) in targets.chunks(nj).enumerate() {
+            for (j, t) in target.iter().enumerate() {
+                self.target_pending[j * stride + e] = *t;
             }
         }
+        self.target_scratch = targets;
     }
 
     /// Runs the policy step's `decimation` substeps, switching each env's actuators to its new
@@ -1353,39 +1381,31 @@ impl G1Env {
         }
     }
 
+    /// The per-env reward, termination and episode bookkeeping of a policy step. The terms are
+    /// computed for all envs in parallel from the immutable state ([`Self::step_outcome`]);
+    /// the slot updates and the ended episodes follow in env order, so the result does not
+    /// depend on the thread count.
     fn compute_rewards_and_dones(&mut self) {
         let n = self.num_envs();
         let dt = self.policy_dt();
         let episode_steps = (self.cfg.terminations.episode_s / dt).round() as usize;
+        let outcomes: Vec<StepOutcome> = {
+            let this = &*self;
+            (0..n)
+                .into_par_iter()
+                .map(|e| this.step_outcome(e, dt))
+                .collect()
+        };
         self.out.episodes.clear();
-        for e in 0..n {
-            let v = EnvView {
-                model: &self.model,
-                state: &self.state,
-                data: &self.data,
-                env: e,
-            };
-            let feet = self.foot_frames.map(|f| v.frame_pos_world(f));
-            let prev = self.slots[e].foot_prev;
-            let speed_sq = std::array::from_fn(|f| {
-                ((feet[f][0] - prev[f][0]).powi(2) + (feet[f][1] - prev[f][1]).powi(2)) / (dt * dt)
-            });
-            let torques = self.pd_torques(e);
-            let fell = terminated(&self.cfg.terminations, &v);
+        for (e, o) in outcomes.into_iter().enumerate() {
             let lost = hand_tracking_lost(
                 &mut self.slots[e],
                 &self.cfg.terminations,
-                mean_hand_error_m(&v, self.hand_frames, &self.sent_commands[e]),
+                o.hand_error_m,
                 dt,
             );
-            let root_lost = self.cfg.terminations.root_error_m > 0.0
-                && root_error_sq(&v, self.slots[e].root_ref_xy).sqrt()
-                    > self.cfg.terminations.root_error_m;
-            let (touchdowns, air_next) = self.touchdowns(e, dt);
-            let t = self.term_inputs_with_touchdowns(e, speed_sq, touchdowns);
-            let terms = reward_terms(&self.cfg.rewards, &v, &t, &torques);
-            let mut r = terms.iter().sum::<f64>() * dt;
-            let ended = fell || lost || root_lost;
+            let mut r = o.terms.iter().sum::<f64>() * dt;
+            let ended = o.fell || lost || o.root_lost;
             if ended {
                 r += self.cfg.rewards.termination;
             }
@@ -1394,13 +1414,13 @@ impl G1Env {
             let r = if finite { r } else { termination };
             let slot = &mut self.slots[e];
             let (step_terms, extra) = match (finite, ended) {
-                (true, true) => (Some(&terms), termination),
-                (true, false) => (Some(&terms), 0.0),
+                (true, true) => (Some(&o.terms), termination),
+                (true, false) => (Some(&o.terms), 0.0),
                 (false, _) => (None, termination),
             };
             crate::terms::add_episode_terms(&mut slot.term_sums, step_terms, dt, extra);
-            slot.foot_prev = feet;
-            slot.foot_air_s = air_next;
+            slot.foot_prev = o.feet;
+            slot.foot_air_s = o.air_next;
             slot.steps += 1;
             slot.ret += r;
             let timeout = !ended && slot.steps >= episode_steps;
@@ -1412,11 +1432,38 @@ impl G1Env {
                     env: e,
                     ret: slot.ret,
                     length: slot.steps,
-                    fell,
-                    end: episode_end(self.data.nonfinite[e] || !finite, fell, lost, root_lost),
+                    fell: o.fell,
+                    end: episode_end(self.data.nonfinite[e] || !finite, o.fell, lost, o.root_lost),
                     reward_terms: slot.term_sums.to_vec(),
                 });
             }
+        }
+    }
+
+    /// What env `e`'s policy step earned and whether it ended, read from the state alone.
+    fn step_outcome(&self, e: usize, dt: f64) -> StepOutcome {
+        let v = self.view(e);
+        let feet = self.foot_frames.map(|f| v.frame_pos_world(f));
+        let prev = self.slots[e].foot_prev;
+        let speed_sq = std::array::from_fn(|f| {
+            ((feet[f][0] - prev[f][0]).powi(2) + (feet[f][1] - prev[f][1]).powi(2)) / (dt * dt)
+        });
+        let torques = self.pd_torques(e);
+        let fell = terminated(&self.cfg.terminations, &v);
+        let hand_error_m = mean_hand_error_m(&v, self.hand_frames, &self.sent_commands[e]);
+        let root_lost = self.cfg.terminations.root_error_m > 0.0
+            && root_error_sq(&v, self.slots[e].root_ref_xy).sqrt()
+                > self.cfg.terminations.root_error_m;
+        let (touchdowns, air_next) = self.touchdowns(e, dt);
+        let t = self.term_inputs_with_touchdowns(e, speed_sq, touchdowns);
+        let terms = reward_terms(&self.cfg.rewards, &v, &t, &torques);
+        StepOutcome {
+            feet,
+            terms,
+            fell,
+            hand_error_m,
+            root_lost,
+            air_next,
         }
     }
 
@@ -1469,6 +1516,22 @@ fn hand_tracking_lost(slot: &mut EnvSlot, cfg: &TerminationConfig, err_m: f64, d
         0
     };
     slot.hand_error_steps as f64 * dt > cfg.hand_error_grace_s
+}
+
+/// One env's policy step as [`G1Env::step_outcome`] reads it from the state.
+struct StepOutcome {
+    /// Foot frame positions (world, m), the next step's slip reference.
+    feet: [[f64; 3]; 2],
+    /// Weighted reward terms (per second).
+    terms: [f64; crate::terms::N_REWARD_TERMS],
+    /// Fell (height, tilt) or non-finite.
+    fell: bool,
+    /// Mean hand position error (m), for the tracking termination.
+    hand_error_m: f64,
+    /// Farther from the root reference than the termination allows.
+    root_lost: bool,
+    /// Per-foot air time from now on (s).
+    air_next: [f64; 2],
 }
 
 /// Reads `read` from the kinematics of one G1 at pose `q`, its base upright above the origin at

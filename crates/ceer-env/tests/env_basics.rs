@@ -573,3 +573,43 @@ fn fixed_cases_report_upright_time_and_the_velocity_before_a_fall() {
         }
     }
 }
+
+/// Runs 60 policy steps of a default G1Env (pushes, randomisation, action filter jitter and
+/// delays on, random actions, auto-resets) on a pool of `threads` threads; returns every
+/// step's observations, rewards and done flags as bits.
+fn trajectory_bits(threads: usize) -> Vec<u32> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut env = G1Env::new(EnvConfig {
+            num_envs: 24,
+            seed: 11,
+            ..EnvConfig::default()
+        })
+        .unwrap();
+        let n = env.num_envs() * env.action_dim();
+        let mut rng = ceer_sim::rng::SplitMix64::new(3);
+        let mut bits: Vec<u32> = env.reset().obs.iter().map(|x| x.to_bits()).collect();
+        for _ in 0..60 {
+            let actions: Vec<f32> = (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+            let out = env.step(&actions);
+            bits.extend(out.obs.iter().map(|x| x.to_bits()));
+            bits.extend(out.critic_obs.iter().map(|x| x.to_bits()));
+            bits.extend(out.rewards.iter().map(|x| x.to_bits()));
+            bits.extend(out.terminated.iter().map(|t| *t as u32));
+            bits.extend(out.truncated.iter().map(|t| *t as u32));
+        }
+        bits
+    })
+}
+
+/// The environment layer's parallel passes (action map, rewards, observations) keep every
+/// value independent of the thread count: 1, 2 and 3 threads give bit-identical trajectories.
+#[test]
+fn env_steps_are_bit_identical_for_any_thread_count() {
+    let one = trajectory_bits(1);
+    assert_eq!(one, trajectory_bits(2), "1 vs 2 threads");
+    assert_eq!(one, trajectory_bits(3), "1 vs 3 threads");
+}

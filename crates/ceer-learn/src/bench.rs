@@ -49,7 +49,53 @@ pub struct BenchResult {
     pub gradient_steps: usize,
     /// Parameters of actor + critic.
     pub params: usize,
+    /// Multiply-adds of one actor and one critic forward pass per sample, from the layer shapes.
+    pub macs_per_sample: usize,
+    /// Achieved rate (GFLOP/s): `3 × 2 × macs_per_sample` per sample and epoch (forward, and
+    /// the two products of the backward pass), over `median_update_s`.
+    pub gflops: f64,
+    /// The same thread count's f32 GEMM rate on a large square product (the `gemm` crate, as
+    /// the fused engine calls it), measured in the same run (GFLOP/s).
+    pub gemm_reference_gflops: f64,
+    /// Side of that square product.
+    pub gemm_reference_n: usize,
+    /// `gflops / gemm_reference_gflops`.
+    pub gemm_fraction: f64,
 }
+
+/// Multiply-adds of one forward pass through dense layers `input → hidden… → output`.
+pub fn mlp_macs(input: usize, hidden: &[usize], output: usize) -> usize {
+    let mut widths = vec![input];
+    widths.extend_from_slice(hidden);
+    widths.push(output);
+    widths.windows(2).map(|w| w[0] * w[1]).sum()
+}
+
+/// The f32 GEMM rate (GFLOP/s) of an `n × n` by `n × n` product on the current rayon pool, the
+/// best of `repeats` after one warm-up (the ceiling the update's products are measured against).
+pub fn square_gemm_gflops(n: usize, repeats: usize) -> f64 {
+    use crate::fused::kernels::{Operand, matmul};
+    let lhs: Vec<f32> = (0..n * n).map(|i| ((i % 7) as f32 - 3.0) * 0.1).collect();
+    let rhs: Vec<f32> = (0..n * n).map(|i| ((i % 5) as f32 - 2.0) * 0.1).collect();
+    let mut dst = vec![0.0f32; n * n];
+    let mut best = f64::INFINITY;
+    for i in 0..=repeats {
+        let t = Instant::now();
+        matmul(
+            &mut dst,
+            Operand::plain(&lhs, n, n),
+            Operand::plain(&rhs, n, n),
+            false,
+        );
+        if i > 0 {
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+    }
+    2.0 * (n as f64).powi(3) / best / 1e9
+}
+
+/// Side of the reference GEMM of [`bench_update`].
+pub const GEMM_REFERENCE_N: usize = 2048;
 
 /// Fills a storage with random observations/actions/rewards, as rsl_rl's benchmark does.
 pub fn random_storage(spec: &BenchSpec, seed: u64) -> RolloutStorage {
@@ -111,6 +157,9 @@ pub fn bench_update(spec: &BenchSpec) -> Result<BenchResult> {
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
     let samples = (spec.num_envs * spec.num_steps * cfg.num_learning_epochs) as f64;
+    let macs_per_sample = mlp_macs(o, &spec.hidden, a) + mlp_macs(o, &spec.hidden, 1);
+    let gflops = samples * 6.0 * macs_per_sample as f64 / median / 1e9;
+    let gemm_reference_gflops = square_gemm_gflops(GEMM_REFERENCE_N, 3);
     Ok(BenchResult {
         spec: spec.clone(),
         update_s: times,
@@ -118,5 +167,10 @@ pub fn bench_update(spec: &BenchSpec) -> Result<BenchResult> {
         samples_per_s: samples / median,
         gradient_steps: cfg.num_learning_epochs * cfg.num_mini_batches,
         params,
+        macs_per_sample,
+        gflops,
+        gemm_reference_gflops,
+        gemm_reference_n: GEMM_REFERENCE_N,
+        gemm_fraction: gflops / gemm_reference_gflops,
     })
 }

@@ -39,16 +39,27 @@ pub fn train_device(name: &str) -> Result<Device> {
     Ok(device_from_name(name)?.autodiff())
 }
 
-/// Sets the number of CPU threads used by rayon and by ndarray's matrix multiply.
+/// `threads`, or every core the process may run on when it is 0.
+pub fn resolve_threads(threads: usize) -> usize {
+    if threads > 0 {
+        return threads;
+    }
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Sets the number of CPU threads used by rayon (the simulator, the environment layer and the
+/// fused update's GEMMs) and by ndarray's matrix multiply; 0 means every core. Returns the
+/// number set.
 ///
 /// Call once at program start, before any tensor work; later calls are ignored by rayon.
-pub fn init_threads(threads: usize) {
-    let threads = threads.max(1);
+pub fn init_threads(threads: usize) -> usize {
+    let threads = resolve_threads(threads);
     // SAFETY: called at start-up from the main thread before other threads read the environment.
     unsafe { std::env::set_var("MATMUL_NUM_THREADS", threads.to_string()) };
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build_global();
+    threads
 }
 
 /// Keeps large tensor buffers in the malloc heap instead of fresh `mmap`s (glibc only).

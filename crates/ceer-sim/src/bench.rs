@@ -111,7 +111,8 @@ pub struct StepBenchResult {
     pub dt: f64,
     /// Batched steps timed.
     pub iterations: usize,
-    /// Wall-clock seconds of the timed steps.
+    /// Wall-clock seconds inside `batch::step` (the benchmark's bookkeeping between steps is
+    /// not counted).
     pub seconds: f64,
     /// Physics steps per wall-clock second summed over environments (env-steps/s).
     pub per_env_per_s: f64,
@@ -147,22 +148,27 @@ pub fn step(
         setup_stand(model, &mut state, &mut data);
         let mut rng = SplitMix64::new(1);
         let mut k = 0usize;
-        let mut advance = |state: &mut State, data: &mut Data, k: &mut usize| {
+        // Only `batch::step` is timed: the swing targets and the contact count are the
+        // benchmark's own serial bookkeeping, which would otherwise count against the threads.
+        let mut stepped = 0.0f64;
+        let mut advance = |state: &mut State, data: &mut Data, k: &mut usize, stepped: &mut f64| {
             if scenario == Scenario::Swing && (*k).is_multiple_of(4) {
                 swing_targets(model, data, envs, &mut rng);
             }
+            let t = Instant::now();
             batch::step(model, cfg, state, data);
+            *stepped += t.elapsed().as_secs_f64();
             *k += 1;
         };
         // Settle onto the ground before timing.
         for _ in 0..100 {
-            advance(&mut state, &mut data, &mut k);
+            advance(&mut state, &mut data, &mut k, &mut 0.0);
         }
         let start = Instant::now();
         let mut iterations = 0;
         let mut active = 0usize;
         while start.elapsed().as_secs_f64() < seconds || iterations == 0 {
-            advance(&mut state, &mut data, &mut k);
+            advance(&mut state, &mut data, &mut k, &mut stepped);
             active += data
                 .contact_normal_force
                 .iter()
@@ -170,7 +176,7 @@ pub fn step(
                 .count();
             iterations += 1;
         }
-        let secs = start.elapsed().as_secs_f64();
+        let secs = stepped;
         let rate = (envs * iterations) as f64 / secs;
         StepBenchResult {
             scenario: format!("{scenario:?}").to_lowercase(),
