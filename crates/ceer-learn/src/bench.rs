@@ -54,6 +54,9 @@ pub struct BenchResult {
     /// Achieved rate (GFLOP/s): `3 × 2 × macs_per_sample` per sample and epoch (forward, and
     /// the two products of the backward pass), over `median_update_s`.
     pub gflops: f64,
+    /// The rate of the products the fused engine executes (GFLOP/s): as `gflops`, less the
+    /// input-layer gradient of actor and critic, which the backward pass skips (nothing reads it).
+    pub executed_gflops: f64,
     /// The same thread count's f32 GEMM rate on a large square product (the `gemm` crate, as
     /// the fused engine calls it), measured in the same run (GFLOP/s).
     pub gemm_reference_gflops: f64,
@@ -159,6 +162,9 @@ pub fn bench_update(spec: &BenchSpec) -> Result<BenchResult> {
     let samples = (spec.num_envs * spec.num_steps * cfg.num_learning_epochs) as f64;
     let macs_per_sample = mlp_macs(o, &spec.hidden, a) + mlp_macs(o, &spec.hidden, 1);
     let gflops = samples * 6.0 * macs_per_sample as f64 / median / 1e9;
+    let skipped_macs = 2 * o * spec.hidden.first().copied().unwrap_or(a);
+    let executed_gflops =
+        samples * 2.0 * (3 * macs_per_sample - skipped_macs) as f64 / median / 1e9;
     let gemm_reference_gflops = square_gemm_gflops(GEMM_REFERENCE_N, 3);
     Ok(BenchResult {
         spec: spec.clone(),
@@ -169,8 +175,37 @@ pub fn bench_update(spec: &BenchSpec) -> Result<BenchResult> {
         params,
         macs_per_sample,
         gflops,
+        executed_gflops,
         gemm_reference_gflops,
         gemm_reference_n: GEMM_REFERENCE_N,
         gemm_fraction: gflops / gemm_reference_gflops,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The multiply-adds of the Stage-1 teacher's actor and critic plus their biases and the
+    /// per-action log-std are exactly the model's parameter count (180 027, as burn counts it).
+    #[test]
+    fn mlp_macs_plus_biases_count_the_parameters() {
+        let (obs, hidden, act) = (150, [256, 128, 128], 29);
+        let macs = mlp_macs(obs, &hidden, act) + mlp_macs(obs, &hidden, 1);
+        assert_eq!(
+            mlp_macs(obs, &hidden, act),
+            150 * 256 + 256 * 128 + 128 * 128 + 128 * 29
+        );
+        let biases: usize = 2 * hidden.iter().sum::<usize>() + act + 1;
+        let device = train_device("ndarray").unwrap();
+        let pcfg = PolicyConfig {
+            actor_hidden: hidden.to_vec(),
+            critic_hidden: hidden.to_vec(),
+            ..PolicyConfig::default()
+        };
+        let mut rng = rng_from_seed(0, 0);
+        let model = ActorCritic::new(&pcfg, obs, obs, act, &mut rng, &device);
+        let params = burn::module::Module::num_params(&model);
+        assert_eq!(macs + biases + act, params);
+    }
 }
