@@ -24,7 +24,7 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Tensor, TensorData};
 use ceer_env::env::{EnvConfig, EnvStep, G1Env};
-use ceer_env::terms::{EPISODE_REWARD_NAMES, ObsTerm};
+use ceer_env::terms::{EPISODE_REWARD_NAMES, EPISODE_STAT_NAMES, ObsTerm};
 use ceer_learn::checkpoint::{write_atomic, write_rotating};
 use ceer_learn::config::PolicyConfig;
 use ceer_learn::device::train_device;
@@ -257,7 +257,13 @@ pub(crate) fn step_result(out: &EnvStep, obs: &[f32]) -> StepResult {
                 ret: e.ret,
                 length: e.length,
                 end: e.end.name(),
-                reward_terms: e.reward_terms.clone(),
+                // The reward sums, then the per-episode statistics (`EPISODE_STAT_NAMES`).
+                reward_terms: e
+                    .reward_terms
+                    .iter()
+                    .copied()
+                    .chain(e.foot_loaded_fraction.into_iter().flatten())
+                    .collect(),
             })
             .collect(),
     }
@@ -305,7 +311,11 @@ impl VecEnv for G1VecEnv {
         Ok(step_result(out, actor_obs(view, out)))
     }
     fn reward_term_names(&self) -> Vec<String> {
-        EPISODE_REWARD_NAMES.iter().map(|n| n.to_string()).collect()
+        EPISODE_REWARD_NAMES
+            .iter()
+            .chain(&EPISODE_STAT_NAMES)
+            .map(|n| n.to_string())
+            .collect()
     }
     fn save_state(&self) -> Option<Vec<u8>> {
         Some(self.env.save_state())

@@ -203,6 +203,7 @@ impl CartPoleEnv {
             self.out.truncated[e] = timeout;
             if fell || timeout {
                 self.out.episodes.push(Episode {
+                    foot_loaded_fraction: None,
                     env: e,
                     ret: self.returns[e],
                     length: self.steps[e],

@@ -261,6 +261,10 @@ pub struct Episode {
     /// [`crate::terms::EPISODE_REWARD_NAMES`] (they add up to `ret`); empty for environments
     /// without named terms.
     pub reward_terms: Vec<f64>,
+    /// Share of the episode's policy steps in which the left and the right foot carried load
+    /// ([`crate::terms::EPISODE_STAT_NAMES`]); `None` where it is not tracked (cart-pole, the
+    /// Stage-2 hierarchy).
+    pub foot_loaded_fraction: Option<[f64; 2]>,
 }
 
 /// Outputs of one policy step, row-major `[num_envs, dim]`.
@@ -321,6 +325,10 @@ struct EnvSlot {
     /// Per foot, the time since it last carried a normal force (s; `rewards.feet_air_time`).
     #[serde(default)]
     foot_air_s: [f64; 2],
+    /// Per foot, the policy steps of this episode in which it carried load
+    /// ([`crate::terms::EPISODE_STAT_NAMES`]).
+    #[serde(default)]
+    foot_loaded_steps: [usize; 2],
 }
 
 /// N batched G1 environments.
@@ -542,6 +550,7 @@ impl G1Env {
                 ),
                 foot_prev: [[0.0; 3]; 2],
                 foot_air_s: [0.0; 2],
+                foot_loaded_steps: [0; 2],
                 gait: GaitClock::default(),
                 hand_error_steps: 0,
                 root_ref_xy: [0.0; 2],
@@ -1004,6 +1013,7 @@ impl G1Env {
         slot.root_ref_heading = 0.0;
         slot.ret = 0.0;
         slot.term_sums = [0.0; crate::terms::EPISODE_REWARD_NAMES.len()];
+        slot.foot_loaded_steps = [0; 2];
         let z0 = standing_base_height(model, &self.default_q);
         let st = &mut self.state;
         for c in 0..3 {
@@ -1421,6 +1431,10 @@ impl G1Env {
             crate::terms::add_episode_terms(&mut slot.term_sums, step_terms, dt, extra);
             slot.foot_prev = o.feet;
             slot.foot_air_s = o.air_next;
+            for (loaded, air) in slot.foot_loaded_steps.iter_mut().zip(o.air_next) {
+                // In contact now: its air time restarts at 0.
+                *loaded += usize::from(air == 0.0);
+            }
             slot.steps += 1;
             slot.ret += r;
             let timeout = !ended && slot.steps >= episode_steps;
@@ -1435,6 +1449,9 @@ impl G1Env {
                     fell: o.fell,
                     end: episode_end(self.data.nonfinite[e] || !finite, o.fell, lost, o.root_lost),
                     reward_terms: slot.term_sums.to_vec(),
+                    foot_loaded_fraction: Some(
+                        slot.foot_loaded_steps.map(|k| k as f64 / slot.steps as f64),
+                    ),
                 });
             }
         }

@@ -791,6 +791,7 @@ impl HierEnv {
             self.out.truncated[e] = timeout && !fell && finite;
             if self.out.terminated[e] || self.out.truncated[e] {
                 self.out.episodes.push(Episode {
+                    foot_loaded_fraction: None,
                     env: e,
                     ret: slot.ret,
                     length: slot.steps,

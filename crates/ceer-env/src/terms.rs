@@ -654,6 +654,12 @@ pub const REWARD_NAMES: [&str; N_REWARD_TERMS] = [
 /// Number of reward terms.
 pub const N_REWARD_TERMS: usize = 24;
 
+/// Names of [`crate::env::Episode::foot_loaded_fraction`] in the training metrics: the share of
+/// the episode's policy steps in which the left and the right foot carried load (a gait that
+/// steps unloads each foot for part of its cycle; one that slides keeps both at 1). Logged
+/// under these names as they are, not as rewards.
+pub const EPISODE_STAT_NAMES: [&str; 2] = ["stat/left_foot_loaded", "stat/right_foot_loaded"];
+
 /// The per-episode reward sums an ended [`crate::env::Episode`] reports: the terms of
 /// [`REWARD_NAMES`] (each × the policy dt, as in the reward), then `termination` (the termination
 /// penalty, and the whole reward of a step whose reward was not finite). They add up to the

@@ -1,6 +1,7 @@
 //! Per-term episode reward sums: every ended episode's terms add up to its return, the
 //! termination column holds exactly the fall penalty, the `alive` column is `alive · dt · length`,
-//! and the per-step rewards the environment returned sum to the same return.
+//! and the per-step rewards the environment returned sum to the same return. A robot that stands
+//! through its episode reports both feet loaded in every step.
 
 use ceer_env::env::{EnvConfig, G1Env};
 use ceer_env::randomize::RandomizeConfig;
@@ -66,13 +67,17 @@ fn episode_term_sums_add_up_to_the_return() {
                 "alive {}",
                 term("alive")
             );
+            let loaded = ep.foot_loaded_fraction.expect("G1Env tracks the feet");
             if ep.fell {
                 falls += 1;
                 assert_eq!(term("termination"), termination);
+                assert!(loaded.iter().all(|f| (0.0..=1.0).contains(f)), "{loaded:?}");
             } else {
                 timeouts += 1;
                 assert_eq!(term("termination"), 0.0);
                 assert_eq!(ep.length, 50);
+                // Standing for the whole second: both feet loaded at every step.
+                assert_eq!(loaded, [1.0, 1.0], "env {}", ep.env);
             }
         }
     }

@@ -51,12 +51,14 @@ pub fn reward_term_names(history: &[IterationMetrics]) -> Vec<String> {
 /// then `end/<cause>` for each of `ends`.
 pub fn csv_header(terms: &[String], ends: &[String]) -> String {
     let mut out = String::from(CSV_HEADER);
-    for (prefix, names) in [(REWARD_COLUMN_PREFIX, terms), (END_COLUMN_PREFIX, ends)] {
-        for name in names {
-            out.push(',');
-            out.push_str(prefix);
-            out.push_str(name);
-        }
+    for name in terms {
+        out.push(',');
+        out.push_str(&term_column(name));
+    }
+    for name in ends {
+        out.push(',');
+        out.push_str(END_COLUMN_PREFIX);
+        out.push_str(name);
     }
     out
 }
@@ -234,6 +236,16 @@ impl MetricsTable {
     }
 }
 
+/// The column of a per-episode term: `reward/<term>` for a reward term; a name that already has
+/// a group (`stat/left_foot_loaded`: a per-episode statistic, not a reward) as it is.
+pub fn term_column(name: &str) -> String {
+    if name.contains('/') {
+        name.to_string()
+    } else {
+        format!("{REWARD_COLUMN_PREFIX}{name}")
+    }
+}
+
 /// The axis description, with its unit, of a metrics column (the column name itself for an
 /// unknown one).
 pub fn column_label(name: &str) -> String {
@@ -242,6 +254,12 @@ pub fn column_label(name: &str) -> String {
     }
     if let Some(cause) = name.strip_prefix(END_COLUMN_PREFIX) {
         return format!("episodes ended by {cause} (share of those ended)");
+    }
+    if let Some(foot) = name
+        .strip_prefix("stat/")
+        .and_then(|s| s.strip_suffix("_foot_loaded"))
+    {
+        return format!("{foot} foot loaded (share of the episode's steps)");
     }
     let label = match name {
         "iteration" => "iteration (count)",
@@ -322,4 +340,26 @@ pub fn plot_curves(
     chart
         .save_png(path)
         .map_err(|e| LearnError::Logging(e.to_string()))
+}
+
+#[cfg(test)]
+mod term_column_tests {
+    use super::*;
+
+    #[test]
+    fn reward_terms_get_the_reward_prefix_and_grouped_statistics_keep_their_name() {
+        assert_eq!(term_column("hand_pos"), "reward/hand_pos");
+        assert_eq!(
+            term_column("stat/left_foot_loaded"),
+            "stat/left_foot_loaded"
+        );
+        let header = csv_header(
+            &["alive".into(), "stat/right_foot_loaded".into()],
+            &["fall".into()],
+        );
+        assert!(
+            header.ends_with(",reward/alive,stat/right_foot_loaded,end/fall"),
+            "{header}"
+        );
+    }
 }

@@ -137,8 +137,14 @@ pub fn history_scalars(history: &[IterationMetrics], end_wall_time: f64) -> Vec<
         push("perf/update_s", Some(m.update_s));
         push("perf/logging_s", Some(m.logging_s));
         for (name, _) in &m.reward_term_sums {
-            // rsl_rl / Isaac Lab's tag for a term's mean episode sum.
-            push(&format!("Episode_Reward/{name}"), m.reward_term_mean(name));
+            // rsl_rl / Isaac Lab's tag for a term's mean episode sum; a grouped statistic
+            // (`stat/…`) under its own name.
+            let tag = if name.contains('/') {
+                name.clone()
+            } else {
+                format!("Episode_Reward/{name}")
+            };
+            push(&tag, m.reward_term_mean(name));
         }
         for (cause, _) in &m.episode_ends {
             // Isaac Lab's tag for a termination term's share.

@@ -74,7 +74,8 @@ pub trait VecEnv {
     /// Puts every environment at a random point of its episode (rsl_rl's `init_at_random_ep_len`).
     fn randomize_episode_progress(&mut self) {}
     /// Names of the reward terms whose per-episode sums [`EpisodeInfo::reward_terms`] carries
-    /// (logged as `reward/<term>`); none by default.
+    /// (logged as `reward/<term>`; a name with its own group, such as `stat/left_foot_loaded`,
+    /// as it is); none by default.
     fn reward_term_names(&self) -> Vec<String> {
         Vec::new()
     }
