@@ -44,8 +44,10 @@ fn stage2_trains_resumes_and_evaluates() {
         "teacher_metrics.csv",
         "force_head.bpk",
         "force_head_metrics.csv",
+        "force_head.ckpt",
         "student.policy",
         "student_metrics.csv",
+        "student.ckpt",
     ] {
         assert!(dir.join(file).exists(), "{file} missing");
     }

@@ -13,8 +13,11 @@
 //!
 //! Files under `--out` (default `runs/stage2/<expert>`): `config.toml`, `teacher.ckpt`,
 //! `teacher_metrics.csv` (+ TensorBoard, `teacher_curve.png`), `force_head.bpk`,
-//! `force_head_metrics.csv` (with `force_head_rmse_n`), `student.policy`, `student_metrics.csv`,
-//! `student_progress.json` (what `--resume` continues from). Every file is written atomically.
+//! `force_head_metrics.csv` (with `force_head_rmse_n`), `force_head.ckpt`, `student.policy`,
+//! `student_metrics.csv`, `student.ckpt`, `student_progress.json` (what `--resume` continues
+//! from: the two `.ckpt` hold the whole distillation state, so a resumed distillation keeps its
+//! optimiser, data window and random streams; the hierarchy's environments restart). Every file
+//! is written atomically.
 //!
 //! The config has one source of defaults, `experiments/stage2/default.toml` (compiled in); the
 //! backbone's own `config.toml` (beside its checkpoint) defines the G1 environment the LL was
@@ -499,6 +502,15 @@ pub(crate) fn load_deployed(
     })
 }
 
+/// Restores a distillation checkpoint (`force_head.ckpt`, `student.ckpt`): the student, its
+/// optimiser, the aggregation window and the random streams continue where they stopped (the
+/// hierarchy's environments restart: they have no snapshot).
+fn restore_distiller<E: ceer_learn::VecEnv>(d: &mut Distiller<E>, ckpt: &Path) -> Result<()> {
+    let bytes = std::fs::read(ckpt).with_context(|| format!("reading {}", ckpt.display()))?;
+    d.restore(&bytes, ckpt)?;
+    Ok(())
+}
+
 /// Progress of the student phase (what `--resume` continues).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 struct StudentProgress {
@@ -732,7 +744,13 @@ impl Stage2Run<'_> {
             &c.student,
             dcfg,
         )?;
-        if self.resume && path.exists() {
+        let ckpt = self.out.join("force_head.ckpt");
+        if self.resume && ckpt.exists() && progress.force_head > 0 {
+            // The whole distillation state (head, optimiser, data window, random streams).
+            restore_distiller(&mut d, &ckpt)?;
+            progress.force_head = d.iteration();
+        } else if self.resume && path.exists() && progress.force_head > 0 {
+            // A head saved before distillation checkpoints existed: its weights only.
             d.student.aux = Some(load_force_head(c, obs_dim, &path)?);
         } else {
             progress.force_head = 0;
@@ -765,6 +783,7 @@ impl Stage2Run<'_> {
                 .as_ref()
                 .expect("the force-head run has an auxiliary head");
             save_module(aux, &self.out.join("force_head.bpk"))?;
+            write_atomic(&ckpt, &d.checkpoint_bytes()?)?;
             write_atomic(&self.out.join("force_head_metrics.csv"), csv.as_bytes())?;
             self.save_progress(progress)?;
         }
@@ -796,7 +815,12 @@ impl Stage2Run<'_> {
             &c.student,
             c.distill.clone(),
         )?;
-        if self.resume && path.exists() && progress.student > 0 {
+        let ckpt = self.out.join("student.ckpt");
+        if self.resume && ckpt.exists() && progress.student > 0 {
+            restore_distiller(&mut d, &ckpt)?;
+            progress.student = d.iteration();
+        } else if self.resume && path.exists() && progress.student > 0 {
+            // A student saved before distillation checkpoints existed: its weights only.
             d.student.policy = load_student_policy(c, obs_dim, critic_dim, &path)?;
         } else {
             progress.student = 0;
@@ -819,6 +843,7 @@ impl Stage2Run<'_> {
                 progress.student, m.action_loss, m.skipped_updates
             ));
             save_module(&d.student.policy, &path)?;
+            write_atomic(&ckpt, &d.checkpoint_bytes()?)?;
             write_atomic(&self.out.join("student_metrics.csv"), csv.as_bytes())?;
             self.save_progress(progress)?;
         }
