@@ -18,6 +18,7 @@ pub mod bench;
 pub mod dynamics;
 pub mod fd_json;
 pub mod g1;
+pub mod mirror;
 pub mod model;
 pub mod reference;
 pub mod rng;
