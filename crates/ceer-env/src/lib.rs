@@ -28,6 +28,7 @@ pub mod env;
 pub mod geometry;
 pub mod hier;
 pub mod hier_eval;
+pub mod mirror;
 pub mod mixture;
 pub mod moe;
 pub mod perturbation;
