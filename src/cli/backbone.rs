@@ -199,6 +199,10 @@ struct Figures {
     fixed: Vec<FixedCaseResult>,
     /// Every upright step of the fixed cases (`fixed_cases_trace.csv`).
     fixed_trace: FixedCaseTrace,
+    /// Whether the tracking episodes had the training pushes: they take the training config's
+    /// disturbances, so a config trained without pushes (`env.perturb = false`) is tracked
+    /// without them.
+    tracking_pushes: bool,
 }
 
 fn measure(
@@ -250,6 +254,7 @@ fn measure(
         survival,
         fixed,
         fixed_trace,
+        tracking_pushes: train.perturb,
     })
 }
 
@@ -278,6 +283,7 @@ fn summary(f: &Figures, cfg: &Stage1Config, seed: u64) -> Result<serde_json::Val
     s["survival_falls"] = f.survival.falls.into();
     s["survival_episodes"] = f.survival.config.episodes.into();
     s["tracking_upright_fraction"] = f.tracking.upright_fraction.into();
+    s["tracking_pushes"] = f.tracking_pushes.into();
     s["tracking_falls"] = f.tracking.falls.into();
     s["tracking_episodes"] = f.tracking.config.episodes.into();
     s["tracking_hand_err_m"] = f.tracking.hand_pos_err_m.into();
@@ -319,9 +325,14 @@ fn log(f: &Figures) {
     }
     let t = &f.tracking;
     eprintln!(
-        "tracking ({} episodes, pushes and randomisation on): {:.1} % upright, hand {:.3} m, \
-         velocity {:.3} m/s, yaw rate {:.3} rad/s, height {:.3} m",
+        "tracking ({} episodes, randomisation on, training pushes {}): {:.1} % upright, hand \
+         {:.3} m, velocity {:.3} m/s, yaw rate {:.3} rad/s, height {:.3} m",
         t.config.episodes,
+        if f.tracking_pushes {
+            "on"
+        } else {
+            "off (the config trains without them)"
+        },
         100.0 * t.upright_fraction,
         t.hand_pos_err_m,
         t.base_vel_err_heading_mps,
