@@ -227,24 +227,17 @@ pub fn numbered_copies(path: &Path) -> Vec<PathBuf> {
 
 /// Writes checkpoint `bytes` to `path` atomically and keeps the newest `keep` numbered copies
 /// beside it ([`numbered_path`]; older ones are deleted), so that a checkpoint spoilt by a bad
-/// iteration can be rolled back. The copy is written first (atomically) and `path` then
-/// replaced by a hard link to it, so each iteration's bytes reach the disk once. With `keep`
-/// = 0 only `path` is written.
+/// iteration can be rolled back. The copy is written first, then `path`, each atomically and
+/// as a file of its own: a hard link would save the second write, but then copying another
+/// checkpoint over `path` (`cp other.ckpt teacher.ckpt`) would silently overwrite the numbered
+/// copy too. With `keep` = 0 only `path` is written.
 pub fn write_rotating(path: &Path, iteration: usize, bytes: &[u8], keep: usize) -> Result<()> {
     if keep == 0 {
         return write_atomic(path, bytes);
     }
     let copy = numbered_path(path, iteration);
     write_atomic(&copy, bytes)?;
-    let name = path.file_name().unwrap_or_default().to_string_lossy();
-    let tmp = path.with_file_name(format!(".{name}.link-{}", std::process::id()));
-    let _ = std::fs::remove_file(&tmp);
-    let linked = std::fs::hard_link(&copy, &tmp).and_then(|()| std::fs::rename(&tmp, path));
-    if linked.is_err() {
-        // A filesystem without hard links: write the bytes a second time.
-        let _ = std::fs::remove_file(&tmp);
-        write_atomic(path, bytes)?;
-    }
+    write_atomic(path, bytes)?;
     let copies = numbered_copies(path);
     for old in &copies[..copies.len().saturating_sub(keep)] {
         std::fs::remove_file(old).map_err(|e| LearnError::io(old, e))?;
@@ -507,4 +500,27 @@ pub fn model_from_checkpoint(
             path: path.to_path_buf(),
             message: e.to_string(),
         })
+}
+
+#[cfg(test)]
+mod rotating_tests {
+    use super::*;
+
+    /// The newest `keep` numbered copies survive; copying other bytes over the main file (as a
+    /// user replacing a checkpoint would) leaves the numbered copy of the same iteration intact.
+    #[test]
+    fn numbered_copies_rotate_and_are_independent_of_the_main_file() {
+        let dir = std::env::temp_dir().join(format!("ceer-rotating-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("teacher.ckpt");
+        for it in [50, 100, 150, 200] {
+            write_rotating(&path, it, format!("it {it}").as_bytes(), 3).unwrap();
+        }
+        let copies = numbered_copies(&path);
+        assert_eq!(copies.len(), 3, "{copies:?}");
+        assert!(!numbered_path(&path, 50).exists());
+        std::fs::write(&path, b"something else").unwrap();
+        assert_eq!(std::fs::read(numbered_path(&path, 200)).unwrap(), b"it 200");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
