@@ -73,12 +73,12 @@ impl JointMirror {
                 .joint_index(&other)
                 .ok_or_else(|| MirrorError::NoPartner(joint.name.clone(), other.clone()))?;
             let s = axis_sign(&joint.name, joint.axis)?;
-            if axis_sign(&other, model.joints[k].axis)? != s
-                || joint
-                    .axis
-                    .iter()
-                    .zip(model.joints[k].axis)
-                    .any(|(a, b)| (a - b).abs() > 1e-9)
+            // Equal axes (checked once per pair, from either side) also mean equal signs.
+            if joint
+                .axis
+                .iter()
+                .zip(model.joints[k].axis)
+                .any(|(a, b)| (a - b).abs() > 1e-9)
             {
                 return Err(MirrorError::AxesDiffer(joint.name.clone(), other));
             }

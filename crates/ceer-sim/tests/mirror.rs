@@ -21,7 +21,7 @@ fn mirror_rot(r: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
 /// The model with every right-side body and joint frame replaced by the mirror of its left
 /// partner, and the bodies on the symmetry plane made symmetric.
 fn symmetrized(mut model: Model) -> Model {
-    let partner = |names: Vec<String>, n: &str| {
+    let partner = |names: &[String], n: &str| {
         names
             .iter()
             .position(|x| *x == mirror::partner_name(n))
@@ -29,7 +29,7 @@ fn symmetrized(mut model: Model) -> Model {
     };
     let body_names: Vec<String> = model.bodies.iter().map(|b| b.name.clone()).collect();
     for i in 0..model.bodies.len() {
-        let k = partner(body_names.clone(), &body_names[i]);
+        let k = partner(&body_names, &body_names[i]);
         let mut m = model.bodies[i].inertia;
         m.com = mirror::polar(m.com);
         m.inertia[3] = -m.inertia[3];
@@ -50,7 +50,7 @@ fn symmetrized(mut model: Model) -> Model {
     }
     let joint_names: Vec<String> = model.joints.iter().map(|j| j.name.clone()).collect();
     for j in 0..model.joints.len() {
-        let k = partner(joint_names.clone(), &joint_names[j]);
+        let k = partner(&joint_names, &joint_names[j]);
         if joint_names[j].starts_with("left_") {
             let o = model.joints[j].origin;
             model.joints[k].origin.pos = mirror::polar(o.pos);
