@@ -141,6 +141,10 @@ pub struct Stage1Config {
     pub curriculum_start: f64,
     /// See `curriculum_start`.
     pub curriculum_iterations: usize,
+    /// First teacher iteration with the training pushes on (when `env.perturb`); before it the
+    /// teacher learns without them. Walking emerges on the deployed gains only without pushes
+    /// (issue 12's probes N–Q never stepped), and a walker then learns to take them.
+    pub push_start_iteration: usize,
     /// Fine-tuning iterations that train only the (fresh) critic before the actor moves.
     pub critic_warmup_iterations: usize,
     /// Action noise σ at the start of fine-tuning.
@@ -565,6 +569,8 @@ fn ppo_phase(
     );
     for _ in 0..left {
         if curriculum.2 {
+            runner.env.env.cfg.perturb =
+                cfg.env.perturb && runner.iteration >= cfg.push_start_iteration;
             let frac = (runner.iteration as f64 / curriculum.1.max(1) as f64).min(1.0);
             runner
                 .env
