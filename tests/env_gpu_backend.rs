@@ -43,3 +43,43 @@ fn g1_env_steps_the_same_on_gpu_and_cpu() {
     println!("worst observation difference over 5 policy steps: {worst:.2e} (relative)");
     assert!(worst < TOL, "observations differ by {worst}");
 }
+
+/// The stiffness protocol steps through the same `StepBackend` as the environments, so it runs on
+/// wgpu too: the 60 PD trials on the welded G1 (no contacts, so the two f32 paths stay close over
+/// the 3.5 s run) give the same displacements on both backends.
+#[test]
+fn stiffness_protocol_runs_the_same_on_gpu_and_cpu() {
+    use ceer_env::protocol::{
+        PdController, ProtocolConfig, protocol_envs, run_stiffness_protocol_on,
+    };
+    use ceer_sim::{BaseKind, CpuBackend, g1};
+    let Some(ctx) = GpuContext::new_or_skip().expect("GPU context") else {
+        return;
+    };
+    let model = g1::load(BaseKind::Fixed).unwrap();
+    let cfg = ProtocolConfig::default();
+    let mut gpu = GpuBackend::new(&ctx, &model, protocol_envs(&cfg)).unwrap();
+    let run = |backend: &mut dyn ceer_sim::StepBackend| {
+        let mut pd = PdController::g1_stand(&model);
+        run_stiffness_protocol_on(&mut pd, &model, &cfg, &mut (), backend).unwrap()
+    };
+    let cpu_report = run(&mut CpuBackend);
+    let gpu_report = run(&mut gpu);
+    let mut worst = 0.0f64;
+    for (c, g) in cpu_report.trials.iter().zip(&gpu_report.trials) {
+        for (x, y) in c.displacement_root_m.iter().zip(&g.displacement_root_m) {
+            worst = worst.max((x - y).abs());
+        }
+    }
+    let largest = cpu_report
+        .trials
+        .iter()
+        .map(|t| t.displacement_along_force_m.abs())
+        .fold(0.0, f64::max);
+    println!("worst displacement difference {worst:.2e} m of displacements up to {largest:.3} m");
+    assert!(largest > 0.01, "the trials move the hands");
+    assert!(
+        worst < 1e-4,
+        "the backends' displacements differ by {worst} m"
+    );
+}

@@ -24,8 +24,10 @@ use ceer_env::tracking::{
 use ceer_learn::{DeterministicPolicy, Runner};
 use clap::Args;
 
-use super::backend::install;
-use super::stage1::{Stage1Config, load_stage1_config, student_env, teacher_env};
+use ceer_stages::backend::install;
+use ceer_stages::stage1::{
+    Stage1Config, load_stage1_config, load_student, policy_env_config, teacher_env,
+};
 
 /// Arguments of `ceer eval backbone`.
 #[derive(Args, Debug)]
@@ -133,33 +135,6 @@ fn load_policy(
             })
         }
     }
-}
-
-/// Loads a student as a deterministic policy: a fine-tuning checkpoint (`*.ckpt`, with its
-/// normaliser) or a distilled student's parameters (`student.policy`, raw observations).
-pub(crate) fn load_student(checkpoint: &Path, cfg: &Stage1Config) -> Result<DeterministicPolicy> {
-    let mut small = cfg.clone();
-    small.env.num_envs = cfg.finetune.runner.num_envs;
-    let env = student_env(&small)?;
-    let (model, norm) = if checkpoint.extension().is_some_and(|e| e == "policy") {
-        (super::stage1::load_policy(cfg, &env, checkpoint)?, None)
-    } else {
-        let runner = Runner::resume_with_config(env, Some(cfg.finetune.clone()), checkpoint)
-            .with_context(|| format!("loading {}", checkpoint.display()))?;
-        (runner.ppo.model.clone(), runner.obs_norm.clone())
-    };
-    DeterministicPolicy::new(&model, norm)
-        .with_context(|| format!("the student in {}", checkpoint.display()))
-}
-
-/// The evaluated policy's environment settings (its proprioceptive history) from the Stage-1
-/// config, without the training-only tracking termination (evaluations count falls).
-pub(crate) fn policy_env_config(cfg: &Stage1Config, history: usize) -> EnvConfig {
-    let mut env = cfg.env.clone();
-    env.obs.history = history;
-    env.terminations.hand_error_m = 0.0;
-    env.terminations.root_error_m = 0.0;
-    env
 }
 
 /// A `G1Env` of `env_cfg` on the config's physics backend.

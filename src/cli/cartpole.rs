@@ -58,7 +58,7 @@ impl VecEnv for CartPoleVecEnv {
     }
     fn step(&mut self, actions: &[f32]) -> StepResult {
         let out = self.0.step(actions);
-        super::stage1::step_result(out, &out.obs)
+        ceer_stages::adapter::step_result(out, &out.obs)
     }
     fn randomize_episode_progress(&mut self) {
         self.0.randomize_episode_progress();

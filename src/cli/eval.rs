@@ -8,10 +8,11 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use ceer_env::protocol::{
     Axis, EeRootCommand, Hand, PdController, ProtocolConfig, StepObserver, StepView,
-    StiffnessReport, run_stiffness_protocol_observed,
+    StiffnessReport, protocol_envs, run_stiffness_protocol_on,
 };
 use ceer_env::record::{CommandMarker, RecordOptions, Recorder};
 use ceer_sim::{BaseKind, g1};
+use ceer_stages::backend::{PhysicsBackend, step_backend};
 use clap::{Args, Subcommand, ValueEnum};
 
 /// Arguments of `ceer eval`.
@@ -73,6 +74,9 @@ struct StiffnessArgs {
     /// Write an MCAP recording of one environment (Foxglove).
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Physics backend (`wgpu`: the compute kernels of `crates/ceer-gpu`).
+    #[arg(long, value_enum, default_value_t = PhysicsBackend::Cpu)]
+    backend: PhysicsBackend,
     /// Environment to record (0–59 trials in hand/axis/sign/magnitude order, 60 the baseline);
     /// default: the left hand, +x, largest magnitude.
     #[arg(long, requires = "record")]
@@ -127,9 +131,11 @@ fn stiffness(args: StiffnessArgs) -> Result<()> {
         if args.fixed_base { "fixed" } else { "floating" }
     );
     let start = std::time::Instant::now();
+    let mut stepper = step_backend(args.backend, &model, protocol_envs(&cfg))
+        .context("choosing the physics backend")?;
     let report = match recording.as_mut() {
-        Some(r) => run_stiffness_protocol_observed(&mut controller, &model, &cfg, r),
-        None => run_stiffness_protocol_observed(&mut controller, &model, &cfg, &mut ()),
+        Some(r) => run_stiffness_protocol_on(&mut controller, &model, &cfg, r, stepper.as_mut()),
+        None => run_stiffness_protocol_on(&mut controller, &model, &cfg, &mut (), stepper.as_mut()),
     }
     .context("running the stiffness protocol")?;
     eprintln!("  simulated in {:.2} s", start.elapsed().as_secs_f64());

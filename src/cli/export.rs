@@ -12,8 +12,7 @@ use ceer_export::bundle::{BACKBONE, TRACE_SEED, TRACE_STEPS};
 use ceer_export::{BundleSpec, NetworkSpec, export_bundle, verify_bundle};
 use clap::{Args, Subcommand};
 
-use super::backbone::{load_student, policy_env_config};
-use super::stage1::load_stage1_config;
+use ceer_stages::stage1::{load_stage1_config, load_student, policy_env_config};
 
 /// The committed 3-kp student, the default backbone.
 const DEFAULT_BACKBONE: &str = "experiments/stage1/run/student.policy";

@@ -9,17 +9,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use ceer_env::compliance::ExpertSpec;
 use ceer_env::env::EnvConfig;
-use ceer_env::hier::{FORCE_OBS_DIM, HierConfig, HierEnv, HierStep, hier_env_config};
-use ceer_env::hier_eval::{HandOrientation, HlAction, HlController, ZeroHl};
+use ceer_env::hier::{FORCE_OBS_DIM, HierConfig, HierEnv, hier_env_config};
+use ceer_env::hier_eval::{HandOrientation, HlController, ZeroHl};
 use ceer_env::moe::{ExpertNet, HlObsLayout, MOE_EXPERT_NAMES, MoeController, OracleForce};
-use ceer_env::policy::PolicyError;
 use clap::Args;
 
 use super::config::{committed_file, load};
-use super::stage2::{
-    Backbone, DeployedExpert, Stage2Config, backbone_path, build_hier_from, load_backbone,
-    load_deployed,
-};
+use ceer_stages::controller::{ExpertController, load_deployed};
+use ceer_stages::stage2::{Backbone, Stage2Config, backbone_path, build_hier_from, load_backbone};
 
 /// The files of a deployed expert, in its run folder.
 const EXPERT_FILES: [&str; 3] = ["config.toml", "force_head.bpk", "student.policy"];
@@ -328,37 +325,6 @@ impl Plan {
                 ))
             }
             Choice::Backbone(_) => Box::new(ZeroHl),
-        })
-    }
-}
-
-/// A deployed expert (EE or root) as a protocol controller (its raw actions, its force
-/// estimate).
-pub(crate) struct ExpertController {
-    name: String,
-    expert: DeployedExpert,
-}
-
-impl ExpertController {
-    /// `expert` under `name` in reports.
-    pub(crate) fn new(name: String, expert: DeployedExpert) -> Self {
-        Self { name, expert }
-    }
-}
-
-impl HlController for ExpertController {
-    fn name(&self) -> String {
-        self.name.clone()
-    }
-    fn act(&mut self, step: &HierStep) -> Result<HlAction, PolicyError> {
-        let (actions, est) = self.expert.act(&step.obs).map_err(|e| PolicyError {
-            policy: self.name.clone(),
-            message: e.to_string(),
-        })?;
-        Ok(HlAction {
-            actions,
-            offsets_m: None,
-            force_estimate: Some(est),
         })
     }
 }

@@ -1,7 +1,6 @@
 //! One module per top-level command.
 
 pub mod backbone;
-pub mod backend;
 pub mod cartpole;
 pub mod checkpoint;
 pub mod compliance;
@@ -10,7 +9,6 @@ pub mod ee_suite;
 pub mod eval;
 pub mod export;
 pub mod hl_controllers;
-pub mod interrupt;
 pub mod plot;
 pub mod root;
 pub mod sim;

@@ -25,8 +25,8 @@ use ceer_plot::{LineChart, Series};
 use clap::Args;
 
 use super::config::{committed_file, load};
-use super::hl_controllers::ExpertController;
-use super::stage2::{Stage2Config, backbone_path, build_hier_from, load_backbone, load_deployed};
+use ceer_stages::controller::{ExpertController, load_deployed};
+use ceer_stages::stage2::{Stage2Config, backbone_path, build_hier_from, load_backbone};
 
 /// Arguments of `ceer eval root`.
 #[derive(Args, Debug)]

@@ -11,7 +11,7 @@ use ceer_sim::step::StepConfig;
 use ceer_sim::urdf::{LoadOptions, load_urdf_file, parse_armature_toml};
 use ceer_sim::{BaseKind, Model, bench, g1};
 
-use super::backend::{BackendArg, install_env_backend};
+use ceer_stages::backend::{PhysicsBackend, install_env_backend};
 use clap::{Args, Subcommand, ValueEnum};
 
 /// Arguments of `ceer sim`.
@@ -161,14 +161,14 @@ enum SimCommand {
         /// Backend: the CPU batch path or the wgpu kernels (every stage; `env` runs the whole
         /// environment layer with its physics substeps on the chosen backend).
         #[arg(long, value_enum, default_value = "cpu")]
-        backend: BackendArg,
+        backend: PhysicsBackend,
     },
     /// Runs the same random G1 states on the CPU and the GPU backend and reports the largest
     /// relative difference per stage.
     Parity {
         /// Backend compared with the CPU reference.
         #[arg(long, value_enum, default_value = "wgpu")]
-        backend: BackendArg,
+        backend: PhysicsBackend,
         /// Number of environments.
         #[arg(long, default_value_t = 1024)]
         envs: usize,
@@ -209,7 +209,7 @@ enum SimCommand {
         /// Backend: the CPU batch path or the wgpu kernels (4 substeps per submit, state read
         /// back once per policy step).
         #[arg(long, value_enum, default_value = "cpu")]
-        backend: BackendArg,
+        backend: PhysicsBackend,
     },
 }
 
@@ -237,10 +237,10 @@ pub fn run(args: SimArgs) -> Result<()> {
             let threads = ceer_learn::device::resolve_threads(threads);
             let model = model.load()?;
             let (line, value) = match stage {
-                Stage::ForwardDynamics if matches!(backend, BackendArg::Wgpu) => {
+                Stage::ForwardDynamics if matches!(backend, PhysicsBackend::Wgpu) => {
                     gpu_bench_forward_dynamics(&model, envs, seconds)?
                 }
-                Stage::Step if matches!(backend, BackendArg::Wgpu) => {
+                Stage::Step if matches!(backend, PhysicsBackend::Wgpu) => {
                     anyhow::ensure!(
                         model.base == BaseKind::Floating,
                         "--stage step needs the floating-base G1"
@@ -317,7 +317,7 @@ pub fn run(args: SimArgs) -> Result<()> {
             model,
         } => {
             anyhow::ensure!(
-                matches!(backend, BackendArg::Wgpu),
+                matches!(backend, PhysicsBackend::Wgpu),
                 "sim parity compares the wgpu backend with the CPU (--backend wgpu)"
             );
             parity(&model.load()?, envs, seed, json)
@@ -380,7 +380,7 @@ struct RolloutOptions {
     envs: usize,
     push_n: f64,
     push_link: String,
-    backend: BackendArg,
+    backend: PhysicsBackend,
 }
 
 /// Physics steps per policy step of the wgpu rollout (one upload, one submit, one read-back).
@@ -467,8 +467,8 @@ fn rollout(
     // The CPU steps one physics step at a time; the GPU one policy step (4 substeps) per call,
     // split only where the push switches on or off inside it, so both see the same inputs.
     let (stepper, chunk) = match backend {
-        BackendArg::Cpu => (Stepper::Cpu, 1),
-        BackendArg::Wgpu => {
+        PhysicsBackend::Cpu => (Stepper::Cpu, 1),
+        PhysicsBackend::Wgpu => {
             let ctx = ceer_gpu::GpuContext::new()?;
             let sim = ceer_gpu::GpuSim::new(&ctx, &model, envs)?;
             sim.set_step_config(cfg)?;

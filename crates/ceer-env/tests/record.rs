@@ -500,7 +500,7 @@ fn errors_are_reported() {
 }
 
 /// Regenerates the committed `experiments/recordings/perturbed_stand.mcap` (3 s, 20 N along +y on
-/// the left hand from 1 s to 2 s, 50 Hz): `cargo test --release -p ceer-env --test record -- --ignored`.
+/// the left hand from 1 s to 2 s, 50 Hz): `cargo test --release --workspace --test record -- --ignored`.
 #[test]
 #[ignore = "writes the committed recording under experiments/recordings"]
 fn regenerate_committed_recording() {

@@ -70,7 +70,10 @@ pub use plot::{
     PAPER_REFERENCE_STIFFNESS_N_PER_M, plot_stiffness, stiffness_chart, stiffness_chart_title,
 };
 pub use report::{NominalError, StiffnessReport, TrialResult};
-pub use run::{run_g1_stiffness_protocol, run_stiffness_protocol, run_stiffness_protocol_observed};
+pub use run::{
+    protocol_envs, run_g1_stiffness_protocol, run_stiffness_protocol,
+    run_stiffness_protocol_observed, run_stiffness_protocol_on,
+};
 use stats::axis_stats;
 pub use stats::{AxisStats, MeanStd, percentile};
 pub use timing::{EvalTiming, force_scale_at};
@@ -110,6 +113,9 @@ pub enum ProtocolError {
     /// The environment failed (e.g. its physics backend).
     #[error(transparent)]
     Env(#[from] crate::env::EnvError),
+    /// The physics backend failed (e.g. a lost GPU device).
+    #[error(transparent)]
+    Backend(#[from] ceer_sim::BackendError),
     /// A [`StepObserver`] failed.
     #[error("step observer: {0}")]
     Observer(#[source] Box<dyn std::error::Error + Send + Sync>),

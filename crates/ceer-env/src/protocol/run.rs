@@ -1,10 +1,12 @@
 //! A protocol run of any [`Controller`] on a batched simulation: one environment per trial plus
 //! the baseline, the controller at the policy rate, the trial forces and physics at every step.
+//! The physics steps through a [`StepBackend`] (the CPU batch by default, or the wgpu kernels), as
+//! the environments do.
 
 use ceer_sim::batch::{self, Data, State};
 use ceer_sim::dynamics::{self, Workspace};
 use ceer_sim::step::StepConfig;
-use ceer_sim::{BaseKind, Model, g1, scenario};
+use ceer_sim::{BaseKind, CpuBackend, Model, StepBackend, g1, scenario};
 use glam::DVec3;
 
 use super::analytic::{identity_base, v3};
@@ -42,6 +44,24 @@ pub fn run_stiffness_protocol_observed(
     cfg: &ProtocolConfig,
     observer: &mut dyn StepObserver,
 ) -> Result<StiffnessReport, ProtocolError> {
+    run_stiffness_protocol_on(controller, model, cfg, observer, &mut CpuBackend)
+}
+
+/// The number of environments a protocol run of `cfg` simulates (one per trial, plus the
+/// baseline): what a physics backend must be built for.
+pub fn protocol_envs(cfg: &ProtocolConfig) -> usize {
+    eval_trials(&cfg.perturbation.magnitudes_n).len() + 1
+}
+
+/// [`run_stiffness_protocol_observed`] with the physics on `backend` (built for `model` and
+/// [`protocol_envs`] environments).
+pub fn run_stiffness_protocol_on(
+    controller: &mut dyn Controller,
+    model: &Model,
+    cfg: &ProtocolConfig,
+    observer: &mut dyn StepObserver,
+    backend: &mut dyn StepBackend,
+) -> Result<StiffnessReport, ProtocolError> {
     if cfg.policy_decimation == 0 {
         return Err(ProtocolError::InvalidConfig(
             "policy_decimation must be ≥ 1".into(),
@@ -76,7 +96,7 @@ pub fn run_stiffness_protocol_observed(
         ee: &ee,
         commands: &commands,
     };
-    let samples = run.simulate(controller, observer, &mut state, &mut data)?;
+    let samples = run.simulate(controller, observer, backend, &mut state, &mut data)?;
     let kp_static = controller.static_joint_stiffness(model);
     Ok(run.report(
         controller.name(),
@@ -155,6 +175,7 @@ impl Run<'_> {
         &self,
         controller: &mut dyn Controller,
         observer: &mut dyn StepObserver,
+        backend: &mut dyn StepBackend,
         state: &mut State,
         data: &mut Data,
     ) -> Result<Samples, ProtocolError> {
@@ -174,7 +195,7 @@ impl Run<'_> {
                 controller.act(&input, data)?;
             }
             self.apply_forces(k, state, data);
-            batch::step(self.model, &step_cfg, state, data);
+            backend.step(self.model, &step_cfg, state, data, 1)?;
             self.check_falls(state, data, &mut samples.fell);
             self.sample(k, state, data, &mut samples);
             let view = StepView {
