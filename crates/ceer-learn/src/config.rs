@@ -70,6 +70,9 @@ pub struct PpoConfig {
     pub adam_epsilon: f32,
     /// Implementation of the update (`"fused"` CPU kernels or `"burn"` autodiff).
     pub engine: UpdateEngine,
+    /// Weight of the mirror loss ([`crate::symmetry`]; 0: none). Needs an environment with a
+    /// mirror ([`crate::VecEnv::mirror`]) and the fused engine.
+    pub symmetry_coef: f32,
 }
 
 impl Default for PpoConfig {
@@ -94,6 +97,7 @@ impl Default for PpoConfig {
             normalize_advantage: true,
             adam_epsilon: 1e-8,
             engine: UpdateEngine::Fused,
+            symmetry_coef: 0.0,
         }
     }
 }
@@ -346,6 +350,13 @@ impl PpoConfig {
         positive("max_grad_norm", f64::from(self.max_grad_norm))?;
         non_negative("value_loss_coef", f64::from(self.value_loss_coef))?;
         non_negative("entropy_coef", f64::from(self.entropy_coef))?;
+        non_negative("symmetry_coef", f64::from(self.symmetry_coef))?;
+        if self.symmetry_coef > 0.0 && self.engine != UpdateEngine::Fused {
+            return Err(FieldError::new(
+                "symmetry_coef",
+                "the mirror loss runs on the fused engine only (engine = \"fused\")".to_string(),
+            ));
+        }
         positive("adam_epsilon", f64::from(self.adam_epsilon))
     }
 }

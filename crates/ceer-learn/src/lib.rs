@@ -21,6 +21,7 @@ pub mod ppo;
 pub mod random;
 pub mod runner;
 pub mod storage;
+pub mod symmetry;
 pub mod tasks;
 pub mod tensorboard;
 pub mod update_common;

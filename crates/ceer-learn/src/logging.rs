@@ -11,7 +11,7 @@ use crate::runner::IterationMetrics;
 /// The fixed CSV columns, in the order [`csv_row`] writes them; the reward-term columns
 /// ([`csv_header`]) follow.
 pub const CSV_HEADER: &str = "iteration,env_steps,mean_return,mean_episode_length,episodes_ended,\
-episode_return_sum,surrogate_loss,value_loss,entropy,kl,learning_rate,action_std,skipped_updates,iteration_s,steps_per_s,\
+episode_return_sum,surrogate_loss,value_loss,entropy,kl,symmetry_loss,learning_rate,action_std,skipped_updates,iteration_s,steps_per_s,\
 env_s,inference_s,update_s,logging_s";
 
 /// Prefix of the per-term reward columns (`reward/hand_pos`, …), as rsl_rl's `Episode_Reward/`.
@@ -70,7 +70,7 @@ pub fn csv_header(terms: &[String], ends: &[String]) -> String {
 pub fn csv_row(m: &IterationMetrics, terms: &[String], ends: &[String]) -> String {
     let opt = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
     let mut row = format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{:.1},{:.4},{:.4},{:.4},{:.4}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{:.1},{:.4},{:.4},{:.4},{:.4}",
         m.iteration,
         m.env_steps,
         opt(m.mean_return),
@@ -81,6 +81,7 @@ pub fn csv_row(m: &IterationMetrics, terms: &[String], ends: &[String]) -> Strin
         m.value_loss,
         m.entropy,
         m.kl,
+        m.symmetry_loss,
         m.learning_rate,
         m.action_std,
         m.skipped_updates,
@@ -272,6 +273,7 @@ pub fn column_label(name: &str) -> String {
         "value_loss" => "value loss (reward units²)",
         "entropy" => "policy entropy (nats)",
         "kl" => "KL(old ‖ new) (nats)",
+        "symmetry_loss" => "weighted mirror loss (action units²)",
         "learning_rate" => "learning rate (dimensionless)",
         "action_std" => "mean action std (action units)",
         "iteration_s" => "iteration time (s)",

@@ -10,6 +10,7 @@ use crate::fused::{FusedPpo, HostActorCritic, InferenceBuffers, host_from_burn, 
 use crate::policy::{ActorCritic, to_tensor, to_tensor1, to_vec};
 use crate::random::permutation;
 use crate::storage::RolloutStorage;
+use crate::symmetry::SymmetryTerm;
 
 // Shared with the fused engine; re-exported where PPO users look for them.
 pub use crate::update_common::{HALF_LN_2PI, UpdateStats, adapt_learning_rate};
@@ -106,6 +107,9 @@ pub struct Ppo {
     pub actor_frozen: bool,
     /// State of the fused CPU engine (its Adam moments), once it has run.
     pub fused: Option<FusedPpo>,
+    /// The mirror loss of the next update (set by the runner from the task's mirror and the
+    /// observation normaliser); none: plain PPO.
+    pub symmetry: Option<SymmetryTerm>,
     inference: InferenceBuffers,
 }
 
@@ -120,6 +124,7 @@ impl Ppo {
             device,
             actor_frozen: false,
             fused: None,
+            symmetry: None,
             inference: InferenceBuffers::default(),
         }
     }
@@ -185,6 +190,7 @@ impl Ppo {
         let Some(fused) = self.fused.as_mut() else {
             return self.update_burn(storage, rng); // not reached: sync_fused leaves a learner
         };
+        fused.symmetry = self.symmetry.clone();
         let stats = fused.update(
             storage,
             rng,
@@ -223,6 +229,7 @@ impl Ppo {
             value_loss: sum.value_loss / count,
             entropy: sum.entropy / count,
             kl: sum.kl / count,
+            symmetry_loss: 0.0,
             learning_rate: self.learning_rate,
             skipped_steps: sum.skipped_steps,
         }
@@ -314,6 +321,7 @@ impl Ppo {
             value_loss: vloss.into_scalar(),
             entropy: ent.into_scalar(),
             kl,
+            symmetry_loss: 0.0,
             learning_rate: self.learning_rate,
             skipped_steps: 0,
         };

@@ -16,6 +16,7 @@ use crate::policy::{ActorCritic, HALF_LN_2PI_F64};
 use crate::ppo::Ppo;
 use crate::random::{rng_from_seed, standard_normal};
 use crate::storage::{RolloutStorage, Transition};
+use crate::symmetry::{NormalizedMirror, SymmetryTerm};
 use crate::vec_env::{EpisodeInfo, Observations, VecEnv};
 
 /// Window of finished episodes behind `mean_return` (as rsl_rl's reward buffer).
@@ -40,6 +41,9 @@ pub struct IterationMetrics {
     pub surrogate_loss: f64,
     /// Mean value loss.
     pub value_loss: f64,
+    /// Weighted mirror loss of the update (0 without one; absent from older checkpoints).
+    #[serde(default)]
+    pub symmetry_loss: f64,
     /// Mean policy entropy.
     pub entropy: f64,
     /// Mean KL(old ‖ new).
@@ -273,6 +277,7 @@ impl<E: VecEnv> Runner<E> {
         let totals = self.collect_rollout()?;
         let update_start = std::time::Instant::now();
         self.compute_returns();
+        self.ppo.symmetry = self.symmetry_term()?;
         let stats = self.ppo.update(&self.storage, &mut self.rng);
         if self.cfg.policy.max_std > 0.0 {
             self.ppo.model.actor.cap_std(self.cfg.policy.max_std);
@@ -291,6 +296,7 @@ impl<E: VecEnv> Runner<E> {
             episode_return_sum: totals.return_sum,
             surrogate_loss: stats.surrogate_loss as f64,
             value_loss: stats.value_loss as f64,
+            symmetry_loss: stats.symmetry_loss as f64,
             entropy: stats.entropy as f64,
             kl: stats.kl as f64,
             learning_rate: stats.learning_rate,
@@ -313,6 +319,28 @@ impl<E: VecEnv> Runner<E> {
         };
         self.history.push(m.clone());
         Ok(m)
+    }
+
+    /// The mirror loss of this update: the task's mirror in the observation normaliser's
+    /// current coordinates, when `ppo.symmetry_coef > 0`.
+    fn symmetry_term(&self) -> Result<Option<SymmetryTerm>> {
+        let coef = self.cfg.ppo.symmetry_coef;
+        if coef <= 0.0 {
+            return Ok(None);
+        }
+        let mirror = self.env.mirror().map_err(|why| {
+            LearnError::InvalidConfig(format!(
+                "ppo.symmetry_coef > 0 needs the task's left–right mirror: {why}"
+            ))
+        })?;
+        mirror
+            .check(self.env.obs_dim(), self.env.action_dim())
+            .map_err(LearnError::Env)?;
+        Ok(Some(SymmetryTerm {
+            obs: NormalizedMirror::new(&mirror.obs, self.obs_norm.as_ref()),
+            action: mirror.action,
+            coef,
+        }))
     }
 
     fn normalized(&mut self, update: bool) -> (Vec<f32>, Vec<f32>) {

@@ -127,6 +127,7 @@ pub fn history_scalars(history: &[IterationMetrics], end_wall_time: f64) -> Vec<
         push("loss/value", Some(m.value_loss));
         push("policy/entropy", Some(m.entropy));
         push("policy/kl", Some(m.kl));
+        push("loss/symmetry", Some(m.symmetry_loss));
         push("policy/learning_rate", Some(m.learning_rate));
         push("policy/action_std", Some(m.action_std));
         push("loss/skipped_updates", Some(m.skipped_updates as f64));

@@ -32,6 +32,9 @@ pub struct UpdateStats {
     pub entropy: f32,
     /// KL(old ‖ new) before each step.
     pub kl: f32,
+    /// The weighted mirror loss ([`crate::symmetry`]; 0 without one).
+    #[serde(default)]
+    pub symmetry_loss: f32,
     /// Learning rate after the update.
     pub learning_rate: f64,
     /// Minibatch steps skipped because their loss or gradient was not finite (the weights and

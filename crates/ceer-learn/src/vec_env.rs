@@ -79,4 +79,9 @@ pub trait VecEnv {
     fn reward_term_names(&self) -> Vec<String> {
         Vec::new()
     }
+    /// The task's left–right mirror of the actor observation and the action (for the mirror
+    /// loss, `ppo.symmetry_coef`), or why there is none (the default).
+    fn mirror(&self) -> Result<crate::symmetry::Mirror, String> {
+        Err("this task defines no left–right mirror".into())
+    }
 }

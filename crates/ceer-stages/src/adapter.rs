@@ -9,7 +9,9 @@
 
 use ceer_env::env::{EnvStep, G1Env};
 use ceer_env::hier::{HierEnv, HierStep};
+use ceer_env::mirror::{action_mirror, obs_mirror};
 use ceer_env::terms::{EPISODE_REWARD_NAMES, EPISODE_STAT_NAMES};
+use ceer_learn::symmetry::{Mirror, SignedMap};
 use ceer_learn::{DeterministicPolicy, EpisodeInfo, Observations, StepResult, VecEnv};
 
 /// Which observation the adapter hands the trainer as the actor's.
@@ -121,6 +123,35 @@ impl VecEnv for G1VecEnv {
     }
     fn save_state(&self) -> Option<Vec<u8>> {
         Some(self.env.save_state())
+    }
+    /// The sagittal-plane mirror of the actor's observation (the privileged frame for the
+    /// teacher, the stacked proprioceptive history for the student) and of the joint actions.
+    fn mirror(&self) -> Result<Mirror, String> {
+        let cfg = self.env.config();
+        let (terms, history) = match self.view {
+            ActorView::Privileged => (&cfg.obs.critic, 1),
+            ActorView::Proprioceptive => (&cfg.obs.actor, cfg.obs.history),
+        };
+        let model = self.env.model();
+        let obs = obs_mirror(
+            terms,
+            history,
+            model,
+            cfg.commands.interface,
+            self.env.perturbed_bodies(),
+        )
+        .map_err(|e| e.to_string())?;
+        let action = action_mirror(model).map_err(|e| e.to_string())?;
+        Ok(Mirror {
+            obs: SignedMap {
+                src: obs.src,
+                sign: obs.sign,
+            },
+            action: SignedMap {
+                src: action.src,
+                sign: action.sign,
+            },
+        })
     }
     /// A snapshot taken under other env settings (a run resumed with a changed config) is not
     /// loaded: the environments restart, and the run says so.

@@ -710,6 +710,32 @@ mod tests {
         }
     }
 
+    /// The task's mirror covers the whole actor observation of both views (the teacher's
+    /// privileged frame, the student's stacked history) and the action, and is an involution.
+    #[test]
+    fn both_views_have_an_involutive_mirror_of_their_width() {
+        let env_cfg = EnvConfig {
+            num_envs: 2,
+            ..EnvConfig::default()
+        };
+        let mut student_cfg = env_cfg.clone();
+        student_cfg.obs.history = 5;
+        for (cfg, view) in [
+            (env_cfg, ActorView::Privileged),
+            (student_cfg, ActorView::Proprioceptive),
+        ] {
+            let env = G1VecEnv::new(G1Env::new(cfg).unwrap(), view);
+            let m = env.mirror().unwrap();
+            m.check(env.obs_dim(), env.action_dim()).unwrap();
+            for map in [&m.obs, &m.action] {
+                for (i, (&s, &g)) in map.src.iter().zip(&map.sign).enumerate() {
+                    assert_eq!(map.src[s], i, "{view:?}");
+                    assert_eq!(g * map.sign[s], 1.0, "{view:?}");
+                }
+            }
+        }
+    }
+
     /// A backend failure inside a training step reaches the trainer as an error naming the
     /// backend and the iteration (issue 11, point 5), not a panic.
     #[test]

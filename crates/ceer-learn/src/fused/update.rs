@@ -8,6 +8,7 @@ use super::mlp::{Activations, BackwardScratch, DenseMlp};
 use crate::config::{LrSchedule, PpoConfig};
 use crate::random::permutation;
 use crate::storage::RolloutStorage;
+use crate::symmetry::SymmetryTerm;
 use crate::update_common::{HALF_LN_2PI, UpdateStats, adapt_learning_rate};
 
 /// Actor mean network, log-std and critic on the host.
@@ -132,6 +133,13 @@ struct Workspace {
     d_mean: Vec<f32>,
     d_value: Vec<f32>,
     scratch: BackwardScratch,
+    /// The mirror loss's buffers: mirrored observations, their forward pass, the targets
+    /// `M_a μ(o)`, the output gradient and the mirrored branch's actor gradient.
+    mirror_obs: Vec<f32>,
+    mirror_acts: Activations,
+    mirror_target: Vec<f32>,
+    d_mirror: Vec<f32>,
+    mirror_grads: Option<DenseMlp>,
 }
 
 /// Activations of rollout inference, kept between calls so that nothing is reallocated.
@@ -150,6 +158,8 @@ pub struct FusedPpo {
     pub grads: HostActorCritic,
     /// Optimiser state.
     pub adam: Adam,
+    /// The mirror loss of the next updates ([`crate::symmetry`]); none: plain PPO.
+    pub symmetry: Option<SymmetryTerm>,
     ws: Workspace,
 }
 
@@ -160,6 +170,7 @@ struct MinibatchStats {
     value: f64,
     entropy: f64,
     kl: f64,
+    symmetry: f64,
 }
 
 impl MinibatchStats {
@@ -170,6 +181,7 @@ impl MinibatchStats {
             value_loss: (self.value / count) as f32,
             entropy: (self.entropy / count) as f32,
             kl: (self.kl / count) as f32,
+            symmetry_loss: (self.symmetry / count) as f32,
             learning_rate,
             skipped_steps: 0,
         }
@@ -184,6 +196,7 @@ impl FusedPpo {
             grads: net.zeros_like(),
             adam: Adam::new(adam_epsilon, &lengths),
             net,
+            symmetry: None,
             ws: Workspace::default(),
         }
     }
@@ -215,6 +228,7 @@ impl FusedPpo {
                 sum.value += s.value;
                 sum.entropy += s.entropy;
                 sum.kl += s.kl;
+                sum.symmetry += s.symmetry;
                 count += 1.0;
             }
         }
@@ -283,9 +297,15 @@ impl FusedPpo {
         actor_frozen: bool,
     ) -> Option<MinibatchStats> {
         let stats = self.gradients(&storage.log_std, cfg, actor_frozen);
-        let finite = [stats.surrogate, stats.value, stats.entropy, stats.kl]
-            .iter()
-            .all(|x| x.is_finite());
+        let finite = [
+            stats.surrogate,
+            stats.value,
+            stats.entropy,
+            stats.kl,
+            stats.symmetry,
+        ]
+        .iter()
+        .all(|x| x.is_finite());
         if !finite {
             return None;
         }
@@ -318,8 +338,8 @@ impl FusedPpo {
         Some(stats)
     }
 
-    /// Loss terms and the gradient of `surr + c_v·V_loss − c_e·H` (or `c_v·V_loss` alone with
-    /// `actor_frozen`) for the gathered minibatch, into `self.grads`.
+    /// Loss terms and the gradient of `surr + c_v·V_loss − c_e·H (+ L_sym)` (or `c_v·V_loss`
+    /// alone with `actor_frozen`) for the gathered minibatch, into `self.grads`.
     fn gradients(
         &mut self,
         old_log_std: &[f32],
@@ -391,12 +411,67 @@ impl FusedPpo {
                 *g += ent_grad as f32;
             }
         }
+        let symmetry = if actor_frozen {
+            0.0
+        } else {
+            self.add_mirror_loss(batch)
+        };
         MinibatchStats {
             surrogate,
             value,
             entropy,
             kl,
+            symmetry,
         }
+    }
+
+    /// With a [`SymmetryTerm`]: adds the gradient of `c · mean (μ(M_o o) − M_a μ(o))²` (target
+    /// constant) to the actor's gradient, after the PPO gradient is in place; returns the loss
+    /// (0 without the term). Uses the actor outputs of the minibatch's forward pass.
+    fn add_mirror_loss(&mut self, batch: usize) -> f64 {
+        let Some(sym) = &self.symmetry else {
+            return 0.0;
+        };
+        let net = &self.net;
+        let ws = &mut self.ws;
+        let a = net.actor.output_dim();
+        sym.obs.apply_rows(&ws.obs, &mut ws.mirror_obs);
+        sym.action
+            .apply_rows(ws.actor_acts.output(), &mut ws.mirror_target);
+        net.actor
+            .forward(&ws.mirror_obs, batch, &mut ws.mirror_acts);
+        let n = (batch * a) as f64;
+        let k = 2.0 * sym.coef / n as f32;
+        ws.d_mirror.resize(batch * a, 0.0);
+        let mut loss = 0.0f64;
+        for ((d, &m), &t) in ws
+            .d_mirror
+            .iter_mut()
+            .zip(ws.mirror_acts.output())
+            .zip(&ws.mirror_target)
+        {
+            let e = m - t;
+            loss += f64::from(e * e);
+            *d = k * e;
+        }
+        let mirror_grads = ws
+            .mirror_grads
+            .get_or_insert_with(|| DenseMlp::zeros(&net.actor.dims));
+        net.actor.backward(
+            &ws.mirror_obs,
+            &ws.mirror_acts,
+            &mut ws.d_mirror,
+            &mut ws.scratch,
+            mirror_grads,
+        );
+        let grads = &mut self.grads.actor;
+        for (g, m) in grads.weights.iter_mut().zip(&mirror_grads.weights) {
+            g.iter_mut().zip(m).for_each(|(g, m)| *g += m);
+        }
+        for (g, m) in grads.biases.iter_mut().zip(&mirror_grads.biases) {
+            g.iter_mut().zip(m).for_each(|(g, m)| *g += m);
+        }
+        f64::from(sym.coef) * loss / n
     }
 }
 
