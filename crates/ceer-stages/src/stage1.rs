@@ -90,6 +90,18 @@ pub struct Stage1Config {
     /// teacher learns without them. Walking emerges on the deployed gains only without pushes
     /// (issue 12's probes N–Q never stepped), and a walker then learns to take them.
     pub push_start_iteration: usize,
+    /// Adaptive force curriculum for the teacher, in place of the linear one: the scale starts at
+    /// `curriculum_start` and, after each iteration with the pushes on, rises by
+    /// `curriculum_step` when the mean episode length is at least `curriculum_raise_at` of the
+    /// episode's maximum, and falls by it below `curriculum_lower_at` (the scale is part of the
+    /// environments' state, so an exact resume keeps it).
+    pub curriculum_adaptive: bool,
+    /// See `curriculum_adaptive`.
+    pub curriculum_step: f64,
+    /// See `curriculum_adaptive`.
+    pub curriculum_raise_at: f64,
+    /// See `curriculum_adaptive`.
+    pub curriculum_lower_at: f64,
     /// Fine-tuning iterations that train only the (fresh) critic before the actor moves.
     pub critic_warmup_iterations: usize,
     /// Action noise σ at the start of fine-tuning.
@@ -163,6 +175,21 @@ impl Stage1Config {
             (0.0..=1.0).contains(&self.curriculum_start),
             "curriculum_start",
             format!("must be in [0, 1], got {}", self.curriculum_start),
+        )?;
+        require(
+            (0.0..=1.0).contains(&self.curriculum_step),
+            "curriculum_step",
+            format!("must be in [0, 1], got {}", self.curriculum_step),
+        )?;
+        require(
+            (0.0..=1.0).contains(&self.curriculum_lower_at)
+                && self.curriculum_lower_at <= self.curriculum_raise_at
+                && self.curriculum_raise_at <= 1.0,
+            "curriculum_raise_at",
+            format!(
+                "needs 0 ≤ curriculum_lower_at ({}) ≤ curriculum_raise_at ({}) ≤ 1",
+                self.curriculum_lower_at, self.curriculum_raise_at
+            ),
         )?;
         require(
             self.finetune_noise_std > 0.0 && self.finetune_noise_std.is_finite(),
@@ -401,22 +428,35 @@ fn ppo_phase(
         if curriculum.2 {
             runner.env.env.cfg.perturb =
                 cfg.env.perturb && runner.iteration >= cfg.push_start_iteration;
-            let frac = (runner.iteration as f64 / curriculum.1.max(1) as f64).min(1.0);
-            runner
-                .env
-                .env
-                .set_curriculum_scale(curriculum.0 + (1.0 - curriculum.0) * frac);
+            if !cfg.curriculum_adaptive {
+                let frac = (runner.iteration as f64 / curriculum.1.max(1) as f64).min(1.0);
+                runner
+                    .env
+                    .env
+                    .set_curriculum_scale(curriculum.0 + (1.0 - curriculum.0) * frac);
+            }
         }
         if name == "finetune" {
             runner.ppo.actor_frozen = runner.iteration < cfg.critic_warmup_iterations;
         }
         let m = runner.iterate()?;
+        if curriculum.2 && cfg.curriculum_adaptive && runner.env.env.cfg.perturb {
+            adapt_force_scale(&mut runner.env.env, cfg, m.mean_episode_length);
+        }
         let logging_start = Instant::now();
         progress.update(&m);
         if runner.iteration.is_multiple_of(10) {
             // A plain log line too: the progress bar is hidden when stderr is not a terminal.
+            let pushes = if runner.env.env.cfg.perturb {
+                format!(
+                    ", force scale {:.2}",
+                    runner.env.env.perturbations.curriculum_scale()
+                )
+            } else {
+                String::new()
+            };
             eprintln!(
-                "stage1 {name} it {}: {} env steps, {:.0} steps/s (env {:.2} s, inference {:.2} s, update {:.2} s), return {}, episode length {}, kl {:.4}, lr {:.2e}, std {:.3}",
+                "stage1 {name} it {}: {} env steps, {:.0} steps/s (env {:.2} s, inference {:.2} s, update {:.2} s), return {}, episode length {}, kl {:.4}, lr {:.2e}, std {:.3}{pushes}",
                 m.iteration,
                 m.env_steps,
                 m.steps_per_s,
@@ -477,8 +517,28 @@ fn ppo_phase(
     Ok(())
 }
 
+/// One step of the adaptive force curriculum ([`Stage1Config::curriculum_adaptive`]) from the
+/// iteration's mean episode length (policy steps; none: no episode ended, no change).
+pub fn adapt_force_scale(env: &mut G1Env, cfg: &Stage1Config, mean_episode_length: Option<f64>) {
+    let Some(length) = mean_episode_length else {
+        return;
+    };
+    let max_steps = env.cfg.terminations.episode_s / env.policy_dt();
+    let share = length / max_steps;
+    let scale = env.perturbations.curriculum_scale();
+    if share >= cfg.curriculum_raise_at {
+        env.set_curriculum_scale(scale + cfg.curriculum_step);
+    } else if share < cfg.curriculum_lower_at {
+        env.set_curriculum_scale(scale - cfg.curriculum_step);
+    }
+}
+
 fn teacher(cfg: &Stage1Config, args: &Stage1Run) -> Result<()> {
-    let env = make_env(cfg, ActorView::Privileged, 0)?;
+    let mut env = make_env(cfg, ActorView::Privileged, 0)?;
+    if cfg.curriculum_adaptive {
+        // The starting scale; a resumed run's environment state (if it has one) replaces it.
+        env.env.set_curriculum_scale(cfg.curriculum_start);
+    }
     let ckpt = args.out.join("teacher.ckpt");
     let runner = if args.resume && ckpt.exists() {
         Runner::resume_with_config(env, Some(cfg.teacher.clone()), &ckpt)?
@@ -708,6 +768,31 @@ mod tests {
                 message: "device lost".into(),
             })
         }
+    }
+
+    /// The adaptive force curriculum raises the scale after long episodes, lowers it after short
+    /// ones, leaves it in between, and keeps it in [0, 1].
+    #[test]
+    fn the_adaptive_curriculum_follows_the_episode_length() {
+        let cfg: Stage1Config = load(None, &["env.num_envs=2".to_string()]).unwrap();
+        let mut env = G1Env::new(cfg.env.clone()).unwrap();
+        let max = cfg.env.terminations.episode_s / env.policy_dt();
+        let scale = |e: &G1Env| e.perturbations.curriculum_scale();
+        env.set_curriculum_scale(0.5);
+        adapt_force_scale(&mut env, &cfg, Some(cfg.curriculum_raise_at * max));
+        assert!((scale(&env) - (0.5 + cfg.curriculum_step)).abs() < 1e-12);
+        let mid = 0.5 * (cfg.curriculum_raise_at + cfg.curriculum_lower_at) * max;
+        adapt_force_scale(&mut env, &cfg, Some(mid));
+        adapt_force_scale(&mut env, &cfg, None);
+        assert!((scale(&env) - (0.5 + cfg.curriculum_step)).abs() < 1e-12);
+        adapt_force_scale(&mut env, &cfg, Some(0.99 * cfg.curriculum_lower_at * max));
+        assert!((scale(&env) - 0.5).abs() < 1e-12);
+        env.set_curriculum_scale(1.0);
+        adapt_force_scale(&mut env, &cfg, Some(max));
+        assert_eq!(scale(&env), 1.0);
+        env.set_curriculum_scale(0.0);
+        adapt_force_scale(&mut env, &cfg, Some(0.0));
+        assert_eq!(scale(&env), 0.0);
     }
 
     /// The task's mirror covers the whole actor observation of both views (the teacher's
