@@ -51,7 +51,7 @@ pub const Q_TARGET_RULE: &str = "a_f = action_filter_alpha * action + (1 - actio
      q_target = clamp(default_joint_pos + action_scale * a_f, joint_lower, joint_upper)";
 
 /// The PD rule of `control`.
-pub const TORQUE_RULE: &str = "tau = clamp(kp * (q_target - q) - kd * qd, -effort_limit, effort_limit), at every physics step";
+pub const TORQUE_RULE: &str = "tau = clamp(kp * (q_target - q) - kd * qd, -effort_limit, effort_limit), evaluated implicitly at the end of every physics step (q and qd of the step's result, as a continuous PD loop); an explicit evaluation once per physics_dt = 5 ms is unstable on the ankles and wrists (h * kd / inertia up to 6.6 > 2): run it explicitly at >= 1 kHz (as motor drivers do) or implicitly (MuJoCo position actuators, implicitfast)";
 
 /// The whole manifest.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
