@@ -108,3 +108,42 @@ fn stage2_trains_resumes_and_evaluates() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("z100"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `train stage2 --expert all` trains the fourteen policies one after another, each in its own
+/// folder; run again, it resumes every one from its checkpoint and changes nothing (all done).
+#[test]
+fn expert_all_trains_every_policy_and_resumes_them() {
+    let dir = std::env::temp_dir().join(format!("ceer-stage2-all-{}", std::process::id()));
+    let out = dir.to_str().unwrap();
+    let args = [
+        "train",
+        "stage2",
+        "--expert",
+        "all",
+        "--iterations",
+        "1",
+        "--num-envs",
+        "8",
+        "--threads",
+        "1",
+        "--out",
+        out,
+    ];
+    ceer(&args);
+    let names = [
+        "iso600", "x100", "x200", "x400", "y100", "y200", "y400", "z100", "z200", "z400",
+        "fixed200", "resist", "b60", "b200",
+    ];
+    let students: Vec<Vec<u8>> = names
+        .iter()
+        .map(|n| std::fs::read(dir.join(n).join("student.policy")).expect("a deployed student"))
+        .collect();
+    let again = ceer(&args);
+    let log = String::from_utf8_lossy(&again.stderr);
+    assert_eq!(log.matches("(resuming)").count(), names.len(), "{log}");
+    for (n, before) in names.iter().zip(&students) {
+        let after = std::fs::read(dir.join(n).join("student.policy")).unwrap();
+        assert_eq!(&after, before, "{n} was retrained");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -15,7 +15,10 @@ use super::config::{Overrides, load};
 pub struct Stage2Args {
     /// EE expert (iso600, x100 x200 x400 y100 y200 y400 z100 z200 z400, fixed200) or root
     /// policy (resist, b60, b200, resist-yaw, b60-yaw, b200-yaw); shorthand for
-    /// `--set hier.expert=NAME`.
+    /// `--set hier.expert=NAME`. `all`: the paper's fourteen policies (the eleven EE experts, then
+    /// resist, b60, b200) one after another, each in `<out>/<name>` (default `runs/stage2/<name>`),
+    /// each resumed from its own checkpoint when it has one, so the command continues where an
+    /// interrupted one stopped.
     #[arg(long)]
     expert: String,
     /// Phase to run.
@@ -78,11 +81,57 @@ fn flag_overrides(args: &Stage2Args) -> Vec<String> {
     sets
 }
 
+/// The policies of `--expert all`, in training order.
+pub fn all_policies() -> Vec<&'static str> {
+    let mut names: Vec<&str> = ceer_env::compliance::EE_EXPERT_NAMES.to_vec();
+    names.extend(&ceer_env::root::ROOT_POLICY_NAMES[..3]);
+    names
+}
+
 /// Runs `ceer train stage2`.
 pub fn run(args: Stage2Args) -> Result<()> {
     init_threads(args.threads);
     tune_allocator();
     ceer_stages::interrupt::install();
+    if args.expert == "all" {
+        return run_all(args);
+    }
+    run_one(args)
+}
+
+/// `--expert all`: every policy in its own folder, resumed where it has a checkpoint.
+fn run_all(args: Stage2Args) -> Result<()> {
+    let base = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs/stage2"));
+    let names = all_policies();
+    for (i, name) in names.iter().enumerate() {
+        let out = base.join(name);
+        let resume = out.join("teacher.ckpt").exists();
+        eprintln!(
+            "stage2 all: policy {}/{} {name} in {}{}",
+            i + 1,
+            names.len(),
+            out.display(),
+            if resume { " (resuming)" } else { "" }
+        );
+        run_one(Stage2Args {
+            expert: name.to_string(),
+            out: Some(out),
+            resume,
+            overrides: args.overrides.clone(),
+            config: args.config.clone(),
+            backbone: args.backbone.clone(),
+            ..args
+        })
+        .map_err(|e| e.context(format!("stage2 all: policy {name}")))?;
+    }
+    Ok(())
+}
+
+/// One policy.
+fn run_one(args: Stage2Args) -> Result<()> {
     if !ceer_env::root::is_root_policy(&args.expert) {
         ceer_env::compliance::ExpertSpec::named(&args.expert).map_err(|e| {
             anyhow::anyhow!(
@@ -111,4 +160,33 @@ pub fn run(args: Stage2Args) -> Result<()> {
             resume: args.resume,
         },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `--expert all` trains the paper's fourteen policies: the ten directional / isotropic EE
+    /// experts, the fixed-200 baseline and the three root modes, each name once.
+    #[test]
+    fn all_is_the_papers_fourteen_policies() {
+        let names = all_policies();
+        assert_eq!(names.len(), 14);
+        let mut unique = names.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), 14);
+        for n in [
+            "iso600", "x100", "z400", "fixed200", "resist", "b60", "b200",
+        ] {
+            assert!(names.contains(&n), "{n}");
+        }
+        for n in &names {
+            assert!(
+                ceer_env::root::is_root_policy(n)
+                    || ceer_env::compliance::ExpertSpec::named(n).is_ok(),
+                "{n} is a policy `train stage2` accepts"
+            );
+        }
+    }
 }
