@@ -94,3 +94,40 @@ fn tempfile_dir() -> std::path::PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+/// Evaluation from the bundle equals evaluation from the checkpoint it was exported from: every
+/// figure of `eval backbone --json` (protocol, tracking, survival, fixed cases) is the same, only
+/// the controller's name differs.
+#[test]
+fn evaluation_from_the_bundle_equals_evaluation_from_the_checkpoint() {
+    let tmp = tempfile_dir();
+    let bundle = tmp.join("bundle-eval");
+    let bundle_s = bundle.to_str().unwrap();
+    let exported = ceer_in(&tmp, &["export", "bundle", "--out", bundle_s]);
+    assert!(exported.status.success(), "{}", stderr(&exported));
+    let eval = |extra: &[&str], out: &str| -> serde_json::Value {
+        let out = tmp.join(out);
+        let args = [
+            &["eval", "backbone", "--episodes", "1", "--json", "--out"][..],
+            &[out.to_str().unwrap()],
+            extra,
+        ]
+        .concat();
+        let run = ceer_in(&tmp, &args);
+        assert!(run.status.success(), "{args:?}:\n{}", stderr(&run));
+        serde_json::from_slice(&run.stdout).unwrap()
+    };
+    let from_checkpoint = eval(&[], "eval-checkpoint");
+    let from_bundle = eval(&["--bundle", bundle_s], "eval-bundle");
+    let (a, b) = (
+        from_checkpoint.as_object().unwrap(),
+        from_bundle.as_object().unwrap(),
+    );
+    assert_eq!(a.len(), b.len());
+    for (key, value) in a {
+        if key != "controller" {
+            assert_eq!(Some(value), b.get(key), "{key}");
+        }
+    }
+    assert!(b["controller"].as_str().unwrap().starts_with("bundle:"));
+}

@@ -35,8 +35,14 @@ pub struct BackboneArgs {
     /// Student: a fine-tuning checkpoint (`*.ckpt`) or distilled parameters (`*.policy`);
     /// default: the committed 3-kp student `experiments/stage1/run/student.policy` (found in the
     /// repository `ceer` was built from, from any working directory).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "bundle")]
     checkpoint: Option<PathBuf>,
+    /// Evaluate the backbone of a deployable bundle (`ceer export bundle --out DIR`): its
+    /// network from the bundle's safetensors file, its environment from the Stage-1 config the
+    /// bundle carries (`stage1_config.toml`, unless `--config`). Gives the figures of the
+    /// checkpoint it was exported from.
+    #[arg(long)]
+    bundle: Option<PathBuf>,
     /// The Stage-1 config the checkpoint was trained with (default: `config.toml` beside it),
     /// merged over the built-in default.
     #[arg(long)]
@@ -346,9 +352,57 @@ fn log(f: &Figures) {
     }
 }
 
+/// The backbone of the bundle `dir` as the evaluated policy, with the bundle's Stage-1 config
+/// (or `config`).
+fn load_bundle(
+    dir: &Path,
+    config: Option<&Path>,
+    sets: &[String],
+) -> Result<(LoadedPolicy, Stage1Config)> {
+    let manifest = ceer_export::verify::read_manifest(dir)
+        .with_context(|| format!("reading the bundle {}", dir.display()))?;
+    let policy = ceer_export::verify::load_network(dir, &manifest, "backbone")
+        .with_context(|| format!("loading the backbone of the bundle {}", dir.display()))?;
+    let config = config.map_or_else(|| dir.join("stage1_config.toml"), Path::to_path_buf);
+    anyhow::ensure!(
+        config.exists(),
+        "{} is missing (bundles written before it carry no Stage-1 config: pass --config)",
+        config.display()
+    );
+    let cfg = load_stage1_config(&config, sets)?;
+    let history = manifest.networks["backbone"].observation.history;
+    anyhow::ensure!(
+        history == cfg.student_history,
+        "the bundle's backbone stacks {history} frames, {} says student_history = {}",
+        config.display(),
+        cfg.student_history
+    );
+    let loaded = LoadedPolicy {
+        policy,
+        input: PolicyInput::Actor,
+        history,
+        sampling: None,
+    };
+    Ok((loaded, cfg))
+}
+
 /// Runs `ceer eval backbone`.
 pub fn run(args: BackboneArgs) -> Result<()> {
     const DEFAULT_STUDENT: &str = "experiments/stage1/run/student.policy";
+    anyhow::ensure!(args.episodes >= 1, "--episodes must be at least 1");
+    let mut sets = args.overrides.set.clone();
+    if let Some(interface) = &args.interface {
+        sets.push(format!("env.commands.interface=\"{interface}\""));
+    }
+    if let Some(dir) = &args.bundle {
+        anyhow::ensure!(
+            !args.sample_actions && args.policy == PolicyKind::Student,
+            "--bundle holds the deployable backbone: no --policy teacher or --sample-actions"
+        );
+        let (mut loaded, cfg) = load_bundle(dir, args.config.as_deref(), &sets)?;
+        let name = format!("bundle:{}", dir.display());
+        return report(&args, &cfg, &name, &mut loaded);
+    }
     let checkpoint = match &args.checkpoint {
         Some(path) => path.clone(),
         None => super::config::committed_file(DEFAULT_STUDENT, "--checkpoint")?,
@@ -358,17 +412,12 @@ pub fn run(args: BackboneArgs) -> Result<()> {
         "no checkpoint at {} (train with `ceer train stage1` first)",
         checkpoint.display()
     );
-    anyhow::ensure!(args.episodes >= 1, "--episodes must be at least 1");
     let config_path = args.config.clone().unwrap_or_else(|| {
         checkpoint
             .parent()
             .unwrap_or(Path::new("."))
             .join("config.toml")
     });
-    let mut sets = args.overrides.set.clone();
-    if let Some(interface) = &args.interface {
-        sets.push(format!("env.commands.interface=\"{interface}\""));
-    }
     let cfg = load_stage1_config(&config_path, &sets)?;
     let sample_seed = args.sample_actions.then_some(args.seed);
     let mut student = load_policy(&checkpoint, &cfg, args.policy, sample_seed)?;
@@ -382,11 +431,21 @@ pub fn run(args: BackboneArgs) -> Result<()> {
         };
         format!("{kind}:{}", checkpoint.display())
     };
-    let figures = measure(&cfg, &name, &mut student, &args)?;
+    report(&args, &cfg, &name, &mut student)
+}
+
+/// Measures `policy` under `cfg` and writes every report of `eval backbone`.
+fn report(
+    args: &BackboneArgs,
+    cfg: &Stage1Config,
+    name: &str,
+    student: &mut LoadedPolicy,
+) -> Result<()> {
+    let figures = measure(cfg, name, student, args)?;
     log(&figures);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let mut s = summary(&figures, &cfg, args.seed)?;
+    let mut s = summary(&figures, cfg, args.seed)?;
     s["actions"] = serde_json::json!(if args.sample_actions {
         "sampled"
     } else {

@@ -167,6 +167,10 @@ fn bundle(args: BundleArgs) -> Result<()> {
     };
     let summary = export_bundle(&mut spec)
         .with_context(|| format!("exporting the bundle to {}", args.out.display()))?;
+    // The training environment's settings, for `eval backbone --bundle` (the manifest is the
+    // deployable contract; this file is what reproduces the project's own evaluation).
+    let cfg_path = args.out.join("stage1_config.toml");
+    ceer_learn::checkpoint::write_atomic(&cfg_path, super::config::to_toml(&cfg)?.as_bytes())?;
     eprintln!(
         "bundle {}: {} network(s), {} files, {} bytes; closed-loop trace {} steps (episode ends {:?})",
         summary.out.display(),
