@@ -27,7 +27,7 @@ use crate::randomize::RandomizeConfig;
 /// (everything else, including the action filter and the physics, as trained).
 pub fn protocol_env_config(train: &EnvConfig, cfg: &ProtocolConfig) -> EnvConfig {
     let mut env = train.clone();
-    env.num_envs = eval_trials(&cfg.perturbation.magnitudes_n).len() + 1;
+    env.num_envs = super::protocol_envs(cfg);
     env.randomize = RandomizeConfig::none();
     env.obs.noise.clear();
     env.perturb = false;

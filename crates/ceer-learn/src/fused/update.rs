@@ -464,11 +464,13 @@ impl FusedPpo {
             &mut ws.scratch,
             mirror_grads,
         );
-        let grads = &mut self.grads.actor;
-        for (g, m) in grads.weights.iter_mut().zip(&mirror_grads.weights) {
-            g.iter_mut().zip(m).for_each(|(g, m)| *g += m);
-        }
-        for (g, m) in grads.biases.iter_mut().zip(&mirror_grads.biases) {
+        for (g, m) in self
+            .grads
+            .actor
+            .tensors_mut()
+            .into_iter()
+            .zip(mirror_grads.tensors())
+        {
             g.iter_mut().zip(m).for_each(|(g, m)| *g += m);
         }
         f64::from(sym.coef) * loss / n
