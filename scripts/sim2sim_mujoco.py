@@ -44,6 +44,12 @@ alpha) a_f_prev`; `q_target = clamp(q_default + action_scale a_f, joint_lower, j
   * `explicit`: the model's own motors, tau computed here from the state at the start of every
     physics step (integrator as in the MJCF).
 
+With `control.arm_feedforward` (the walkers), the arm joints' `q_default` in that rule is the
+IK of the command's hand poses, rebuilt here from the manifest's chains and solver (`ArmIk`,
+updated once per policy step after the physics, reset to the default pose), and the IK is
+replayed against the trace's `closed_loop.arm_ik` before any simulation; `gait_phase` is
+[0, 0, 0] under the standing command this script runs.
+
 Joints are mapped by name (manifest `robot.joint_names` -> MuJoCo joint -> qpos/qvel address, and
 -> the actuator driving it); nothing assumes MuJoCo's index order.
 
@@ -84,7 +90,10 @@ REPO = HERE.parent
 DEFAULT_URDF = REPO / "assets" / "g1" / "g1_29dof.urdf"
 
 KNOWN_TERMS = {"base_ang_vel": 3, "projected_gravity": 3, "prev_actions": None,
-               "joint_pos_rel": None, "joint_vel": None, "command": None}
+               "joint_pos_rel": None, "joint_vel": None, "command": None,
+               # The walkers' terms: the gait clock ([0, 0, 0] under the standing command this
+               # script runs) and the IK arm feed-forward (control.arm_feedforward, rebuilt here).
+               "gait_phase": 3, "arm_feedforward": 14}
 COMMAND_3KP = [("root_lin_vel_xy", 0, 2), ("root_yaw_rate", 2, 1), ("root_height", 3, 1),
                ("left_hand_pos", 4, 3), ("right_hand_pos", 7, 3), ("left_hand_rot6d", 10, 6),
                ("right_hand_rot6d", 16, 6)]
@@ -203,6 +212,77 @@ class Manifest:
             raise BundleError(f"manifest: terms sum to {off}, frame_dim {self.frame_dim}, history "
                               f"{self.history}, input_dim {self.input_dim}: inconsistent")
         self.reference_io = bundle / m.get("reference_io", "reference_io.json")
+        self.arm_ff = None
+        ff = ctl.get("arm_feedforward")
+        if ff is not None:
+            self.arm_ff = ArmIk(ff, self)
+        elif "arm_feedforward" in [t[0] for t in self.terms]:
+            raise BundleError("manifest: the `arm_feedforward` term without control.arm_feedforward")
+
+
+class ArmIk:
+    """The IK arm feed-forward rebuilt from `control.arm_feedforward` alone (docs/bundle.md): a
+    third implementation beside the training environment's and `ceer export verify`'s."""
+
+    def __init__(self, ff: dict, man: "Manifest"):
+        where = "control.arm_feedforward"
+        self.joints = [list(a) for a in need(ff, "joints", where)]
+        self.idx = [np.array([man.joint_names.index(n) for n in arm]) for arm in self.joints]
+        self.chains = need(ff, "chains", where)
+        sol = need(ff, "solver", where)
+        if sol.get("method") != "damped_least_squares":
+            raise BundleError(f"manifest: {where}.solver.method {sol.get('method')!r}")
+        self.iterations = int(need(sol, "iterations_per_update", where + ".solver"))
+        self.damping = float(need(sol, "damping_m", where + ".solver"))
+        self.w = float(need(sol, "orientation_weight_m_per_rad", where + ".solver"))
+        self.lower = [np.asarray(v, np.float64) for v in need(sol, "lower", where + ".solver")]
+        self.upper = [np.asarray(v, np.float64) for v in need(sol, "upper", where + ".solver")]
+        self.default = [man.q_default[i].copy() for i in self.idx]
+
+    @staticmethod
+    def _rot(axis, angle):
+        x, y, z = axis
+        c, s = math.cos(angle), math.sin(angle)
+        K = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+        return np.eye(3) + s * K + (1 - c) * K @ K
+
+    def forward(self, h, q):
+        R, p, axes = np.eye(3), np.zeros(3), [None] * len(q)
+        for link in self.chains[h]["links"]:
+            p = p + R @ np.asarray(link["origin_pos"])
+            R = R @ np.asarray(link["origin_rot"])
+            k = link["variable_index"]
+            axis = np.asarray(link["axis"], np.float64)
+            if k is None:
+                angle = float(link["fixed_angle"])
+            else:
+                axes[k] = (R @ axis, p.copy())
+                angle = q[k]
+            R = R @ self._rot(axis, angle)
+        tip = self.chains[h]
+        return p + R @ np.asarray(tip["tip_pos"]), R @ np.asarray(tip["tip_rot"]), axes
+
+    def update(self, h, p_target, R_target, q):
+        """`iterations_per_update` damped-least-squares iterations of arm h (q in place)."""
+        for _ in range(self.iterations):
+            p, R, axes = self.forward(h, q)
+            Rd = R_target @ R.T
+            ang = math.acos(np.clip((np.trace(Rd) - 1) / 2, -1, 1))
+            skew = np.array([Rd[2, 1] - Rd[1, 2], Rd[0, 2] - Rd[2, 0], Rd[1, 0] - Rd[0, 1]])
+            rv = skew * (0.5 if abs(math.sin(ang)) < 1e-9 else ang / (2 * math.sin(ang)))
+            e = np.concatenate([p_target - p, self.w * rv])
+            J = np.stack([np.concatenate([np.cross(z, p - o), self.w * z]) for z, o in axes], axis=1)
+            dq = J.T @ np.linalg.solve(J @ J.T + self.damping ** 2 * np.eye(6), e)
+            q[:] = np.clip(q + dq, self.lower[h], self.upper[h])
+
+    def targets(self, command):
+        """The hand poses of the 3-kp command (heading frame): positions and rot6d -> R."""
+        out = []
+        for k in range(2):
+            c1, c2 = command[10 + 6 * k:13 + 6 * k], command[13 + 6 * k:16 + 6 * k]
+            out.append((np.asarray(command[4 + 3 * k:7 + 3 * k], np.float64),
+                        np.stack([c1, c2, np.cross(c1, c2)], axis=1)))
+        return out
 
 
 class Policy:
@@ -509,6 +589,10 @@ class ObsBuilder:
                 v = np.where(np.isfinite(a), a, 0.0)
             elif name == "command":
                 v = s["command"]
+            elif name == "gait_phase":
+                v = s.get("gait_phase", np.zeros(3))
+            elif name == "arm_feedforward":
+                v = s["arm_ff"]
             f[off:off + dim] = v
         return f
 
@@ -528,9 +612,10 @@ class ObsBuilder:
         return frame[off:off + dim]
 
 
-def mj_state(g: G1, d, prev_action, command):
+def mj_state(g: G1, d, prev_action, command, arm_ff=None):
+    """arm_ff: q_ik - default over the 14 arm joints (with control.arm_feedforward)."""
     return {"base_ang_vel_body": g.base_ang_vel_body(d), "base_rot": g.base_rot(d), "q": g.q(d),
-            "qd": g.qd(d), "prev_action": prev_action, "command": command}
+            "qd": g.qd(d), "prev_action": prev_action, "command": command, "arm_ff": arm_ff}
 
 
 def nominal_command(g: G1, man: Manifest, urdf: dict):
@@ -609,7 +694,38 @@ def validate(man: Manifest, policy: Policy, g: G1, command_fk: np.ndarray):
     out["closed_loop"]["passed"] = bool(
         err_trace <= 1e-4 and shift == 0.0 and first_fill == 0.0 and prev_err <= 1e-6 and prev0 == 0.0)
     out["state_round_trip"] = state_round_trip(man, g, frames[:, -1])
+    if man.arm_ff is not None:
+        out["arm_feedforward"] = validate_arm_ik(man, cl, frames[:, -1])
     return out, cmd0.astype(np.float64)
+
+
+def validate_arm_ik(man: Manifest, cl: dict, newest: np.ndarray):
+    """Replays the trace's feed-forward (closed_loop.arm_ik) with this script's IK from the
+    manifest, and checks the trace frames' `arm_feedforward` term against it."""
+    ff, steps = man.arm_ff, cl.get("arm_ik", [])
+    if len(steps) != len(newest) + 1:
+        raise BundleError(f"{man.reference_io}: closed_loop.arm_ik has {len(steps)} entries, the "
+                          f"trace {len(newest)} steps (+1 wanted)")
+    ends = set(cl.get("episode_ends", []))
+    q = [v.copy() for v in ff.default]
+    off, dim = next((o, d) for n, o, d in man.terms if n == "arm_feedforward")
+    err_ik, err_obs = 0.0, 0.0
+    for k in range(len(steps)):
+        rec = steps[k]
+        if k > 0:
+            if (k - 1) in ends:
+                q = [v.copy() for v in ff.default]
+            else:
+                for h in range(2):
+                    R = quat_to_mat(np.asarray(rec["hand_quat"][h], np.float64))
+                    ff.update(h, np.asarray(rec["hand_pos"][h], np.float64), R, q[h])
+        err_ik = max(err_ik, max(float(np.max(np.abs(q[h] - np.asarray(rec["q"][h])))) for h in range(2)))
+        if k < len(newest):
+            want = np.concatenate([qh - q0 for qh, q0 in zip(q, ff.default)])
+            err_obs = max(err_obs, float(np.max(np.abs(newest[k][off:off + dim] - want))))
+    return {"steps": len(steps), "numpy_ik_vs_trace_max_abs_err_rad": err_ik,
+            "obs_term_vs_numpy_ik_max_abs_err_rad": err_obs,
+            "passed": bool(err_ik <= 1e-8 and err_obs <= 1e-5)}
 
 
 def state_round_trip(man: Manifest, g: G1, newest: np.ndarray):
@@ -644,7 +760,11 @@ def state_round_trip(man: Manifest, g: G1, newest: np.ndarray):
         d.qpos[g.qadr] = sl(fr, "joint_pos_rel") + man.q_default
         d.qvel[g.vadr] = sl(fr, "joint_vel")
         mujoco.mj_forward(g.m, d)
-        rebuilt = b.frame(mj_state(g, d, sl(fr, "prev_actions"), sl(fr, "command")))
+        arm = sl(fr, "arm_feedforward") if "arm_feedforward" in term else None
+        rebuilt = b.frame(mj_state(g, d, sl(fr, "prev_actions"), sl(fr, "command"), arm))
+        if "gait_phase" in term:  # a clock, not a state: copied (checked in validate)
+            o, dd = term["gait_phase"]
+            rebuilt[o:o + dd] = sl(fr, "gait_phase")
         want = fr.astype(np.float64).copy()
         o, dd = term["projected_gravity"]
         want[o:o + dd] = gb
@@ -721,7 +841,15 @@ class Sim:
         self.prev_action = np.zeros(self.man.output_dim)
         self.q_target = self.man.q_default.copy()
         self.force = None  # (hand, world force)
-        return self.builder.reset(self.builder.frame(mj_state(g, d, self.prev_action, self.command)))
+        ff = self.man.arm_ff
+        self.q_ik = None if ff is None else [q.copy() for q in ff.default]
+        return self.builder.reset(self.builder.frame(self._state()))
+
+    def _state(self):
+        ff = self.man.arm_ff
+        arm = None if ff is None else np.concatenate(
+            [q - q0 for q, q0 in zip(self.q_ik, ff.default)])
+        return mj_state(self.g, self.d, self.prev_action, self.command, arm)
 
     def step(self, action):
         """One policy step: action map, `decimation` physics steps, the new observation."""
@@ -729,7 +857,11 @@ class Sim:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         a_clean = np.where(np.isfinite(a), a, 0.0)
         self.a_f = man.alpha * a_clean + (1.0 - man.alpha) * self.a_f
-        self.q_target = np.clip(man.q_default + man.action_scale * self.a_f, man.lower, man.upper)
+        base = man.q_default.copy()
+        if man.arm_ff is not None:
+            for idx, q in zip(man.arm_ff.idx, self.q_ik):
+                base[idx] = q
+        self.q_target = np.clip(base + man.action_scale * self.a_f, man.lower, man.upper)
         self.prev_action = a_clean
         for _ in range(man.decimation * self.substeps):
             mujoco.mj_step1(g.m, d)  # positions/velocities of the current state (fresh xpos)
@@ -745,7 +877,11 @@ class Sim:
                 d.ctrl[g.act] = np.clip(tau, -man.effort, man.effort)
             mujoco.mj_step2(g.m, d)
         mujoco.mj_kinematics(g.m, d)  # xpos/xmat of the new state, for measurements
-        return self.builder.push(self.builder.frame(mj_state(g, d, self.prev_action, self.command)))
+        if man.arm_ff is not None:
+            # The command is set for the next step: the feed-forward's update (its schedule).
+            for h, (p, R) in enumerate(man.arm_ff.targets(self.command)):
+                man.arm_ff.update(h, p, R, self.q_ik[h])
+        return self.builder.push(self.builder.frame(self._state()))
 
     def finite(self):
         return bool(np.all(np.isfinite(self.d.qpos)) and np.all(np.isfinite(self.d.qvel)))

@@ -57,6 +57,59 @@ fn committed_student_bundle_verifies() {
     std::fs::remove_dir_all(&tmp).ok();
 }
 
+/// A walker trained with the IK arm feed-forward exports with the feed-forward in its manifest,
+/// and the IK rebuilt from the manifest alone (`ceer-export`'s own solver) reproduces the
+/// training environment's feed-forward over the closed-loop trace; a manifest with one chain
+/// figure moved by 1 cm fails verification on that check.
+#[test]
+fn walker_with_arm_feedforward_bundle_verifies_from_the_manifest() {
+    let tmp = tempfile_dir();
+    let out = tmp.join("bundle-walker");
+    let out_s = out.to_str().unwrap();
+    let student = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/experiments/stage1/walk2/U_student/student.policy"
+    );
+    let exported = ceer_in(
+        &tmp,
+        &["export", "bundle", "--out", out_s, "--backbone", student],
+    );
+    assert!(exported.status.success(), "{}", stderr(&exported));
+    let manifest_path = out.join("manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&manifest_path).unwrap()).unwrap();
+    let ff = &m["control"]["arm_feedforward"];
+    assert_eq!(ff["joints"][0].as_array().unwrap().len(), 7);
+    assert_eq!(ff["joints"][1][0], "right_shoulder_pitch_joint");
+    assert_eq!(ff["solver"]["iterations_per_update"], 2);
+    let verify = || {
+        let r = ceer_in(&tmp, &["export", "verify", "--bundle", out_s, "--json"]);
+        let report: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+        (r.status.success(), report)
+    };
+    let (ok, r) = verify();
+    eprintln!("verify: {r}");
+    assert!(ok, "{r}");
+    let err = r["arm_ik_max_err_rad"].as_f64().expect("a feed-forward check");
+    assert!(err <= 1e-8, "{err}");
+    assert_eq!(r["closed_loop_max_err"].as_f64(), Some(0.0));
+    // The elbow's origin 1 cm off: the manifest no longer describes the trained feed-forward.
+    let links = m["control"]["arm_feedforward"]["chains"][0]["links"]
+        .as_array_mut()
+        .unwrap();
+    let elbow = links
+        .iter_mut()
+        .find(|l| l["joint"] == "left_elbow_joint")
+        .unwrap();
+    let x = elbow["origin_pos"][0].as_f64().unwrap();
+    elbow["origin_pos"][0] = serde_json::json!(x + 0.01);
+    std::fs::write(&manifest_path, serde_json::to_vec(&m).unwrap()).unwrap();
+    let (ok, r) = verify();
+    assert!(!ok);
+    assert!(r["arm_ik_max_err_rad"].as_f64().unwrap() > 1e-3, "{r}");
+    std::fs::remove_dir_all(&tmp).ok();
+}
+
 /// `--experts` / `--root` naming a missing folder: exit 1, "not trained yet", nothing written.
 #[test]
 fn missing_stage2_folders_are_not_trained_yet() {

@@ -125,14 +125,9 @@ fn bundle(args: BundleArgs) -> Result<()> {
             .join("config.toml")
     });
     let cfg = load_stage1_config(&config, &[])?;
-    // The bundle's q_target rule is `default + scale · a`; the IK arm feed-forward and the gait
-    // leg feed-forward are not in the format yet, and a bundle without them would drive the
-    // joints wrongly.
-    anyhow::ensure!(
-        !cfg.env.arm_feedforward,
-        "{}: env.arm_feedforward = true (IK arm feed-forward) is not representable in ceer-bundle/1 yet",
-        config.display()
-    );
+    // The bundle's q_target rule is `default + scale · a` (with the IK arm feed-forward in
+    // `control.arm_feedforward`); the gait leg feed-forward is not in the format, and a bundle
+    // without it would drive the legs wrongly.
     anyhow::ensure!(
         !cfg.env.leg_feedforward,
         "{}: env.leg_feedforward = true (gait-clock leg feed-forward) is not representable in ceer-bundle/1 yet",

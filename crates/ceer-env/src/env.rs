@@ -772,6 +772,18 @@ impl G1Env {
         self.hand_frames
     }
 
+    /// The arm feed-forward's IK and its arm joints (left, right), with
+    /// [`EnvConfig::arm_feedforward`].
+    pub fn arm_ik(&self) -> Option<(&ArmIk, [[usize; ARM_DOF]; 2])> {
+        self.arm_ff.as_ref().map(|ff| (&ff.ik, ff.joints))
+    }
+
+    /// Env `e`'s arm feed-forward joint positions (the IK of its sent hand command, left then
+    /// right), with [`EnvConfig::arm_feedforward`].
+    pub fn arm_feedforward_q(&self, e: usize) -> Option<ArmQ> {
+        self.arm_ff.as_ref().map(|ff| ff.q[e])
+    }
+
     /// Frame indices of the feet's sole points `[left, right]`.
     pub fn foot_frames(&self) -> [usize; 2] {
         self.foot_frames

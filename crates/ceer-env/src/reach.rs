@@ -309,12 +309,30 @@ enum LinkAngle {
     Fixed(f64),
 }
 
+/// One joint of an [`ArmIk`] chain, from the pelvis outwards: what a deployed controller needs
+/// to rebuild the chain's kinematics without this project's model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IkChainLink {
+    /// The model joint (index into `model.joints`).
+    pub joint: usize,
+    /// The joint origin in its parent body (row-major rotation, translation in m).
+    pub origin: Pose,
+    /// The rotation axis in the joint frame (unit).
+    pub axis: [f64; 3],
+    /// `Some(k)`: the arm's `k`-th IK variable; `None`: a joint the IK holds at `fixed_angle`.
+    pub arm_index: Option<usize>,
+    /// The angle of a held joint (rad; 0 for a variable one).
+    pub fixed_angle: f64,
+}
+
 /// One arm's kinematic chain from the pelvis (upright: the heading frame) to the hand frame, in
 /// f64, with the analytic Jacobian of a chain of revolute joints.
 #[derive(Clone, Debug)]
 struct ArmChain {
     /// Each body's joint origin in its parent, axis (joint frame) and angle.
     links: Vec<(Pose, [f64; 3], LinkAngle)>,
+    /// The model joint of each link.
+    joints: Vec<usize>,
     /// The hand frame on the last body.
     hand: Pose,
 }
@@ -350,6 +368,7 @@ impl ArmChain {
             .collect();
         Self {
             links,
+            joints: bodies.iter().map(|&b| b - 1).collect(),
             hand: frame.pose,
         }
     }
@@ -470,6 +489,36 @@ impl ArmIk {
             damping: 0.05,
             orientation_weight: 0.1,
         }
+    }
+
+    /// Hand `h`'s chain from the pelvis (upright, at the heading frame's origin) and the hand
+    /// frame's pose on its last body.
+    pub fn chain(&self, h: usize) -> (Vec<IkChainLink>, Pose) {
+        let c = &self.chains[h];
+        let links = c
+            .links
+            .iter()
+            .zip(&c.joints)
+            .map(|((origin, axis, angle), &joint)| {
+                let (arm_index, fixed_angle) = match angle {
+                    LinkAngle::Arm(k) => (Some(*k), 0.0),
+                    LinkAngle::Fixed(a) => (None, *a),
+                };
+                IkChainLink {
+                    joint,
+                    origin: *origin,
+                    axis: *axis,
+                    arm_index,
+                    fixed_angle,
+                }
+            })
+            .collect();
+        (links, c.hand)
+    }
+
+    /// Hand `h`'s arm joint limits (rad), in IK variable order.
+    pub fn limits(&self, h: usize) -> [(f64, f64); ARM_DOF] {
+        self.limits[h]
     }
 
     /// Hand `h`'s position (m) and orientation (w, x, y, z) at arm joints `q` (heading frame,

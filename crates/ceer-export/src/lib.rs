@@ -10,6 +10,7 @@
 
 pub mod bundle;
 pub mod error;
+pub mod ik;
 pub mod manifest;
 pub mod onnx;
 pub mod reference;

@@ -123,7 +123,87 @@ pub struct Control {
     pub q_target_rule: String,
     /// [`TORQUE_RULE`].
     pub torque_rule: String,
+    /// The IK arm feed-forward, when the networks were trained with it (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm_feedforward: Option<ArmFeedforward>,
 }
+
+/// The rule of [`ArmFeedforward`].
+pub const ARM_FEEDFORWARD_RULE: &str = "for every arm joint j (arm_feedforward.joints), q_target uses q_ik[j] in place of default_joint_pos[j]: q_target[j] = clamp(q_ik[j] + action_scale[j] * a_f[j], joint_lower[j], joint_upper[j]); q_ik is the IK solution of the current hand command (arm_feedforward.solver), and the observation term `arm_feedforward` is q_ik - default_joint_pos over the same joints";
+
+/// The arm feed-forward of the action map: the inverse kinematics of the hand command, which
+/// the network's arm actions correct. A function of the command alone, so a robot-side program
+/// rebuilds it from these figures (each arm's chain from the pelvis, upright at the heading
+/// frame's origin, with the waist at its default pose).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ArmFeedforward {
+    /// [`ARM_FEEDFORWARD_RULE`].
+    pub rule: String,
+    /// The IK variables per arm (left, right), in solver order.
+    pub joints: Vec<Vec<String>>,
+    /// The hand (EE) frame each arm's chain ends in (left, right).
+    pub hand_frames: Vec<String>,
+    /// Each arm's chain (left, right).
+    pub chains: Vec<IkChain>,
+    /// The solver.
+    pub solver: IkSolver,
+}
+
+/// One arm's kinematic chain, from the pelvis outwards: `T = Π_i (origin_i · Rot(axis_i, θ_i))
+/// · tip`, with θ_i the IK variable `variable_index` or the held `fixed_angle`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IkChain {
+    /// The joints from the pelvis to the hand.
+    pub links: Vec<IkLink>,
+    /// The hand frame's translation on the last link (m).
+    pub tip_pos: [f64; 3],
+    /// The hand frame's rotation on the last link (row-major).
+    pub tip_rot: [[f64; 3]; 3],
+}
+
+/// One joint of an [`IkChain`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IkLink {
+    /// The URDF joint.
+    pub joint: String,
+    /// The joint origin's translation in its parent link (m).
+    pub origin_pos: [f64; 3],
+    /// The joint origin's rotation in its parent link (row-major).
+    pub origin_rot: [[f64; 3]; 3],
+    /// The rotation axis in the joint frame (unit).
+    pub axis: [f64; 3],
+    /// The index of this joint among the arm's IK variables, or null for a held joint.
+    pub variable_index: Option<usize>,
+    /// A held joint's angle (rad; 0 for a variable one).
+    pub fixed_angle: f64,
+}
+
+/// The arm IK's solver: damped least squares on the hand pose, warm-started.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IkSolver {
+    /// `damped_least_squares`.
+    pub method: String,
+    /// Iterations per update.
+    pub iterations_per_update: usize,
+    /// λ (m) of `Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ e`.
+    pub damping_m: f64,
+    /// w (m/rad): the weight of the orientation rows of `e` and `J`.
+    pub orientation_weight_m_per_rad: f64,
+    /// Each arm's variable limits (rad): lower (left, right).
+    pub lower: Vec<Vec<f64>>,
+    /// Each arm's variable limits (rad): upper (left, right).
+    pub upper: Vec<Vec<f64>>,
+    /// [`IK_ITERATION_RULE`].
+    pub iteration: String,
+    /// [`IK_SCHEDULE_RULE`].
+    pub schedule: String,
+}
+
+/// How one IK iteration goes.
+pub const IK_ITERATION_RULE: &str = "T_hand = chain(q) in the heading frame (pelvis upright at the origin); e = [p_target - p_hand, w * rotvec(R_target * R_hand^T)] (rotvec: axis * angle of the log map); J = [[z_k x (p_hand - o_k)], [w * z_k]] per variable k (z_k its world axis, o_k its origin, both after the links before it); dq = J^T (J J^T + damping_m^2 I_6)^-1 e; q = clamp(q + dq, lower, upper)";
+
+/// When the IK runs.
+pub const IK_SCHEDULE_RULE: &str = "after a reset q = the default pose's arm joints (the nominal hand command's IK); then every time the hand command is set (once per policy step, after the command update and before the observation is built; again when a Stage-2 residual shifts it) iterations_per_update iterations from the previous q towards the command's hand poses (heading frame, the `command` term's hand fields)";
 
 /// The command term's layout.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -258,7 +338,63 @@ pub fn control(env: &G1Env) -> Control {
         action_filter_alpha: cfg.action_filter,
         q_target_rule: Q_TARGET_RULE.into(),
         torque_rule: TORQUE_RULE.into(),
+        arm_feedforward: arm_feedforward(env),
     }
+}
+
+/// The arm feed-forward section of `env`, when it has one.
+pub fn arm_feedforward(env: &G1Env) -> Option<ArmFeedforward> {
+    let (ik, joints) = env.arm_ik()?;
+    let model = env.model();
+    let name = |j: usize| model.joints[j].name.clone();
+    let chains = (0..2)
+        .map(|h| {
+            let (links, tip) = ik.chain(h);
+            IkChain {
+                links: links
+                    .iter()
+                    .map(|l| IkLink {
+                        joint: name(l.joint),
+                        origin_pos: l.origin.pos,
+                        origin_rot: l.origin.rot,
+                        axis: l.axis,
+                        variable_index: l.arm_index,
+                        fixed_angle: l.fixed_angle,
+                    })
+                    .collect(),
+                tip_pos: tip.pos,
+                tip_rot: tip.rot,
+            }
+        })
+        .collect();
+    let limits = |pick: fn((f64, f64)) -> f64| -> Vec<Vec<f64>> {
+        (0..2)
+            .map(|h| ik.limits(h).iter().map(|&l| pick(l)).collect())
+            .collect()
+    };
+    Some(ArmFeedforward {
+        rule: ARM_FEEDFORWARD_RULE.into(),
+        joints: joints
+            .iter()
+            .map(|arm| arm.iter().map(|&j| name(j)).collect())
+            .collect(),
+        hand_frames: env
+            .hand_frames()
+            .iter()
+            .map(|&f| model.frames[f].name.clone())
+            .collect(),
+        chains,
+        solver: IkSolver {
+            method: "damped_least_squares".into(),
+            iterations_per_update: ik.iterations,
+            damping_m: ik.damping,
+            orientation_weight_m_per_rad: ik.orientation_weight,
+            lower: limits(|l| l.0),
+            upper: limits(|l| l.1),
+            iteration: IK_ITERATION_RULE.into(),
+            schedule: IK_SCHEDULE_RULE.into(),
+        },
+    })
 }
 
 /// The command layout of `env`'s interface.

@@ -5,6 +5,7 @@
 use std::collections::BTreeMap;
 
 use ceer_env::env::{EnvConfig, G1Env};
+use ceer_env::reach::ARM_DOF;
 use ceer_learn::DeterministicPolicy;
 use serde::{Deserialize, Serialize};
 
@@ -50,6 +51,32 @@ pub struct Trace {
     pub action: Vec<Vec<f32>>,
     /// Steps at which the episode ended (fall or time-out; the env then resets itself).
     pub episode_ends: Vec<usize>,
+    /// With the arm feed-forward, `steps + 1` entries: the sent hand command and the IK's
+    /// solution after the reset (entry 0) and after each step (entry k + 1 after step k); empty
+    /// without it. `verify` replays the IK from the manifest alone against these.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub arm_ik: Vec<ArmIkStep>,
+}
+
+/// The arm feed-forward's input and output at one instant (left hand / arm first).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ArmIkStep {
+    /// The sent hand positions (heading frame, m).
+    pub hand_pos: [[f64; 3]; 2],
+    /// The sent hand orientations (heading frame, w x y z).
+    pub hand_quat: [[f64; 4]; 2],
+    /// The IK solution (rad), in `arm_feedforward.joints` order.
+    pub q: [[f64; ARM_DOF]; 2],
+}
+
+fn arm_ik_step(env: &G1Env) -> Option<ArmIkStep> {
+    let q = env.arm_feedforward_q(0)?;
+    let c = env.sent_command(0);
+    Some(ArmIkStep {
+        hand_pos: c.hand_pos,
+        hand_quat: c.hand_quat,
+        q,
+    })
 }
 
 /// Runs `policy` in a one-environment `G1Env` of `env_config` (its `num_envs` set to 1) for
@@ -71,6 +98,7 @@ pub fn closed_loop(
         obs: Vec::with_capacity(steps),
         action: Vec::with_capacity(steps),
         episode_ends: Vec::new(),
+        arm_ik: arm_ik_step(&env).into_iter().collect(),
     };
     for k in 0..steps {
         let action = policy.act(&obs)?;
@@ -80,6 +108,7 @@ pub fn closed_loop(
         }
         trace.obs.push(std::mem::replace(&mut obs, out.obs.clone()));
         trace.action.push(action);
+        trace.arm_ik.extend(arm_ik_step(&env));
     }
     Ok(trace)
 }

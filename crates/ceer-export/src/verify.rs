@@ -10,7 +10,8 @@ use serde::Serialize;
 use crate::error::{ExportError, Result};
 use crate::manifest::{self, Manifest, UNITREE_G1_29DOF_MOTOR_ORDER};
 use crate::onnx::OnnxNet;
-use crate::reference::{self, ReferenceIo, Samples};
+use crate::ik::ManifestIk;
+use crate::reference::{self, ArmIkStep, ReferenceIo, Samples, Trace};
 use crate::safetensors::{SafeTensors, policy_from_tensors};
 
 /// Largest accepted |bundle forward − training model| on the reference inputs.
@@ -19,6 +20,9 @@ pub const MAX_ABS_ERR: f32 = 1e-5;
 pub const ONNX_MAX_ABS_ERR: f32 = 1e-4;
 /// Largest accepted closed-loop action difference (the replay is expected to be exact).
 pub const CLOSED_LOOP_MAX_ERR: f32 = 1e-5;
+/// Largest accepted |manifest IK − training environment's IK| (rad): two f64 implementations
+/// of the same iteration differ by rounding only, and the warm-started iteration contracts.
+pub const ARM_IK_MAX_ERR: f64 = 1e-8;
 
 /// The figures of `export verify --json` (field names kept stable).
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -37,6 +41,9 @@ pub struct VerifyReport {
     pub closed_loop_obs_max_err: f32,
     /// Steps replayed.
     pub closed_loop_steps: usize,
+    /// With the arm feed-forward: the largest |q_ik| difference (rad) between the IK rebuilt
+    /// from the manifest alone and the training environment's, over the trace (null without).
+    pub arm_ik_max_err_rad: Option<f64>,
     /// Whether `robot.joint_names` is Unitree's G1 29-DoF motor order and the model's.
     pub joint_order_matches_unitree: bool,
     /// Whether `robot.urdf_sha256` is this build's G1 URDF.
@@ -169,6 +176,60 @@ fn joint_order_ok(m: &Manifest) -> Result<bool> {
     Ok(unitree && model_order)
 }
 
+/// Replays the trace's arm feed-forward with the IK rebuilt from the manifest alone
+/// ([`ManifestIk`]) and returns the largest joint difference (rad); `None` without a feed-forward.
+fn arm_ik_err(m: &Manifest, t: &Trace, ref_path: &Path) -> Result<Option<f64>> {
+    let Some(ff) = &m.control.arm_feedforward else {
+        return Ok(None);
+    };
+    let invalid = |msg: String| ExportError::invalid(ref_path, msg);
+    if t.arm_ik.len() != t.steps + 1 {
+        return Err(invalid(format!(
+            "the manifest has an arm feed-forward, so the trace needs {} arm_ik entries, not {}",
+            t.steps + 1,
+            t.arm_ik.len()
+        )));
+    }
+    // The default pose's arm joints: the solution after a reset.
+    let mut default = Vec::new();
+    for arm in &ff.joints {
+        let mut q = Vec::new();
+        for name in arm {
+            let j = m
+                .robot
+                .joint_names
+                .iter()
+                .position(|n| n == name)
+                .ok_or_else(|| invalid(format!("arm joint '{name}' is not in robot.joint_names")))?;
+            q.push(m.control.default_joint_pos[j]);
+        }
+        default.push(q);
+    }
+    let ik = ManifestIk::new(ff);
+    let mut q = default.clone();
+    let mut worst = 0.0f64;
+    let mut compare = |q: &[Vec<f64>], recorded: &ArmIkStep| {
+        for (arm, rec) in q.iter().zip(&recorded.q) {
+            for (a, b) in arm.iter().zip(rec) {
+                worst = worst.max((a - b).abs());
+            }
+        }
+    };
+    compare(&q, &t.arm_ik[0]);
+    for k in 0..t.steps {
+        let next = &t.arm_ik[k + 1];
+        if t.episode_ends.contains(&k) {
+            q.clone_from(&default);
+        } else {
+            for (h, arm) in q.iter_mut().enumerate() {
+                ik.update(h, next.hand_pos[h], next.hand_quat[h], arm);
+            }
+        }
+        compare(&q, next);
+    }
+    Ok(Some(worst))
+}
+
 /// Verifies the bundle in `dir`.
 pub fn verify_bundle(dir: &Path) -> Result<VerifyReport> {
     let m = read_manifest(dir)?;
@@ -197,12 +258,14 @@ pub fn verify_bundle(dir: &Path) -> Result<VerifyReport> {
     let replay = reference::closed_loop(&t.network, &mut policy, &t.env_config, t.steps)?;
     let closed = max_err(&replay.action, &t.action);
     let closed_obs = max_err(&replay.obs, &t.obs);
+    let arm_ik = arm_ik_err(&m, t, &ref_path)?;
     let joints = joint_order_ok(&m)?;
     let urdf = m.robot.urdf_sha256 == manifest::sha256_hex(ceer_sim::g1::G1_URDF.as_bytes());
     let files = files_match(dir, &m)?;
     let passed = err <= MAX_ABS_ERR
         && onnx_err <= ONNX_MAX_ABS_ERR
         && closed <= CLOSED_LOOP_MAX_ERR
+        && arm_ik.is_none_or(|e| e <= ARM_IK_MAX_ERR)
         && joints
         && urdf
         && files;
@@ -216,6 +279,7 @@ pub fn verify_bundle(dir: &Path) -> Result<VerifyReport> {
         closed_loop_max_err: closed,
         closed_loop_obs_max_err: closed_obs,
         closed_loop_steps: t.steps,
+        arm_ik_max_err_rad: arm_ik,
         joint_order_matches_unitree: joints,
         urdf_matches: urdf,
         files_match: files,
