@@ -90,7 +90,9 @@ fn walker_with_arm_feedforward_bundle_verifies_from_the_manifest() {
     let (ok, r) = verify();
     eprintln!("verify: {r}");
     assert!(ok, "{r}");
-    let err = r["arm_ik_max_err_rad"].as_f64().expect("a feed-forward check");
+    let err = r["arm_ik_max_err_rad"]
+        .as_f64()
+        .expect("a feed-forward check");
     assert!(err <= 1e-8, "{err}");
     assert_eq!(r["closed_loop_max_err"].as_f64(), Some(0.0));
     // The elbow's origin 1 cm off: the manifest no longer describes the trained feed-forward.

@@ -9,6 +9,7 @@ pub mod ee_suite;
 pub mod eval;
 pub mod export;
 pub mod hl_controllers;
+pub mod mpi;
 pub mod plot;
 pub mod root;
 pub mod sim;

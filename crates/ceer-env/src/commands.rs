@@ -286,7 +286,19 @@ fn draw_in(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {
 impl CommandGenerator {
     /// A generator for `n_envs` environments, all starting at the nominal standing command.
     pub fn new(cfg: CommandConfig, nominal: Nominal, n_envs: usize, seed: u64) -> Self {
-        let envs = (0..n_envs)
+        Self::new_at(cfg, nominal, n_envs, seed, 0)
+    }
+
+    /// [`CommandGenerator::new`] for environments `first_env..first_env + n_envs` of a larger
+    /// batch (each environment's stream is keyed by its global index).
+    pub fn new_at(
+        cfg: CommandConfig,
+        nominal: Nominal,
+        n_envs: usize,
+        seed: u64,
+        first_env: usize,
+    ) -> Self {
+        let envs = (first_env..first_env + n_envs)
             .map(|e| CommandState {
                 current: nominal.command(),
                 goal: nominal.command(),

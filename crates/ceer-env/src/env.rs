@@ -114,6 +114,10 @@ pub struct EnvConfig {
     pub num_envs: usize,
     /// Seed of every random stream.
     pub seed: u64,
+    /// The global index of this batch's first environment: every per-environment random stream
+    /// is keyed by `first_env + e`, so a data-parallel run's rank slices hold the same
+    /// environments as one batch of all of them (0 outside such a run).
+    pub first_env: usize,
     /// Physics settings.
     pub physics: StepConfig,
     /// Physics substeps per policy step.
@@ -166,6 +170,7 @@ impl Default for EnvConfig {
         Self {
             num_envs: 64,
             seed: 0,
+            first_env: 0,
             physics: StepConfig::default(),
             decimation: 4,
             actuation: ActuationKind::Deployed,
@@ -451,9 +456,14 @@ impl G1Env {
                 .map(|(i, _)| i)
                 .collect()
         });
-        let scheduler =
-            PerturbationScheduler::new(&model, &cfg.perturbation, cfg.num_envs, cfg.seed)
-                .map_err(|e| EnvError::Invalid(format!("perturbation: {e}")))?;
+        let scheduler = PerturbationScheduler::new_at(
+            &model,
+            &cfg.perturbation,
+            cfg.num_envs,
+            cfg.seed,
+            cfg.first_env,
+        )
+        .map_err(|e| EnvError::Invalid(format!("perturbation: {e}")))?;
         let perturbed_bodies = scheduler.links().iter().map(|l| l.body).collect::<Vec<_>>();
         let default_q = g1::stand_pose(&model);
         let actuation = match cfg.actuation {
@@ -488,8 +498,13 @@ impl G1Env {
             .collect();
         let nominal = nominal_targets(&model, &default_q, hand_frames, foot_frames);
         let foot_z_stand = nominal.height + 0.5 * (nominal.foot_pos[0][2] + nominal.foot_pos[1][2]);
-        let mut commands =
-            CommandGenerator::new(cfg.commands.clone(), nominal, cfg.num_envs, cfg.seed);
+        let mut commands = CommandGenerator::new_at(
+            cfg.commands.clone(),
+            nominal,
+            cfg.num_envs,
+            cfg.seed,
+            cfg.first_env,
+        );
         let hand_fk = if cfg.commands.hand_targets == HandTargets::Reachable {
             let ws =
                 ArmWorkspace::sample(&model, &default_q, hand_frames, &cfg.commands, cfg.seed)?;
@@ -546,7 +561,7 @@ impl G1Env {
                 term_sums: [0.0; crate::terms::EPISODE_REWARD_NAMES.len()],
                 rng: SplitMix64::new(
                     cfg.seed.wrapping_add(0x9E37_79B9)
-                        ^ (e as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
+                        ^ ((cfg.first_env + e) as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
                 ),
                 foot_prev: [[0.0; 3]; 2],
                 foot_air_s: [0.0; 2],
@@ -1151,7 +1166,7 @@ impl G1Env {
         // Noise from a stream derived from (seed, env, step) keeps envs independent of threads.
         let mut rng = SplitMix64::new(
             self.cfg.seed
-                ^ ((e as u64) << 32)
+                ^ (((self.cfg.first_env + e) as u64) << 32)
                 ^ (self.slots[e].steps as u64).wrapping_mul(0x2545_F491_4F6C_DD1D),
         );
         for term in &self.cfg.obs.actor {

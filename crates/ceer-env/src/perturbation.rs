@@ -346,9 +346,21 @@ impl PerturbationScheduler {
         n_envs: usize,
         seed: u64,
     ) -> Result<Self, PerturbationError> {
+        Self::new_at(model, cfg, n_envs, seed, 0)
+    }
+
+    /// [`PerturbationScheduler::new`] for environments `first_env..first_env + n_envs` of a
+    /// larger batch (each environment's stream is keyed by its global index).
+    pub fn new_at(
+        model: &Model,
+        cfg: &TrainingPerturbationConfig,
+        n_envs: usize,
+        seed: u64,
+        first_env: usize,
+    ) -> Result<Self, PerturbationError> {
         cfg.validate()?;
         let targets = resolve_targets(model, &cfg.links)?;
-        let rngs = (0..n_envs)
+        let rngs = (first_env..first_env + n_envs)
             .map(|env| {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed);
                 rng.set_stream(env as u64);

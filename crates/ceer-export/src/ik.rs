@@ -93,10 +93,11 @@ fn solve(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> [f64; 6] {
             .unwrap_or(col);
         a.swap(col, pivot);
         b.swap(col, pivot);
+        let pivot_row = a[col];
         for row in col + 1..6 {
-            let f = a[row][col] / a[col][col];
-            for k in col..6 {
-                a[row][k] -= f * a[col][k];
+            let f = a[row][col] / pivot_row[col];
+            for (x, p) in a[row][col..].iter_mut().zip(&pivot_row[col..]) {
+                *x -= f * p;
             }
             b[row] -= f * b[col];
         }
@@ -111,7 +112,10 @@ fn solve(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> [f64; 6] {
 
 /// The hand pose of `chain` at variables `q` and, per variable, its world axis and origin.
 fn forward(chain: &IkChain, q: &[f64]) -> (V3, M3, Vec<(V3, V3)>) {
-    let (mut pos, mut rot) = ([0.0; 3], [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    let (mut pos, mut rot) = (
+        [0.0; 3],
+        [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+    );
     let mut axes = vec![([0.0; 3], [0.0; 3]); q.len()];
     for link in &chain.links {
         pos = add(pos, mat_vec(&rot, link.origin_pos));

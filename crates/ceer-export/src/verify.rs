@@ -8,9 +8,9 @@ use ceer_learn::DeterministicPolicy;
 use serde::Serialize;
 
 use crate::error::{ExportError, Result};
+use crate::ik::ManifestIk;
 use crate::manifest::{self, Manifest, UNITREE_G1_29DOF_MOTOR_ORDER};
 use crate::onnx::OnnxNet;
-use crate::ik::ManifestIk;
 use crate::reference::{self, ArmIkStep, ReferenceIo, Samples, Trace};
 use crate::safetensors::{SafeTensors, policy_from_tensors};
 
@@ -200,7 +200,9 @@ fn arm_ik_err(m: &Manifest, t: &Trace, ref_path: &Path) -> Result<Option<f64>> {
                 .joint_names
                 .iter()
                 .position(|n| n == name)
-                .ok_or_else(|| invalid(format!("arm joint '{name}' is not in robot.joint_names")))?;
+                .ok_or_else(|| {
+                    invalid(format!("arm joint '{name}' is not in robot.joint_names"))
+                })?;
             q.push(m.control.default_joint_pos[j]);
         }
         default.push(q);

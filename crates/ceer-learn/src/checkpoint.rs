@@ -263,9 +263,18 @@ fn record_err(e: impl std::fmt::Display) -> LearnError {
 
 impl<E: VecEnv> Runner<E> {
     /// The checkpoint of the current state, as file bytes.
+    ///
+    /// A rank of a data-parallel run writes the run's state without its environments (their
+    /// state and current observations cover this rank's slice only) and with the global
+    /// environment count: any number of ranks, or one process, can resume from it, the
+    /// environments restarting from a reset.
     pub fn checkpoint_bytes(&self) -> Result<Vec<u8>> {
+        let mut config = self.cfg.clone();
+        if let Some(d) = &self.dist {
+            config.runner.num_envs = d.global_envs;
+        }
         let header = CheckpointHeader {
-            config: self.cfg.clone(),
+            config,
             shape: self.ppo.model.shape(),
             iteration: self.iteration,
             env_steps: self.env_steps,
@@ -291,13 +300,15 @@ impl<E: VecEnv> Runner<E> {
             ),
             ("model".to_string(), model.to_vec()),
             ("optim".to_string(), optim.to_vec()),
-            ("obs".to_string(), f32_bytes(&self.obs.obs)),
-            ("critic_obs".to_string(), f32_bytes(&self.obs.critic_obs)),
         ];
+        if self.dist.is_none() {
+            s.push(("obs".to_string(), f32_bytes(&self.obs.obs)));
+            s.push(("critic_obs".to_string(), f32_bytes(&self.obs.critic_obs)));
+        }
         if let Some(fused) = &self.ppo.fused {
             s.push(("fused_adam".to_string(), adam_to_bytes(&fused.adam)));
         }
-        if let Some(env) = self.env.save_state() {
+        if let (None, Some(env)) = (&self.dist, self.env.save_state()) {
             s.push((ENV_SECTION.to_string(), env));
         }
         Ok(Sections(s).encode())
@@ -326,6 +337,22 @@ impl<E: VecEnv> Runner<E> {
         let header = read_header(&sections, path)?;
         let cfg = cfg.unwrap_or_else(|| header.config.clone());
         let mut runner = Runner::new(env, cfg)?;
+        runner.restore(header, &sections, path)?;
+        Ok(runner)
+    }
+
+    /// [`Runner::resume_with_config`] as one rank of a data-parallel run: the environments
+    /// (this rank's slice) start from a reset, everything else is the checkpoint's.
+    pub fn resume_distributed(
+        env: E,
+        cfg: TrainConfig,
+        path: &Path,
+        dist: crate::collective::Distributed,
+    ) -> Result<Self> {
+        let sections = read_sections(path)?;
+        let header = read_header(&sections, path)?;
+        let mut runner = Runner::new(env, cfg)?;
+        runner.set_distributed(dist)?;
         runner.restore(header, &sections, path)?;
         Ok(runner)
     }
@@ -362,10 +389,17 @@ impl<E: VecEnv> Runner<E> {
             .from_bytes(optim_bytes)
             .map_err(record_err)?;
         self.restore_fused(sections, header.iteration, path)?;
-        self.obs.obs = bytes_f32(sections.require("obs", path)?);
-        self.obs.critic_obs = bytes_f32(sections.require("critic_obs", path)?);
-        if let Some(env) = sections.get(ENV_SECTION) {
-            self.env.load_state(env).map_err(LearnError::Env)?;
+        // A data-parallel rank keeps its fresh environments; a checkpoint without them (written
+        // by such a run) restarts the environments from their reset.
+        let local = self.dist.is_none();
+        if let (true, Some(obs), Some(cobs)) =
+            (local, sections.get("obs"), sections.get("critic_obs"))
+        {
+            self.obs.obs = bytes_f32(obs);
+            self.obs.critic_obs = bytes_f32(cobs);
+            if let Some(env) = sections.get(ENV_SECTION) {
+                self.env.load_state(env).map_err(LearnError::Env)?;
+            }
         }
         self.ppo.learning_rate = header.learning_rate;
         self.iteration = header.iteration;

@@ -30,6 +30,10 @@ pub enum LearnError {
         /// The environment's message.
         message: String,
     },
+    /// A collective operation of a data-parallel run failed (a rank died, hung or diverged;
+    /// the message names it).
+    #[error("data-parallel run: {0}")]
+    Collective(String),
     /// I/O failure, with the path involved.
     #[error("I/O error on {path}: {cause}")]
     Io {

@@ -12,7 +12,7 @@ use crate::runner::IterationMetrics;
 /// ([`csv_header`]) follow.
 pub const CSV_HEADER: &str = "iteration,env_steps,mean_return,mean_episode_length,episodes_ended,\
 episode_return_sum,surrogate_loss,value_loss,entropy,kl,symmetry_loss,learning_rate,action_std,skipped_updates,iteration_s,steps_per_s,\
-env_s,inference_s,update_s,logging_s";
+env_s,inference_s,update_s,logging_s,collective_s";
 
 /// Prefix of the per-term reward columns (`reward/hand_pos`, …), as rsl_rl's `Episode_Reward/`.
 pub const REWARD_COLUMN_PREFIX: &str = "reward/";
@@ -70,7 +70,7 @@ pub fn csv_header(terms: &[String], ends: &[String]) -> String {
 pub fn csv_row(m: &IterationMetrics, terms: &[String], ends: &[String]) -> String {
     let opt = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
     let mut row = format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{:.1},{:.4},{:.4},{:.4},{:.4}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{:.1},{:.4},{:.4},{:.4},{:.4},{:.4}",
         m.iteration,
         m.env_steps,
         opt(m.mean_return),
@@ -90,7 +90,8 @@ pub fn csv_row(m: &IterationMetrics, terms: &[String], ends: &[String]) -> Strin
         m.env_s,
         m.inference_s,
         m.update_s,
-        m.logging_s
+        m.logging_s,
+        m.collective_s
     );
     for t in terms {
         row.push(',');
@@ -282,6 +283,7 @@ pub fn column_label(name: &str) -> String {
         "inference_s" => "rollout inference per iteration (s)",
         "update_s" => "PPO update per iteration (s)",
         "logging_s" => "logging and checkpoints per iteration (s)",
+        "collective_s" => "data-parallel all-reduces per iteration (s)",
         "action_mse" => "student–teacher action MSE (action units²)",
         "aux_mse" => "auxiliary head MSE (target units²)",
         _ => return name.to_string(),

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::collective::Distributed;
+
 /// Running per-feature mean/variance (Chan et al. parallel update, f64 accumulators).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunningNorm {
@@ -45,9 +47,43 @@ impl RunningNorm {
             return;
         }
         let (bmean, bm2) = batch_moments(batch, d);
-        let nb = n as f64;
+        self.merge(n as f64, &bmean, &bm2);
+    }
+
+    /// [`RunningNorm::update`] with the batch of every rank of a data-parallel run: the
+    /// batch's count, mean and centred second moment over all ranks (two all-reduces), merged
+    /// as one batch, so every rank's normaliser stays the same.
+    pub fn update_distributed(&mut self, batch: &[f32], d: &Distributed) -> crate::Result<()> {
+        let dim = self.dim();
+        let n = batch.len() / dim;
+        let mut sums = vec![0.0f64; dim + 1];
+        sums[0] = n as f64;
+        for row in batch.chunks_exact(dim) {
+            for (s, &x) in sums[1..].iter_mut().zip(row) {
+                *s += x as f64;
+            }
+        }
+        d.sum(&mut sums, "the observation normaliser's batch mean")?;
+        let nb = sums[0];
+        if nb == 0.0 {
+            return Ok(());
+        }
+        let bmean: Vec<f64> = sums[1..].iter().map(|s| s / nb).collect();
+        let mut bm2 = vec![0.0f64; dim];
+        for row in batch.chunks_exact(dim) {
+            for ((m, &x), mu) in bm2.iter_mut().zip(row).zip(&bmean) {
+                *m += (x as f64 - mu).powi(2);
+            }
+        }
+        d.sum(&mut bm2, "the observation normaliser's batch variance")?;
+        self.merge(nb, &bmean, &bm2);
+        Ok(())
+    }
+
+    /// Merges a batch of `nb` rows with mean `bmean` and centred second moment `bm2` (Chan).
+    fn merge(&mut self, nb: f64, bmean: &[f64], bm2: &[f64]) {
         let total = self.count + nb;
-        for j in 0..d {
+        for j in 0..self.dim() {
             let delta = bmean[j] - self.mean[j];
             self.mean[j] += delta * nb / total;
             self.m2[j] += bm2[j] + delta * delta * self.count * nb / total;

@@ -5,6 +5,7 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
+use crate::collective::Distributed;
 use crate::config::{LrSchedule, PpoConfig, UpdateEngine};
 use crate::fused::{FusedPpo, HostActorCritic, InferenceBuffers, host_from_burn, write_to_burn};
 use crate::policy::{ActorCritic, to_tensor, to_tensor1, to_vec};
@@ -182,6 +183,36 @@ impl Ppo {
         if self.cfg.engine == UpdateEngine::Fused {
             self.sync_fused();
         }
+    }
+
+    /// [`Ppo::update`] as one rank of a data-parallel run ([`crate::collective`]): the fused
+    /// engine only (the burn path has no gradient hook).
+    pub fn update_distributed(
+        &mut self,
+        storage: &RolloutStorage,
+        rng: &mut ChaCha8Rng,
+        dist: &Distributed,
+    ) -> crate::Result<UpdateStats> {
+        if self.cfg.engine != UpdateEngine::Fused {
+            return Err(crate::LearnError::InvalidConfig(
+                "a data-parallel run needs ppo.engine = \"fused\"".into(),
+            ));
+        }
+        self.sync_fused();
+        let Some(fused) = self.fused.as_mut() else {
+            unreachable!("sync_fused leaves a learner");
+        };
+        fused.symmetry = self.symmetry.clone();
+        let stats = fused.update_on(
+            storage,
+            rng,
+            &mut self.learning_rate,
+            &self.cfg,
+            self.actor_frozen,
+            Some(dist),
+        )?;
+        self.model = write_to_burn(&fused.net, self.model.clone());
+        Ok(stats)
     }
 
     /// The update on the fused CPU engine: weights in from the burn model, out again after.

@@ -7,6 +7,7 @@ use burn::tensor::Device;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::collective::{Distributed, checksum};
 use crate::config::TrainConfig;
 use crate::deterministic::DeterministicPolicy;
 use crate::device::train_device;
@@ -73,6 +74,11 @@ pub struct IterationMetrics {
     /// deterministic; see [`Runner::add_logging_time`]).
     #[serde(default)]
     pub logging_s: f64,
+    /// Seconds of this iteration spent in a data-parallel run's collective operations (the
+    /// all-reduces of the normaliser, the advantages and every minibatch, waiting for the
+    /// slowest rank included; 0 in one process; not deterministic).
+    #[serde(default)]
+    pub collective_s: f64,
     /// How many of the episodes that ended in this iteration ended by each cause
     /// ([`EpisodeInfo::end`]), in first-seen order; empty where the environment names none.
     #[serde(default)]
@@ -94,6 +100,7 @@ impl IterationMetrics {
             inference_s: 0.0,
             update_s: 0.0,
             logging_s: 0.0,
+            collective_s: 0.0,
             ..self.clone()
         }
     }
@@ -188,6 +195,9 @@ pub struct Runner<E: VecEnv> {
     pub recent: VecDeque<(f64, usize)>,
     /// One row per completed iteration.
     pub history: Vec<IterationMetrics>,
+    /// This process's place in a data-parallel run ([`Runner::set_distributed`]); none: the
+    /// run is this process alone.
+    pub dist: Option<Distributed>,
 }
 
 /// Checks that an environment has the widths the runner was built for.
@@ -240,6 +250,7 @@ impl<E: VecEnv> Runner<E> {
             obs,
             recent: VecDeque::new(),
             history: Vec::new(),
+            dist: None,
         })
     }
 
@@ -248,9 +259,37 @@ impl<E: VecEnv> Runner<E> {
         self.ppo.device.clone().inner()
     }
 
-    /// Environment steps of one iteration.
+    /// Environment steps of one iteration (over all ranks of a data-parallel run).
     pub fn steps_per_iteration(&self) -> u64 {
-        (self.cfg.ppo.num_steps_per_env * self.env.num_envs()) as u64
+        let envs = self
+            .dist
+            .as_ref()
+            .map_or(self.env.num_envs(), |d| d.global_envs);
+        (self.cfg.ppo.num_steps_per_env * envs) as u64
+    }
+
+    /// Makes this runner one rank of a data-parallel run: its environments must be the
+    /// global environments `dist.envs` (their random streams keyed by the global index), and
+    /// every rank must have been built from the same config and seed. Call before the first
+    /// iteration.
+    pub fn set_distributed(&mut self, dist: Distributed) -> Result<()> {
+        if self.env.num_envs() != dist.envs.len() {
+            return Err(LearnError::Env(format!(
+                "rank {} steps environments {:?} ({} of {}), its environment has {}",
+                dist.collective.rank(),
+                dist.envs,
+                dist.envs.len(),
+                dist.global_envs,
+                self.env.num_envs()
+            )));
+        }
+        if self.cfg.ppo.engine != crate::config::UpdateEngine::Fused {
+            return Err(LearnError::InvalidConfig(
+                "a data-parallel run needs ppo.engine = \"fused\"".into(),
+            ));
+        }
+        self.dist = Some(dist);
+        Ok(())
     }
 
     /// Runs `iterations` iterations, calling `on_iter` after each (logging, checkpoints).
@@ -276,12 +315,18 @@ impl<E: VecEnv> Runner<E> {
         let start = std::time::Instant::now();
         let totals = self.collect_rollout()?;
         let update_start = std::time::Instant::now();
-        self.compute_returns();
+        self.compute_returns()?;
         self.ppo.symmetry = self.symmetry_term()?;
-        let stats = self.ppo.update(&self.storage, &mut self.rng);
+        let stats = match &self.dist {
+            Some(d) => self
+                .ppo
+                .update_distributed(&self.storage, &mut self.rng, d)?,
+            None => self.ppo.update(&self.storage, &mut self.rng),
+        };
         if self.cfg.policy.max_std > 0.0 {
             self.ppo.model.actor.cap_std(self.cfg.policy.max_std);
         }
+        self.check_ranks_agree()?;
         let update_s = update_start.elapsed().as_secs_f64();
         self.iteration += 1;
         self.env_steps += self.steps_per_iteration();
@@ -309,6 +354,10 @@ impl<E: VecEnv> Runner<E> {
             inference_s: totals.inference_s,
             update_s,
             logging_s: 0.0,
+            collective_s: self
+                .dist
+                .as_ref()
+                .map_or(0.0, Distributed::take_collective_s),
             episode_ends: totals.ends,
             reward_term_sums: self
                 .env
@@ -343,7 +392,22 @@ impl<E: VecEnv> Runner<E> {
         }))
     }
 
-    fn normalized(&mut self, update: bool) -> (Vec<f32>, Vec<f32>) {
+    /// Every `check_every` iterations of a data-parallel run, the ranks compare a checksum of
+    /// their weights.
+    fn check_ranks_agree(&self) -> Result<()> {
+        let Some(d) = &self.dist else {
+            return Ok(());
+        };
+        if d.check_every == 0 || !(self.iteration + 1).is_multiple_of(d.check_every) {
+            return Ok(());
+        }
+        let fused = self.ppo.fused.as_ref().ok_or_else(|| {
+            LearnError::Collective("the fused learner is missing after an update".into())
+        })?;
+        d.check_agreement(checksum(&fused.net.tensors()), self.iteration + 1)
+    }
+
+    fn normalized(&mut self, update: bool) -> Result<(Vec<f32>, Vec<f32>)> {
         let mut obs = self.obs.obs.clone();
         let mut cobs = self.obs.critic_obs.clone();
         for (norm, x) in [
@@ -352,12 +416,34 @@ impl<E: VecEnv> Runner<E> {
         ] {
             if let Some(n) = norm {
                 if update {
-                    n.update(x);
+                    match &self.dist {
+                        Some(d) => n.update_distributed(x, d)?,
+                        None => n.update(x),
+                    }
                 }
                 n.normalize(x);
             }
         }
-        (obs, cobs)
+        Ok((obs, cobs))
+    }
+
+    /// Samples this process's actions: with a data-parallel run every rank draws the noise of
+    /// all global environments in order and keeps its own rows, so an environment's actions do
+    /// not depend on the number of ranks (and the ranks' generators stay in step).
+    fn sample(&mut self, mean: &[f32], log_std: &[f32], a: usize) -> (Vec<f32>, Vec<f32>) {
+        let Some(d) = &self.dist else {
+            return sample_actions(mean, log_std, a, &mut self.rng);
+        };
+        let before = d.envs.start * a;
+        let after = (d.global_envs - d.envs.end) * a;
+        (0..before).for_each(|_| {
+            standard_normal(&mut self.rng);
+        });
+        let out = sample_actions(mean, log_std, a, &mut self.rng);
+        (0..after).for_each(|_| {
+            standard_normal(&mut self.rng);
+        });
+        out
     }
 
     fn collect_rollout(&mut self) -> Result<EpisodeTotals> {
@@ -369,9 +455,9 @@ impl<E: VecEnv> Runner<E> {
         let mut totals = EpisodeTotals::new(self.env.reward_term_names().len());
         for _ in 0..self.cfg.ppo.num_steps_per_env {
             let inference_start = std::time::Instant::now();
-            let (obs, cobs) = self.normalized(true);
+            let (obs, cobs) = self.normalized(true)?;
             let (mean, values) = self.ppo.act(&obs, &cobs, n);
-            let (actions, log_prob) = sample_actions(&mean, &log_std, a, &mut self.rng);
+            let (actions, log_prob) = self.sample(&mean, &log_std, a);
             let env_start = std::time::Instant::now();
             totals.inference_s += (env_start - inference_start).as_secs_f64();
             let step = self
@@ -405,12 +491,20 @@ impl<E: VecEnv> Runner<E> {
 
     /// Bootstraps the rollout's returns and advantages from the critic's values of the
     /// current observations.
-    fn compute_returns(&mut self) {
-        let (_, cobs) = self.normalized(false);
+    fn compute_returns(&mut self) -> Result<()> {
+        let (_, cobs) = self.normalized(false)?;
         let last = self.ppo.values(&cobs, self.env.num_envs());
         let p = &self.cfg.ppo;
-        self.storage
-            .compute_returns(&last, p.gamma, p.lam, p.normalize_advantage);
+        let Some(d) = &self.dist else {
+            self.storage
+                .compute_returns(&last, p.gamma, p.lam, p.normalize_advantage);
+            return Ok(());
+        };
+        self.storage.compute_returns(&last, p.gamma, p.lam, false);
+        if p.normalize_advantage {
+            normalize_over_ranks(&mut self.storage.advantages, d)?;
+        }
+        Ok(())
     }
 
     /// Adds `secs` of the caller's logging and checkpointing to the last iteration's
@@ -519,4 +613,18 @@ pub fn sample_actions(
         logp.push(lp as f32);
     }
     (actions, logp)
+}
+
+/// [`crate::storage::normalize_in_place`] over the samples of every rank: the global mean and
+/// unbiased std (two all-reduces).
+fn normalize_over_ranks(x: &mut [f32], d: &Distributed) -> Result<()> {
+    let mut sums = [x.len() as f64, x.iter().map(|&v| v as f64).sum::<f64>()];
+    d.sum(&mut sums, "the advantages' mean")?;
+    let (n, mean) = (sums[0], sums[1] / sums[0].max(1.0));
+    let mut sq = [x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>()];
+    d.sum(&mut sq, "the advantages' variance")?;
+    let denom = (sq[0] / (n - 1.0).max(1.0)).sqrt() + 1e-8;
+    x.iter_mut()
+        .for_each(|v| *v = ((*v as f64 - mean) / denom) as f32);
+    Ok(())
 }

@@ -42,7 +42,7 @@ fn csv_has_one_column_per_term_with_the_mean_episode_sum() {
     let terms = reward_term_names(&h);
     assert_eq!(terms, ["alive", "torques"]);
     let header = csv_header(&terms, &[]);
-    assert!(header.ends_with(",logging_s,reward/alive,reward/torques"));
+    assert!(header.ends_with(",logging_s,collective_s,reward/alive,reward/torques"));
     let r1 = csv_row(&h[0], &terms, &[]);
     assert!(r1.ends_with(",2,-0.5"), "{r1}");
     let r2 = csv_row(&h[1], &terms, &[]);

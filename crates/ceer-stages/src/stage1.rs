@@ -24,6 +24,7 @@ use burn::tensor::{Bytes, Tensor, TensorData};
 use ceer_env::env::{EnvConfig, G1Env};
 use ceer_env::terms::ObsTerm;
 use ceer_learn::checkpoint::{write_atomic, write_rotating};
+use ceer_learn::collective::{Collective, Distributed, env_slice};
 use ceer_learn::config::PolicyConfig;
 use ceer_learn::device::train_device;
 use ceer_learn::distill::{DistillConfig, Distiller};
@@ -411,12 +412,19 @@ fn ppo_phase(
 ) -> Result<()> {
     let ckpt = out.join(format!("{name}.ckpt"));
     let left = iterations.saturating_sub(runner.iteration);
-    eprintln!(
-        "stage1 {name}: {} iterations done, {left} to go, {} envs",
-        runner.iteration,
-        runner.env.num_envs()
-    );
-    let progress = Progress::new(iterations as u64, runner.iteration as u64, false);
+    // In a data-parallel run rank 0 alone logs and writes.
+    let writer = runner
+        .dist
+        .as_ref()
+        .is_none_or(|d| d.collective.rank() == 0);
+    if writer {
+        eprintln!(
+            "stage1 {name}: {} iterations done, {left} to go, {} envs",
+            runner.iteration,
+            runner.steps_per_iteration() as usize / runner.cfg.ppo.num_steps_per_env
+        );
+    }
+    let progress = Progress::new(iterations as u64, runner.iteration as u64, !writer);
     let start = Instant::now();
     let save_every = runner.cfg.runner.save_interval.max(1);
     let curriculum = (
@@ -439,13 +447,16 @@ fn ppo_phase(
         if name == "finetune" {
             runner.ppo.actor_frozen = runner.iteration < cfg.critic_warmup_iterations;
         }
+        if let Some(d) = &runner.dist {
+            hang_if_injected(d.collective.rank(), runner.iteration + 1);
+        }
         let m = runner.iterate()?;
         if curriculum.2 && cfg.curriculum_adaptive && runner.env.env.cfg.perturb {
             adapt_force_scale(&mut runner.env.env, cfg, m.mean_episode_length);
         }
         let logging_start = Instant::now();
         progress.update(&m);
-        if runner.iteration.is_multiple_of(10) {
+        if writer && runner.iteration.is_multiple_of(10) {
             // A plain log line too: the progress bar is hidden when stderr is not a terminal.
             let pushes = if runner.env.env.cfg.perturb {
                 format!(
@@ -455,8 +466,13 @@ fn ppo_phase(
             } else {
                 String::new()
             };
+            let collective = if runner.dist.is_some() {
+                format!(", all-reduce {:.2} s", m.collective_s)
+            } else {
+                String::new()
+            };
             eprintln!(
-                "stage1 {name} it {}: {} env steps, {:.0} steps/s (env {:.2} s, inference {:.2} s, update {:.2} s), return {}, episode length {}, kl {:.4}, lr {:.2e}, std {:.3}{pushes}",
+                "stage1 {name} it {}: {} env steps, {:.0} steps/s (env {:.2} s, inference {:.2} s, update {:.2} s{collective}), return {}, episode length {}, kl {:.4}, lr {:.2e}, std {:.3}{pushes}",
                 m.iteration,
                 m.env_steps,
                 m.steps_per_s,
@@ -471,8 +487,8 @@ fn ppo_phase(
                 m.action_std
             );
         }
-        let interrupted = crate::interrupt::requested();
-        if interrupted || runner.iteration.is_multiple_of(save_every) {
+        let interrupted = interrupted_anywhere(&runner)?;
+        if writer && (interrupted || runner.iteration.is_multiple_of(save_every)) {
             runner.save_checkpoint_keeping(&ckpt, cfg.keep_checkpoints)?;
             runner.add_logging_time(logging_start.elapsed().as_secs_f64());
             write_metrics(
@@ -491,6 +507,9 @@ fn ppo_phase(
         }
     }
     progress.finish();
+    if !writer {
+        return Ok(());
+    }
     runner.save_checkpoint_keeping(&ckpt, cfg.keep_checkpoints)?;
     if name == "finetune" {
         // The deployable student alone (raw inputs, no normaliser), as `eval backbone` loads it.
@@ -517,6 +536,36 @@ fn ppo_phase(
     Ok(())
 }
 
+/// Fault injection for the data-parallel fault test (`tests/mpi_ranks.rs`): with
+/// `CEER_FAULT_HANG=RANK:ITERATION`, that rank stops answering before that iteration, as a
+/// hung process would.
+fn hang_if_injected(rank: usize, iteration: usize) {
+    let Ok(spec) = std::env::var("CEER_FAULT_HANG") else {
+        return;
+    };
+    let parsed = spec
+        .split_once(':')
+        .and_then(|(r, i)| Some((r.parse::<usize>().ok()?, i.parse::<usize>().ok()?)));
+    if parsed == Some((rank, iteration)) {
+        eprintln!("rank {rank}: CEER_FAULT_HANG: hanging before iteration {iteration}");
+        loop {
+            std::thread::sleep(std::time::Duration::from_secs(3600));
+        }
+    }
+}
+
+/// Whether an interrupt was requested in this process or, in a data-parallel run, in any rank
+/// (so that every rank stops after the same iteration).
+fn interrupted_anywhere(runner: &Runner<G1VecEnv>) -> Result<bool> {
+    let here = crate::interrupt::requested();
+    let Some(d) = &runner.dist else {
+        return Ok(here);
+    };
+    let mut flag = [f64::from(u8::from(here))];
+    d.sum(&mut flag, "the interrupt flag")?;
+    Ok(flag[0] > 0.0)
+}
+
 /// One step of the adaptive force curriculum ([`Stage1Config::curriculum_adaptive`]) from the
 /// iteration's mean episode length (policy steps; none: no episode ended, no change).
 pub fn adapt_force_scale(env: &mut G1Env, cfg: &Stage1Config, mean_episode_length: Option<f64>) {
@@ -531,6 +580,67 @@ pub fn adapt_force_scale(env: &mut G1Env, cfg: &Stage1Config, mean_episode_lengt
     } else if share < cfg.curriculum_lower_at {
         env.set_curriculum_scale(scale - cfg.curriculum_step);
     }
+}
+
+/// The teacher phase as one rank of a data-parallel run (`mpirun -np N ceer train stage1
+/// --phase teacher …`, issue 20): this rank steps its slice of the `env.num_envs` global
+/// environments (keyed by their global indices), every minibatch's gradient is summed over the
+/// ranks, rank 0 alone writes the config, checkpoints and metrics, and every `check_every`
+/// iterations the ranks compare a checksum of their weights. A resumed run (under any number
+/// of ranks) restarts its environments from a reset.
+pub fn run_teacher_distributed(
+    cfg: &Stage1Config,
+    args: &Stage1Run,
+    collective: Box<dyn Collective>,
+    check_every: usize,
+) -> Result<()> {
+    anyhow::ensure!(
+        args.phase == Phase::Teacher,
+        "a data-parallel run trains the teacher only so far (--phase teacher); run the student \
+         and fine-tuning phases in one process"
+    );
+    anyhow::ensure!(
+        !cfg.curriculum_adaptive,
+        "curriculum_adaptive reads the episode lengths of one process; a data-parallel run \
+         needs the scheduled curriculum"
+    );
+    let (rank, size) = (collective.rank(), collective.size());
+    let global = cfg.env.num_envs;
+    anyhow::ensure!(
+        global >= size,
+        "env.num_envs = {global} is fewer than the {size} ranks"
+    );
+    let slice = env_slice(global, rank, size);
+    if rank == 0 {
+        let phases = [Phase::Teacher];
+        if args.resume {
+            check_resume(cfg, &args.out, &phases)?;
+        } else if !args.overwrite {
+            check_no_outputs(&args.out, &phases)?;
+        }
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        write_run_config(&args.out.join("config.toml"), &to_toml(cfg)?, args)?;
+        eprintln!(
+            "stage1 teacher: data-parallel over {size} ranks, {global} environments \
+             (rank 0: {slice:?})"
+        );
+    }
+    let mut local = cfg.clone();
+    local.env.num_envs = slice.len();
+    local.env.first_env = slice.start;
+    local.teacher.runner.num_envs = slice.len();
+    let env = make_env(&local, ActorView::Privileged, 0)?;
+    let dist = Distributed::new(collective, global, check_every);
+    let ckpt = args.out.join("teacher.ckpt");
+    let runner = if args.resume && ckpt.exists() {
+        Runner::resume_distributed(env, local.teacher.clone(), &ckpt, dist)?
+    } else {
+        let mut runner = Runner::new(env, local.teacher.clone())?;
+        runner.set_distributed(dist)?;
+        runner
+    };
+    ppo_phase("teacher", runner, cfg.iterations.teacher, &args.out, &local)
 }
 
 fn teacher(cfg: &Stage1Config, args: &Stage1Run) -> Result<()> {

@@ -5,6 +5,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::mlp::{Activations, BackwardScratch, DenseMlp};
+use crate::collective::Distributed;
 use crate::config::{LrSchedule, PpoConfig};
 use crate::random::permutation;
 use crate::storage::RolloutStorage;
@@ -211,16 +212,45 @@ impl FusedPpo {
         cfg: &PpoConfig,
         actor_frozen: bool,
     ) -> UpdateStats {
-        let n = storage.len();
+        match self.update_on(storage, rng, learning_rate, cfg, actor_frozen, None) {
+            Ok(stats) => stats,
+            Err(_) => unreachable!("one process has no collective to fail"),
+        }
+    }
+
+    /// [`FusedPpo::update`] as one rank of a data-parallel run (`dist`, see
+    /// [`crate::collective`]): the minibatches are those of the global batch (`storage` holds
+    /// this rank's environments), each minibatch's gradient and loss terms are summed over the
+    /// ranks, and every rank takes the same step.
+    pub fn update_on(
+        &mut self,
+        storage: &RolloutStorage,
+        rng: &mut ChaCha8Rng,
+        learning_rate: &mut f64,
+        cfg: &PpoConfig,
+        actor_frozen: bool,
+        dist: Option<&Distributed>,
+    ) -> crate::Result<UpdateStats> {
+        let n_local = storage.len();
+        let n = dist.map_or(n_local, |d| n_local / d.envs.len() * d.global_envs);
         let mb = n / cfg.num_mini_batches;
         let mut sum = MinibatchStats::default();
         let mut count = 0.0f64;
         let mut skipped = 0u32;
+        let mut local = Vec::new();
         for _ in 0..cfg.num_learning_epochs {
             let perm = permutation(rng, n);
             for chunk in perm.chunks_exact(mb) {
-                self.gather(storage, chunk);
-                let Some(s) = self.step(storage, learning_rate, cfg, actor_frozen) else {
+                let idx = match dist {
+                    Some(d) => {
+                        d.local_indices(chunk, &mut local);
+                        &local[..]
+                    }
+                    None => chunk,
+                };
+                self.gather(storage, idx);
+                let step = self.step(storage, learning_rate, cfg, actor_frozen, dist, mb)?;
+                let Some(s) = step else {
                     skipped += 1;
                     continue;
                 };
@@ -232,10 +262,10 @@ impl FusedPpo {
                 count += 1.0;
             }
         }
-        UpdateStats {
+        Ok(UpdateStats {
             skipped_steps: skipped,
             ..sum.mean(count.max(1.0), *learning_rate)
-        }
+        })
     }
 
     /// Actor means `[batch, A]` and critic values `[batch]` of the current parameters (rollout
@@ -289,14 +319,83 @@ impl FusedPpo {
         gather_rows(&mut ws.old_values, &s.values, 1, idx);
     }
 
+    /// One minibatch step; `Ok(None)`: skipped (a non-finite loss or gradient). With `dist`,
+    /// `global_batch` is the minibatch's size over all ranks.
     fn step(
         &mut self,
         storage: &RolloutStorage,
         learning_rate: &mut f64,
         cfg: &PpoConfig,
         actor_frozen: bool,
+        dist: Option<&Distributed>,
+        global_batch: usize,
+    ) -> crate::Result<Option<MinibatchStats>> {
+        let local_batch = self.ws.old_log_prob.len();
+        let mut stats = if local_batch > 0 {
+            self.gradients(&storage.log_std, cfg, actor_frozen)
+        } else {
+            // This rank holds none of the minibatch: it adds nothing to the sums.
+            self.grads
+                .tensors_mut()
+                .into_iter()
+                .for_each(|g| g.fill(0.0));
+            MinibatchStats::default()
+        };
+        if let Some(d) = dist {
+            self.reduce_minibatch(d, &mut stats, local_batch, global_batch)?;
+        }
+        Ok(self.apply(stats, learning_rate, cfg, actor_frozen))
+    }
+
+    /// Replaces this rank's minibatch means (gradients and loss terms over its `local_batch`
+    /// samples) by the means over all ranks' `global_batch` samples: Σ_r b_r·g_r / Σ_r b_r,
+    /// summed in f64 (one all-reduce).
+    fn reduce_minibatch(
+        &mut self,
+        d: &Distributed,
+        stats: &mut MinibatchStats,
+        local_batch: usize,
+        global_batch: usize,
+    ) -> crate::Result<()> {
+        let b = local_batch as f64;
+        let mut buf = vec![
+            stats.surrogate * b,
+            stats.value * b,
+            stats.entropy * b,
+            stats.kl * b,
+            stats.symmetry * b,
+        ];
+        for g in self.grads.tensors() {
+            buf.extend(g.iter().map(|&x| x as f64 * b));
+        }
+        d.sum(&mut buf, "a minibatch's gradient")?;
+        let inv = 1.0 / global_batch as f64;
+        *stats = MinibatchStats {
+            surrogate: buf[0] * inv,
+            value: buf[1] * inv,
+            entropy: buf[2] * inv,
+            kl: buf[3] * inv,
+            symmetry: buf[4] * inv,
+        };
+        let mut k = 5;
+        for g in self.grads.tensors_mut() {
+            for x in g.iter_mut() {
+                *x = (buf[k] * inv) as f32;
+                k += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// Clips and applies the minibatch's gradient (Adam), adapting the learning rate; `None`
+    /// when a loss term or gradient is not finite (nothing changes then).
+    fn apply(
+        &mut self,
+        stats: MinibatchStats,
+        learning_rate: &mut f64,
+        cfg: &PpoConfig,
+        actor_frozen: bool,
     ) -> Option<MinibatchStats> {
-        let stats = self.gradients(&storage.log_std, cfg, actor_frozen);
         let finite = [
             stats.surrogate,
             stats.value,
