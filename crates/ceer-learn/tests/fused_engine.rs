@@ -44,9 +44,14 @@ fn normal(rng: &mut ChaCha8Rng, n: usize, scale: f64) -> Vec<f32> {
 /// A rollout as the runner would store it for `model`, with the stored log-probabilities and
 /// values perturbed so that the ratio and value clipping are active for part of the batch.
 fn storage(model: &ActorCritic, seed: u64) -> RolloutStorage {
+    storage_of(model, seed, ENVS)
+}
+
+/// [`storage`] with `envs` environments.
+fn storage_of(model: &ActorCritic, seed: u64, envs: usize) -> RolloutStorage {
     let mut rng = rng_from_seed(seed, 7);
-    let n = STEPS * ENVS;
-    let mut s = RolloutStorage::new(STEPS, ENVS, OBS, CRITIC_OBS, ACTIONS);
+    let n = STEPS * envs;
+    let mut s = RolloutStorage::new(STEPS, envs, OBS, CRITIC_OBS, ACTIONS);
     s.obs = normal(&mut rng, n * OBS, 1.0);
     s.critic_obs = normal(&mut rng, n * CRITIC_OBS, 1.0);
     let dev = device().inner();
@@ -133,6 +138,38 @@ fn gradients_equal_burn_autodiff_with_clipping_active() {
     };
     check_gradients(StdKind::PerAction, &unclipped, false);
     check_gradients(StdKind::PerAction, &cfg, true);
+}
+
+/// A minibatch of more than `SHARD_ROWS` samples is cut into shards, differentiated one shard
+/// per thread and combined: the gradient equals burn autodiff's on the whole minibatch, and is
+/// bit for bit the same on one thread and on two.
+#[test]
+fn sharded_minibatches_equal_burn_autodiff_on_any_thread_count() {
+    let cfg = PpoConfig::default();
+    let model = model(StdKind::PerAction, 3);
+    let s = storage_of(&model, 4, 320); // 2560 samples: 3 shards of at most 1024
+    let idx: Vec<usize> = (0..s.len()).rev().collect();
+    assert!(idx.len() > 2 * ceer_learn::fused::SHARD_ROWS);
+    let burn_ppo = Ppo::new(model.clone(), cfg.clone(), device());
+    let (want, want_stats) = burn_ppo.burn_gradients(&s, &idx);
+    let on_threads = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut fused = FusedPpo::new(host_from_burn(&model), cfg.adam_epsilon);
+            let stats = fused.minibatch_gradients(&s, &idx, &cfg, false);
+            (fused.grads, stats)
+        })
+    };
+    let (one, one_stats) = on_threads(1);
+    let (two, _) = on_threads(2);
+    let diff = worst_tensor_diff(&one, &want, 1e-6);
+    eprintln!("sharded minibatch: gradient rel diff to burn {diff:.2e}");
+    assert!(diff < 2e-5, "gradient relative difference {diff}");
+    assert!((one_stats.kl - want_stats.kl).abs() <= 1e-5 * (1.0 + want_stats.kl.abs()));
+    assert_eq!(one.tensors(), two.tensors(), "one thread and two differ");
 }
 
 #[test]

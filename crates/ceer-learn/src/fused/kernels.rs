@@ -141,6 +141,60 @@ fn matmul_on(
     }
 }
 
+/// `dst ← xᵀ · dz` for row-major `x` (`[rows, d_in]`) and `dz` (`[rows, d_out]`): a layer's
+/// weight gradient, whose inner dimension is the batch. `gemm` parallelises over the output's
+/// blocks, which this shape (a small `[d_in, d_out]`, a long batch) has few of, so the threads
+/// of [`matmul`] mostly wait. Here the batch is cut into fixed blocks of 512 rows,
+/// each block's product runs on one thread into its own partial (`partials`, reused), and the
+/// partials are summed in block order: parallel over the batch, and the same numbers on any
+/// thread count (one thread runs the same blocks in turn).
+pub fn matmul_tn_over_rows(
+    dst: &mut [f32],
+    x: &[f32],
+    dz: &[f32],
+    rows: usize,
+    d_in: usize,
+    d_out: usize,
+    partials: &mut Vec<Vec<f32>>,
+) {
+    let blocks = rows.div_ceil(ROW_BLOCK);
+    if blocks <= 1 {
+        matmul(
+            dst,
+            Operand::transpose(x, rows, d_in),
+            Operand::plain(dz, rows, d_out),
+            false,
+        );
+        return;
+    }
+    partials.resize_with(blocks, Vec::new);
+    let block = |(i, part): (usize, &mut Vec<f32>)| {
+        let (r0, r1) = (i * ROW_BLOCK, ((i + 1) * ROW_BLOCK).min(rows));
+        part.resize(d_in * d_out, 0.0);
+        matmul_serial(
+            part,
+            Operand::transpose(&x[r0 * d_in..r1 * d_in], r1 - r0, d_in),
+            Operand::plain(&dz[r0 * d_out..r1 * d_out], r1 - r0, d_out),
+            false,
+        );
+    };
+    if rayon::current_num_threads() > 1 {
+        partials[..blocks]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(block);
+    } else {
+        partials[..blocks].iter_mut().enumerate().for_each(block);
+    }
+    let out = &mut dst[..d_in * d_out];
+    out.copy_from_slice(&partials[0]);
+    for part in &partials[1..blocks] {
+        for (o, p) in out.iter_mut().zip(part) {
+            *o += p;
+        }
+    }
+}
+
 /// `eˣ` to about 2 ulp, written so that LLVM vectorises loops over it (Cephes `expf`: range
 /// reduction by `ln 2`, degree-6 polynomial, exponent by bit construction). Rounding and the
 /// exponent use the `1.5·2²³` magic-number trick instead of `floor` and a float→int cast, which

@@ -5,8 +5,8 @@
 //! ELU(α = 1) after every layer but the last.
 
 use super::kernels::{
-    Operand, column_sums, elu_backward_in_place, elu_in_place, fill_rows, for_row_blocks, matmul,
-    matmul_serial,
+    Operand, column_sums, elu_backward_in_place, elu_in_place, fill_rows, for_row_blocks,
+    matmul_serial, matmul_tn_over_rows,
 };
 
 /// Weights and biases (or their gradients) of an MLP.
@@ -41,6 +41,8 @@ impl Activations {
 pub struct BackwardScratch {
     a: Vec<f32>,
     b: Vec<f32>,
+    /// Per row block, a partial weight gradient ([`matmul_tn_over_rows`]).
+    partials: Vec<Vec<f32>>,
 }
 
 impl DenseMlp {
@@ -142,7 +144,7 @@ impl DenseMlp {
         let widest = self.dims[1..].iter().copied().max().unwrap_or(0);
         scratch.a.resize(batch * widest, 0.0);
         scratch.b.resize(batch * widest, 0.0);
-        let BackwardScratch { a, b } = scratch;
+        let BackwardScratch { a, b, partials } = scratch;
         // `dz` holds the gradient with respect to the current layer's pre-activation.
         let mut dz: &mut [f32] = d_out;
         let mut spare: &mut Vec<f32> = a;
@@ -150,11 +152,14 @@ impl DenseMlp {
         for l in (0..self.num_layers()).rev() {
             let (d_in, d_out_w) = (self.dims[l], self.dims[l + 1]);
             let input: &[f32] = if l == 0 { x } else { &acts.outputs[l - 1] };
-            matmul(
+            matmul_tn_over_rows(
                 &mut grads.weights[l],
-                Operand::transpose(input, batch, d_in),
-                Operand::plain(dz, batch, d_out_w),
-                false,
+                input,
+                dz,
+                batch,
+                d_in,
+                d_out_w,
+                partials,
             );
             column_sums(dz, d_out_w, &mut grads.biases[l]);
             if l == 0 {

@@ -24,7 +24,7 @@ use burn::tensor::{Tensor, TensorData};
 use crate::error::{LearnError, Result};
 use crate::policy::{ActorCritic, GaussianActor, Mlp, to_vec};
 pub use mlp::DenseMlp;
-pub use update::{Adam, AdamMoments, FusedPpo, HostActorCritic, InferenceBuffers};
+pub use update::{Adam, AdamMoments, FusedPpo, HostActorCritic, InferenceBuffers, SHARD_ROWS};
 
 /// Host copy of a burn MLP.
 pub fn mlp_from_burn(mlp: &Mlp) -> DenseMlp {

@@ -2,6 +2,7 @@
 //! gradient-norm clipping and Adam — the same computation as [`crate::ppo::Ppo`]'s burn path.
 
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::mlp::{Activations, BackwardScratch, DenseMlp};
@@ -162,6 +163,7 @@ pub struct FusedPpo {
     /// The mirror loss of the next updates ([`crate::symmetry`]); none: plain PPO.
     pub symmetry: Option<SymmetryTerm>,
     ws: Workspace,
+    shards: Vec<ShardState>,
 }
 
 /// Loss terms of one minibatch.
@@ -199,6 +201,7 @@ impl FusedPpo {
             net,
             symmetry: None,
             ws: Workspace::default(),
+            shards: Vec::new(),
         }
     }
 
@@ -248,8 +251,7 @@ impl FusedPpo {
                     }
                     None => chunk,
                 };
-                self.gather(storage, idx);
-                let step = self.step(storage, learning_rate, cfg, actor_frozen, dist, mb)?;
+                let step = self.step(storage, idx, learning_rate, cfg, actor_frozen, dist, mb)?;
                 let Some(s) = step else {
                     skipped += 1;
                     continue;
@@ -302,37 +304,30 @@ impl FusedPpo {
         cfg: &PpoConfig,
         actor_frozen: bool,
     ) -> UpdateStats {
-        self.gather(storage, idx);
-        self.gradients(&storage.log_std, cfg, actor_frozen)
+        self.sharded_gradients(storage, idx, cfg, actor_frozen)
             .mean(1.0, 0.0)
     }
 
     fn gather(&mut self, s: &RolloutStorage, idx: &[usize]) {
-        let ws = &mut self.ws;
-        gather_rows(&mut ws.obs, &s.obs, s.obs_dim, idx);
-        gather_rows(&mut ws.critic_obs, &s.critic_obs, s.critic_obs_dim, idx);
-        gather_rows(&mut ws.actions, &s.actions, s.action_dim, idx);
-        gather_rows(&mut ws.old_mean, &s.action_mean, s.action_dim, idx);
-        gather_rows(&mut ws.old_log_prob, &s.log_prob, 1, idx);
-        gather_rows(&mut ws.advantages, &s.advantages, 1, idx);
-        gather_rows(&mut ws.returns, &s.returns, 1, idx);
-        gather_rows(&mut ws.old_values, &s.values, 1, idx);
+        gather_into(&mut self.ws, s, idx);
     }
 
     /// One minibatch step; `Ok(None)`: skipped (a non-finite loss or gradient). With `dist`,
     /// `global_batch` is the minibatch's size over all ranks.
+    #[allow(clippy::too_many_arguments)]
     fn step(
         &mut self,
         storage: &RolloutStorage,
+        idx: &[usize],
         learning_rate: &mut f64,
         cfg: &PpoConfig,
         actor_frozen: bool,
         dist: Option<&Distributed>,
         global_batch: usize,
     ) -> crate::Result<Option<MinibatchStats>> {
-        let local_batch = self.ws.old_log_prob.len();
+        let local_batch = idx.len();
         let mut stats = if local_batch > 0 {
-            self.gradients(&storage.log_std, cfg, actor_frozen)
+            self.sharded_gradients(storage, idx, cfg, actor_frozen)
         } else {
             // This rank holds none of the minibatch: it adds nothing to the sums.
             self.grads
@@ -445,8 +440,114 @@ impl FusedPpo {
         cfg: &PpoConfig,
         actor_frozen: bool,
     ) -> MinibatchStats {
+        let shard = Shard {
+            net: &self.net,
+            symmetry: self.symmetry.as_ref(),
+            old_log_std,
+            cfg,
+            actor_frozen,
+        };
+        shard.gradients(&mut self.ws, &mut self.grads)
+    }
+
+    /// The minibatch `idx` of `storage` cut into shards of at most [`SHARD_ROWS`] samples, each
+    /// gathered and differentiated on its own thread ([`Shard::gradients`]), then combined into
+    /// `self.grads` as the sample-weighted mean Σ_k b_k·g_k / B (f64 sums, in shard order). The
+    /// update's threads then work on whole shards instead of waiting in small GEMMs, and the
+    /// result is the same on any thread count (one thread runs the same shards in turn).
+    fn sharded_gradients(
+        &mut self,
+        storage: &RolloutStorage,
+        idx: &[usize],
+        cfg: &PpoConfig,
+        actor_frozen: bool,
+    ) -> MinibatchStats {
+        let n_shards = idx.len().div_ceil(SHARD_ROWS).max(1);
+        if n_shards == 1 {
+            self.gather(storage, idx);
+            return self.gradients(&storage.log_std, cfg, actor_frozen);
+        }
+        let rows = idx.len().div_ceil(n_shards);
+        let shard = Shard {
+            net: &self.net,
+            symmetry: self.symmetry.as_ref(),
+            old_log_std: &storage.log_std,
+            cfg,
+            actor_frozen,
+        };
         let net = &self.net;
-        let ws = &mut self.ws;
+        self.shards.resize_with(n_shards, Default::default);
+        let run = |(state, ids): (&mut ShardState, &[usize])| {
+            gather_into(&mut state.ws, storage, ids);
+            let grads = state.grads.get_or_insert_with(|| net.zeros_like());
+            (ids.len(), shard.gradients(&mut state.ws, grads))
+        };
+        let parts: Vec<(usize, MinibatchStats)> = if rayon::current_num_threads() > 1 {
+            self.shards
+                .par_iter_mut()
+                .zip(idx.par_chunks(rows))
+                .map(run)
+                .collect()
+        } else {
+            self.shards
+                .iter_mut()
+                .zip(idx.chunks(rows))
+                .map(run)
+                .collect()
+        };
+        let total = idx.len() as f64;
+        let mut stats = MinibatchStats::default();
+        for (b, p) in &parts {
+            let w = *b as f64 / total;
+            stats.surrogate += w * p.surrogate;
+            stats.value += w * p.value;
+            stats.entropy += w * p.entropy;
+            stats.kl += w * p.kl;
+            stats.symmetry += w * p.symmetry;
+        }
+        let weights: Vec<f64> = parts.iter().map(|(b, _)| *b as f64 / total).collect();
+        let shard_grads: Vec<Vec<&[f32]>> = self.shards[..parts.len()]
+            .iter()
+            .map(|s| s.grads.as_ref().map(|g| g.tensors()).unwrap_or_default())
+            .collect();
+        for (t, out) in self.grads.tensors_mut().into_iter().enumerate() {
+            for (i, o) in out.iter_mut().enumerate() {
+                let sum: f64 = shard_grads
+                    .iter()
+                    .zip(&weights)
+                    .map(|(g, w)| w * f64::from(g[t][i]))
+                    .sum();
+                *o = sum as f32;
+            }
+        }
+        stats
+    }
+}
+
+/// Samples per shard of a minibatch ([`FusedPpo::sharded_gradients`]).
+pub const SHARD_ROWS: usize = 1024;
+
+/// A shard's buffers: its gathered samples and activations, and its gradient.
+#[derive(Debug, Default, Clone)]
+struct ShardState {
+    ws: Workspace,
+    grads: Option<HostActorCritic>,
+}
+
+/// What every shard of a minibatch shares: the parameters and the loss settings.
+struct Shard<'a> {
+    net: &'a HostActorCritic,
+    symmetry: Option<&'a SymmetryTerm>,
+    old_log_std: &'a [f32],
+    cfg: &'a PpoConfig,
+    actor_frozen: bool,
+}
+
+impl Shard<'_> {
+    /// Loss terms and the gradient (means over the samples gathered in `ws`) into `grads`.
+    fn gradients(&self, ws: &mut Workspace, grads: &mut HostActorCritic) -> MinibatchStats {
+        let (net, cfg, actor_frozen, old_log_std) =
+            (self.net, self.cfg, self.actor_frozen, self.old_log_std);
         let batch = ws.old_log_prob.len();
         let a = net.actor.output_dim();
         net.actor.forward(&ws.obs, batch, &mut ws.actor_acts);
@@ -485,7 +586,6 @@ impl FusedPpo {
             cfg,
             &mut ws.d_value,
         );
-        let grads = &mut self.grads;
         net.critic.backward(
             &ws.critic_obs,
             &ws.critic_acts,
@@ -513,7 +613,7 @@ impl FusedPpo {
         let symmetry = if actor_frozen {
             0.0
         } else {
-            self.add_mirror_loss(batch)
+            self.add_mirror_loss(ws, grads, batch)
         };
         MinibatchStats {
             surrogate,
@@ -527,12 +627,16 @@ impl FusedPpo {
     /// With a [`SymmetryTerm`]: adds the gradient of `c · mean (μ(M_o o) − M_a μ(o))²` (target
     /// constant) to the actor's gradient, after the PPO gradient is in place; returns the loss
     /// (0 without the term). Uses the actor outputs of the minibatch's forward pass.
-    fn add_mirror_loss(&mut self, batch: usize) -> f64 {
-        let Some(sym) = &self.symmetry else {
+    fn add_mirror_loss(
+        &self,
+        ws: &mut Workspace,
+        grads: &mut HostActorCritic,
+        batch: usize,
+    ) -> f64 {
+        let Some(sym) = self.symmetry else {
             return 0.0;
         };
-        let net = &self.net;
-        let ws = &mut self.ws;
+        let net = self.net;
         let a = net.actor.output_dim();
         sym.obs.apply_rows(&ws.obs, &mut ws.mirror_obs);
         sym.action
@@ -563,8 +667,7 @@ impl FusedPpo {
             &mut ws.scratch,
             mirror_grads,
         );
-        for (g, m) in self
-            .grads
+        for (g, m) in grads
             .actor
             .tensors_mut()
             .into_iter()
@@ -698,6 +801,18 @@ fn expand(log_std: &[f32], n: usize) -> Vec<f32> {
     } else {
         vec![log_std[0]; n]
     }
+}
+
+/// Gathers the samples `idx` of `s` into `ws` (the minibatch's rows, in order).
+fn gather_into(ws: &mut Workspace, s: &RolloutStorage, idx: &[usize]) {
+    gather_rows(&mut ws.obs, &s.obs, s.obs_dim, idx);
+    gather_rows(&mut ws.critic_obs, &s.critic_obs, s.critic_obs_dim, idx);
+    gather_rows(&mut ws.actions, &s.actions, s.action_dim, idx);
+    gather_rows(&mut ws.old_mean, &s.action_mean, s.action_dim, idx);
+    gather_rows(&mut ws.old_log_prob, &s.log_prob, 1, idx);
+    gather_rows(&mut ws.advantages, &s.advantages, 1, idx);
+    gather_rows(&mut ws.returns, &s.returns, 1, idx);
+    gather_rows(&mut ws.old_values, &s.values, 1, idx);
 }
 
 fn gather_rows(dst: &mut Vec<f32>, src: &[f32], width: usize, idx: &[usize]) {
