@@ -116,7 +116,9 @@ pub struct EnvConfig {
     pub seed: u64,
     /// The global index of this batch's first environment: every per-environment random stream
     /// is keyed by `first_env + e`, so a data-parallel run's rank slices hold the same
-    /// environments as one batch of all of them (0 outside such a run).
+    /// environments as one batch of all of them (0 outside such a run). Set by the run, never
+    /// by a config file (not serialised).
+    #[serde(skip)]
     pub first_env: usize,
     /// Physics settings.
     pub physics: StepConfig,
