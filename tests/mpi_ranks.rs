@@ -1,6 +1,6 @@
 //! Data-parallel Stage-1 training over MPI (issue 20), through the built binary under
-//! `mpirun -np 2 --oversubscribe` (needs Open MPI: `cargo test --release --features mpi --test
-//! mpi_ranks`; `.ci/run` installs it):
+//! `mpirun -np 2 --oversubscribe` (needs Open MPI: `cargo test --release --workspace --features
+//! mpi --test mpi_ranks`; `.ci/run` installs it):
 //! - two ranks of 4 environments train the teacher's weights of one process with all 8, to
 //!   reduction-order rounding, after 5 iterations;
 //! - a rank that hangs makes the job stop within the collective timeout, naming that rank;
