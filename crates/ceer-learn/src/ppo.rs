@@ -198,6 +198,24 @@ impl Ppo {
                 "a data-parallel run needs ppo.engine = \"fused\"".into(),
             ));
         }
+        self.update_fused_on(storage, rng, Some(dist))
+    }
+
+    /// The update on the fused CPU engine: weights in from the burn model, out again after.
+    fn update_fused(&mut self, storage: &RolloutStorage, rng: &mut ChaCha8Rng) -> UpdateStats {
+        match self.update_fused_on(storage, rng, None) {
+            Ok(stats) => stats,
+            Err(_) => unreachable!("one process has no collective to fail"),
+        }
+    }
+
+    /// [`Ppo::update_fused`] as one rank of `dist`'s run, or alone.
+    fn update_fused_on(
+        &mut self,
+        storage: &RolloutStorage,
+        rng: &mut ChaCha8Rng,
+        dist: Option<&Distributed>,
+    ) -> crate::Result<UpdateStats> {
         self.sync_fused();
         let Some(fused) = self.fused.as_mut() else {
             unreachable!("sync_fused leaves a learner");
@@ -209,28 +227,10 @@ impl Ppo {
             &mut self.learning_rate,
             &self.cfg,
             self.actor_frozen,
-            Some(dist),
+            dist,
         )?;
         self.model = write_to_burn(&fused.net, self.model.clone());
         Ok(stats)
-    }
-
-    /// The update on the fused CPU engine: weights in from the burn model, out again after.
-    fn update_fused(&mut self, storage: &RolloutStorage, rng: &mut ChaCha8Rng) -> UpdateStats {
-        self.sync_fused();
-        let Some(fused) = self.fused.as_mut() else {
-            return self.update_burn(storage, rng); // not reached: sync_fused leaves a learner
-        };
-        fused.symmetry = self.symmetry.clone();
-        let stats = fused.update(
-            storage,
-            rng,
-            &mut self.learning_rate,
-            &self.cfg,
-            self.actor_frozen,
-        );
-        self.model = write_to_burn(&fused.net, self.model.clone());
-        stats
     }
 
     /// The update with burn autodiff on the model's device.
