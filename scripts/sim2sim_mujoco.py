@@ -238,6 +238,10 @@ class ArmIk:
         self.lower = [np.asarray(v, np.float64) for v in need(sol, "lower", where + ".solver")]
         self.upper = [np.asarray(v, np.float64) for v in need(sol, "upper", where + ".solver")]
         self.default = [man.q_default[i].copy() for i in self.idx]
+        # control.arm_feedforward.gravity_compensation: q_ik + tau_g(q_ik) / kp (docs/bundle.md).
+        gc = ff.get("gravity_compensation")
+        self.gravity = None if gc is None else np.asarray(need(gc, "gravity_mps2", where), np.float64)
+        self.gravity_kp = None if gc is None else [np.asarray(k, np.float64) for k in need(gc, "kp", where)]
 
     @staticmethod
     def _rot(axis, angle):
@@ -261,6 +265,26 @@ class ArmIk:
             R = R @ self._rot(axis, angle)
         tip = self.chains[h]
         return p + R @ np.asarray(tip["tip_pos"]), R @ np.asarray(tip["tip_rot"]), axes
+
+    def gravity_offsets(self, h, q):
+        """tau_g(q) / kp of arm h (rad; zeros without gravity compensation): the static torque
+        that holds the chain at q, -a_k . sum_{i >= link of k} (c_i - p_k) x m_i g."""
+        if self.gravity is None:
+            return np.zeros(len(q))
+        R, p, joints, masses = np.eye(3), np.zeros(3), [], []
+        for link in self.chains[h]["links"]:
+            p = p + R @ np.asarray(link["origin_pos"])
+            R = R @ np.asarray(link["origin_rot"])
+            k, axis = link["variable_index"], np.asarray(link["axis"], np.float64)
+            joints.append((k, R @ axis, p.copy()))
+            R = R @ self._rot(axis, float(link["fixed_angle"]) if k is None else q[k])
+            masses.append((float(link["mass_kg"]), p + R @ np.asarray(link["com"], np.float64)))
+        dq = np.zeros(len(q))
+        for i, (k, a, o) in enumerate(joints):
+            if k is not None:
+                moment = sum(np.cross(c - o, m * self.gravity) for m, c in masses[i:])
+                dq[k] = -a @ moment / self.gravity_kp[h][k]
+        return dq
 
     def update(self, h, p_target, R_target, q):
         """`iterations_per_update` damped-least-squares iterations of arm h (q in place)."""
@@ -859,8 +883,8 @@ class Sim:
         self.a_f = man.alpha * a_clean + (1.0 - man.alpha) * self.a_f
         base = man.q_default.copy()
         if man.arm_ff is not None:
-            for idx, q in zip(man.arm_ff.idx, self.q_ik):
-                base[idx] = q
+            for h, (idx, q) in enumerate(zip(man.arm_ff.idx, self.q_ik)):
+                base[idx] = q + man.arm_ff.gravity_offsets(h, q)
         self.q_target = np.clip(base + man.action_scale * self.a_f, man.lower, man.upper)
         self.prev_action = a_clean
         for _ in range(man.decimation * self.substeps):

@@ -112,6 +112,75 @@ fn walker_with_arm_feedforward_bundle_verifies_from_the_manifest() {
     std::fs::remove_dir_all(&tmp).ok();
 }
 
+/// A backbone config with the arm gravity compensation exports its rule and figures (kp, gravity,
+/// each link's mass and centre of mass), and `verify` recomputes the offsets from the manifest
+/// alone along the trace (they are part of `arm_ik_max_err_rad`); a hand link 0.1 kg heavier in
+/// the manifest fails that check.
+#[test]
+fn arm_gravity_compensation_bundle_verifies_from_the_manifest() {
+    let tmp = tempfile_dir();
+    let out = tmp.join("bundle-gravity");
+    let out_s = out.to_str().unwrap();
+    let dir = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/experiments/stage1/walk2/U_student"
+    );
+    let config = std::fs::read_to_string(format!("{dir}/config.toml"))
+        .unwrap()
+        .replacen(
+            "arm_feedforward = true",
+            "arm_feedforward = true\narm_gravity_comp = true",
+            1,
+        );
+    let config_path = tmp.join("gravity.toml");
+    std::fs::write(&config_path, config).unwrap();
+    let student = format!("{dir}/student.policy");
+    let exported = ceer_in(
+        &tmp,
+        &[
+            "export",
+            "bundle",
+            "--out",
+            out_s,
+            "--backbone",
+            &student,
+            "--config",
+            config_path.to_str().unwrap(),
+        ],
+    );
+    assert!(exported.status.success(), "{}", stderr(&exported));
+    let manifest_path = out.join("manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&manifest_path).unwrap()).unwrap();
+    let g = &m["control"]["arm_feedforward"]["gravity_compensation"];
+    assert_eq!(g["gravity_mps2"][2].as_f64(), Some(-9.81));
+    assert!(
+        (g["kp"][0][0].as_f64().unwrap() - 14.2506).abs() < 1e-3,
+        "{g}"
+    );
+    let verify = || {
+        let r = ceer_in(&tmp, &["export", "verify", "--bundle", out_s, "--json"]);
+        let report: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+        (r.status.success(), report)
+    };
+    let (ok, r) = verify();
+    assert!(ok, "{r}");
+    let err = r["arm_ik_max_err_rad"].as_f64().unwrap();
+    assert!(err <= 1e-8, "{err}");
+    let links = m["control"]["arm_feedforward"]["chains"][0]["links"]
+        .as_array_mut()
+        .unwrap();
+    let hand = links.last_mut().unwrap();
+    let mass = hand["mass_kg"].as_f64().unwrap();
+    assert!(mass > 0.1, "{hand}");
+    hand["mass_kg"] = serde_json::json!(mass + 0.1);
+    std::fs::write(&manifest_path, serde_json::to_vec(&m).unwrap()).unwrap();
+    let (ok, r) = verify();
+    assert!(!ok);
+    assert!(r["arm_ik_max_err_rad"].as_f64().unwrap() > 1e-3, "{r}");
+    std::fs::remove_dir_all(&tmp).ok();
+}
+
 /// `--experts` / `--root` naming a missing folder: exit 1, "not trained yet", nothing written.
 #[test]
 fn missing_stage2_folders_are_not_trained_yet() {

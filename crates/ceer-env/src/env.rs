@@ -140,6 +140,14 @@ pub struct EnvConfig {
     /// kinematics; `q_ik` is a function of the command alone, so a deployed controller computes
     /// it the same way.
     pub arm_feedforward: bool,
+    /// Gravity compensation of the arm feed-forward (needs `arm_feedforward`): each arm joint's
+    /// target gets `+ τ_g(q_ik) / kp_nominal`, the static torque that holds the arm at `q_ik`
+    /// against gravity ([`ArmIk::gravity_torques`]: pelvis upright, waist at its default pose)
+    /// over the joint's nominal kp. On the deployed G1's soft arm gains (kp 14.3 N·m/rad at the
+    /// shoulders) an arm held forward sags by about 0.25 rad without it, which the policy would
+    /// otherwise have to learn to cancel. Like `q_ik`, a function of the command alone.
+    #[serde(default)]
+    pub arm_gravity_comp: bool,
     /// Leg feed-forward from the gait clock: while a velocity command is active, each leg's hip
     /// pitch, knee and ankle pitch targets get the swing flexion of
     /// [`GaitClock::leg_reference_offsets`] (zero in stance and while standing), so the open-loop
@@ -179,6 +187,7 @@ impl Default for EnvConfig {
             action_scale: 1.0,
             action_filter: 0.9,
             arm_feedforward: false,
+            arm_gravity_comp: false,
             leg_feedforward: false,
             arm_action_scale: 1.0,
             gain_scale: 1.0,
@@ -403,6 +412,26 @@ struct ArmFeedforward {
     default: ArmQ,
     /// Each env's IK solution for its sent hand command.
     q: Vec<ArmQ>,
+    /// Nominal kp of each arm joint (N·m/rad), when gravity compensation is on.
+    gravity_kp: Option<ArmQ>,
+    /// Each env's gravity-compensation offset `τ_g(q) / kp` (rad; zeros when off).
+    gravity_dq: Vec<ArmQ>,
+}
+
+impl ArmFeedforward {
+    /// Env `e`'s feed-forward arm targets: the IK solution plus the gravity offset (rad).
+    fn targets(&self, e: usize) -> ArmQ {
+        std::array::from_fn(|h| std::array::from_fn(|k| self.q[e][h][k] + self.gravity_dq[e][h][k]))
+    }
+
+    /// Recomputes env `e`'s gravity offset from its IK solution.
+    fn update_gravity(&mut self, e: usize) {
+        let Some(kp) = &self.gravity_kp else { return };
+        for h in 0..2 {
+            let tau = self.ik.gravity_torques(h, &self.q[e][h]);
+            self.gravity_dq[e][h] = std::array::from_fn(|k| tau[k] / kp[h][k]);
+        }
+    }
 }
 
 /// The gait reference joints of each leg (left, right; [`LEG_REFERENCE_JOINTS`]).
@@ -472,7 +501,7 @@ impl G1Env {
             ActuationKind::Deployed => g1::deployed_actuation(&model)?,
             ActuationKind::Stand => g1::stand_actuation(&model),
         };
-        let gains = actuation
+        let gains: Vec<(f64, f64)> = actuation
             .kp
             .iter()
             .zip(&actuation.kd)
@@ -520,12 +549,21 @@ impl G1Env {
         let arm_ff = if cfg.arm_feedforward {
             let joints = arm_joints;
             let default: ArmQ = joints.map(|arm| arm.map(|j| default_q[j]));
-            Some(ArmFeedforward {
+            let gravity_kp = cfg
+                .arm_gravity_comp
+                .then(|| joints.map(|arm| arm.map(|j| gains[j].0)));
+            let mut ff = ArmFeedforward {
                 ik: ArmIk::new(&model, &default_q, hand_frames, joints),
                 joints,
                 default,
                 q: vec![default; cfg.num_envs],
-            })
+                gravity_kp,
+                gravity_dq: vec![[[0.0; ARM_DOF]; 2]; cfg.num_envs],
+            };
+            for e in 0..cfg.num_envs {
+                ff.update_gravity(e);
+            }
+            Some(ff)
         } else {
             None
         };
@@ -763,6 +801,9 @@ impl G1Env {
         self.history = s.history;
         if let (Some(ff), Some(q)) = (self.arm_ff.as_mut(), s.arm_ff_q) {
             ff.q = q;
+            for e in 0..ff.q.len() {
+                ff.update_gravity(e);
+            }
         }
         self.auto_reset = s.auto_reset;
         // Body poses are recomputed from the state, as after every step.
@@ -799,6 +840,15 @@ impl G1Env {
     /// right), with [`EnvConfig::arm_feedforward`].
     pub fn arm_feedforward_q(&self, e: usize) -> Option<ArmQ> {
         self.arm_ff.as_ref().map(|ff| ff.q[e])
+    }
+
+    /// Env `e`'s arm gravity-compensation offsets `τ_g(q_ik) / kp` (rad, `[left, right]`), with
+    /// [`EnvConfig::arm_feedforward`] and [`EnvConfig::arm_gravity_comp`].
+    pub fn arm_gravity_offset(&self, e: usize) -> Option<ArmQ> {
+        self.arm_ff
+            .as_ref()
+            .filter(|ff| ff.gravity_kp.is_some())
+            .map(|ff| ff.gravity_dq[e])
     }
 
     /// Frame indices of the feet's sole points `[left, right]`.
@@ -927,6 +977,9 @@ impl G1Env {
             .map(|c| std::array::from_fn(|h| (c.hand_pos[h], c.hand_quat[h])))
             .collect();
         ff.ik.solve(&targets, &mut ff.q);
+        for e in 0..targets.len() {
+            ff.update_gravity(e);
+        }
     }
 
     /// Recomputes the newest history frame and the critic observation from the current state.
@@ -1081,6 +1134,7 @@ impl G1Env {
         if let Some(ff) = self.arm_ff.as_mut() {
             // The nominal command's IK is the default pose.
             ff.q[e] = ff.default;
+            ff.update_gravity(e);
         }
         let slot = &mut self.slots[e];
         slot.gait = GaitClock::default();
@@ -1335,9 +1389,10 @@ impl G1Env {
                     } as f32;
                     let mut base = default_q.clone();
                     if let Some(ff) = arm_ff {
+                        let q_ff = ff.targets(e);
                         for h in 0..2 {
                             for k in 0..ARM_DOF {
-                                base[ff.joints[h][k]] = ff.q[e][h][k];
+                                base[ff.joints[h][k]] = q_ff[h][k];
                             }
                         }
                     }

@@ -17,7 +17,7 @@
 use std::sync::Arc;
 
 use ceer_sim::batch::{self, Data, State};
-use ceer_sim::model::{Model, Pose};
+use ceer_sim::model::{BodyInertia, Model, Pose};
 use ceer_sim::rng::SplitMix64;
 use ceer_sim::scenario::standing_base_height;
 use glam::{DMat3, DVec3};
@@ -323,6 +323,10 @@ pub struct IkChainLink {
     pub arm_index: Option<usize>,
     /// The angle of a held joint (rad; 0 for a variable one).
     pub fixed_angle: f64,
+    /// Mass (kg) of the body this joint moves (fixed links merged in).
+    pub mass: f64,
+    /// That body's centre of mass in its own frame (m).
+    pub com: [f64; 3],
 }
 
 /// One arm's kinematic chain from the pelvis (upright: the heading frame) to the hand frame, in
@@ -333,6 +337,10 @@ struct ArmChain {
     links: Vec<(Pose, [f64; 3], LinkAngle)>,
     /// The model joint of each link.
     joints: Vec<usize>,
+    /// The merged inertia of each link's body.
+    inertia: Vec<BodyInertia>,
+    /// Gravity in the chain's root frame (m/s²; the pelvis upright, so the world's).
+    gravity: [f64; 3],
     /// The hand frame on the last body.
     hand: Pose,
 }
@@ -369,8 +377,46 @@ impl ArmChain {
         Self {
             links,
             joints: bodies.iter().map(|&b| b - 1).collect(),
+            inertia: bodies.iter().map(|&b| model.bodies[b].inertia).collect(),
+            gravity: model.gravity,
             hand: frame.pose,
         }
+    }
+
+    /// The torques (N·m) each arm joint must apply to hold the arm still at `q` against gravity
+    /// (the static load of the bodies beyond it: `τ_k = −a_k · Σ_m (c_m − p_k) × m_m g`), with
+    /// the pelvis upright and the held joints at their angles. The arm is a serial chain (no
+    /// moving body branches off it), so the bodies beyond joint `k` are the chain's later links.
+    fn gravity_torques(&self, q: &[f64; ARM_DOF]) -> [f64; ARM_DOF] {
+        let mut x = Pose::IDENTITY;
+        // Per link: the joint's world axis and origin, and the body's mass and world CoM.
+        let mut axes = Vec::with_capacity(self.links.len());
+        let mut masses = Vec::with_capacity(self.links.len());
+        for ((origin, axis, angle), inertia) in self.links.iter().zip(&self.inertia) {
+            x = x.compose(origin);
+            axes.push((*angle, x.rotate(*axis), x.pos));
+            let a = match angle {
+                LinkAngle::Arm(k) => q[*k],
+                LinkAngle::Fixed(a) => *a,
+            };
+            x = x.compose(&Pose {
+                rot: rows(DMat3::from_axis_angle(DVec3::from(*axis), a)),
+                pos: [0.0; 3],
+            });
+            masses.push((inertia.mass, DVec3::from(x.apply(inertia.com))));
+        }
+        let g = DVec3::from(self.gravity);
+        let mut tau = [0.0; ARM_DOF];
+        for (i, (angle, axis, origin)) in axes.iter().enumerate() {
+            let LinkAngle::Arm(k) = angle else { continue };
+            let p = DVec3::from(*origin);
+            let moment: DVec3 = masses[i..]
+                .iter()
+                .map(|(m, c)| (*c - p).cross(g * *m))
+                .sum();
+            tau[*k] = -DVec3::from(*axis).dot(moment);
+        }
+        tau
     }
 
     fn pose(&self, q: &[f64; ARM_DOF]) -> ChainPose {
@@ -510,7 +556,15 @@ impl ArmIk {
                     axis: *axis,
                     arm_index,
                     fixed_angle,
+                    mass: 0.0,
+                    com: [0.0; 3],
                 }
+            })
+            .zip(&c.inertia)
+            .map(|(link, inertia)| IkChainLink {
+                mass: inertia.mass,
+                com: inertia.com,
+                ..link
             })
             .collect();
         (links, c.hand)
@@ -526,6 +580,14 @@ impl ArmIk {
     pub fn hand_pose(&self, h: usize, q: &[f64; ARM_DOF]) -> HandPose {
         let p = self.chains[h].pose(q);
         (p.pos, quat_from_mat(&p.rot))
+    }
+
+    /// The torques (N·m) hand `h`'s arm joints must apply to hold the arm at `q` against gravity,
+    /// the pelvis upright and the waist at its default pose (IK variable order). Divided by the
+    /// joints' kp, they are the static sag a PD arm would show at `q` (see
+    /// [`crate::env::EnvConfig::arm_gravity_comp`]).
+    pub fn gravity_torques(&self, h: usize, q: &[f64; ARM_DOF]) -> [f64; ARM_DOF] {
+        self.chains[h].gravity_torques(q)
     }
 
     /// Moves each environment's arm configuration `q[e]` towards the joint positions that put its

@@ -27,10 +27,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::commands::Command;
 use crate::env::{EnvConfig, EnvError, G1Env};
-use crate::geometry::mat_vec;
+use crate::geometry::{mat_vec, mat3};
 use crate::policy::{EnvPolicy, PolicyError};
 use crate::randomize::RandomizeConfig;
 use crate::terms::EnvView;
+use glam::DVec3;
 
 /// Errors of the tracking evaluation.
 #[derive(Debug, thiserror::Error)]
@@ -94,6 +95,17 @@ pub struct TrackingReport {
     pub yaw_rate_err_radps: f64,
     /// Mean pelvis height error (m).
     pub height_err_m: f64,
+    /// Diagnostic: the hand position error in the pelvis frame (m): the heading-frame error
+    /// without the part that the pelvis' tilt makes (the command's frame is the pelvis upright).
+    #[serde(default)]
+    pub hand_pos_err_pelvis_m: f64,
+    /// Diagnostic, with the arm feed-forward: how far the IK solution's own hand positions are
+    /// from the command (m), the part of the error the feed-forward leaves before any dynamics.
+    #[serde(default)]
+    pub arm_ik_err_m: Option<f64>,
+    /// Diagnostic, with the arm feed-forward: RMS over the arm joints of `q − q_ik` (rad).
+    #[serde(default)]
+    pub arm_joint_err_rad: Option<f64>,
     /// Policy steps (over all environments) the means are over.
     pub measured_steps: usize,
 }
@@ -120,6 +132,9 @@ struct Errors {
     vel_mps: f64,
     yaw_rate_radps: f64,
     height_m: f64,
+    hand_pelvis_m: f64,
+    ik_m: f64,
+    arm_q_rad: f64,
 }
 
 impl Errors {
@@ -128,7 +143,44 @@ impl Errors {
         self.vel_mps += o.vel_mps;
         self.yaw_rate_radps += o.yaw_rate_radps;
         self.height_m += o.height_m;
+        self.hand_pelvis_m += o.hand_pelvis_m;
+        self.ik_m += o.ik_m;
+        self.arm_q_rad += o.arm_q_rad;
     }
+}
+
+/// The arm diagnostics of env `e` (pelvis-frame hand error, IK residual, arm joint error), the
+/// last two zero without the arm feed-forward.
+fn arm_diagnostics(env: &G1Env, e: usize, c: &Command, hand_frames: [usize; 2]) -> [f64; 3] {
+    let v = EnvView {
+        model: &env.model,
+        state: &env.state,
+        data: &env.data,
+        env: e,
+    };
+    let r = mat3(&v.base_rot());
+    let dist = |a: DVec3, b: [f64; 3]| (a - DVec3::from(b)).length();
+    let pelvis = hand_frames
+        .iter()
+        .zip(&c.hand_pos)
+        .map(|(&f, target)| {
+            let rel = DVec3::from(v.frame_pos_world(f)) - DVec3::from(v.base_pos_world());
+            dist(r.transpose() * rel, *target)
+        })
+        .sum::<f64>()
+        / 2.0;
+    let (Some((ik, joints)), Some(q_ik)) = (env.arm_ik(), env.arm_feedforward_q(e)) else {
+        return [pelvis, 0.0, 0.0];
+    };
+    let ik_err = (0..2)
+        .map(|h| dist(DVec3::from(ik.hand_pose(h, &q_ik[h]).0), c.hand_pos[h]))
+        .sum::<f64>()
+        / 2.0;
+    let sq: f64 = (0..2)
+        .flat_map(|h| (0..joints[h].len()).map(move |k| (h, k)))
+        .map(|(h, k)| (v.q(joints[h][k]) - q_ik[h][k]).powi(2))
+        .sum();
+    [pelvis, ik_err, (sq / 14.0).sqrt()]
 }
 
 /// Heading-frame planar velocity (m/s) and world yaw rate (rad/s) of the pelvis.
@@ -157,6 +209,7 @@ fn errors(v: &EnvView<'_>, c: &Command, hand_frames: [usize; 2]) -> Errors {
         vel_mps: (lin[0] - c.lin_vel[0]).hypot(lin[1] - c.lin_vel[1]),
         yaw_rate_radps: (yaw_rate - c.yaw_rate).abs(),
         height_m: (v.base_pos_world()[2] - c.height).abs(),
+        ..Errors::default()
     }
 }
 
@@ -227,7 +280,10 @@ pub fn run_tracking(
                     data: &env.data,
                     env: e,
                 };
-                sum.add(errors(&v, &state.current, hands));
+                let mut err = errors(&v, &state.current, hands);
+                [err.hand_pelvis_m, err.ik_m, err.arm_q_rad] =
+                    arm_diagnostics(env, e, &state.current, hands);
+                sum.add(err);
                 count += 1;
             }
         }
@@ -242,6 +298,9 @@ pub fn run_tracking(
         base_vel_err_heading_mps: mean(sum.vel_mps),
         yaw_rate_err_radps: mean(sum.yaw_rate_radps),
         height_err_m: mean(sum.height_m),
+        hand_pos_err_pelvis_m: mean(sum.hand_pelvis_m),
+        arm_ik_err_m: env.arm_ik().map(|_| mean(sum.ik_m)),
+        arm_joint_err_rad: env.arm_ik().map(|_| mean(sum.arm_q_rad)),
         measured_steps: count,
     })
 }

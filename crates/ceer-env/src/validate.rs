@@ -190,6 +190,11 @@ impl EnvConfig {
             "the arm_feedforward term needs env.arm_feedforward = true",
         )?;
         require(
+            self.arm_feedforward || !self.arm_gravity_comp,
+            "arm_gravity_comp",
+            "the arm gravity compensation offsets the arm feed-forward: it needs env.arm_feedforward = true",
+        )?;
+        require(
             !self.obs.actor.contains(&ObsTerm::RootPosError),
             "obs.actor",
             "root_pos_error is privileged (a real G1 has no odometry for it): it belongs in obs.critic",

@@ -267,3 +267,75 @@ fn leg_feedforward_adds_the_swing_flexion_to_the_targets() {
         "{max_offset}"
     );
 }
+
+/// The arm gravity compensation adds exactly `τ_g(q_ik) / kp` (the torque that holds the arm at
+/// its IK solution, `ArmIk::gravity_torques`, over the nominal kp) to each arm joint's target and
+/// nothing elsewhere: two identical walkers' batches with the arm feed-forward, with and without
+/// the compensation, fed zero actions under the same moving hand commands. The offsets are
+/// large enough to matter on the deployed gains (> 0.1 rad at the shoulder).
+#[test]
+fn arm_gravity_compensation_adds_gravity_over_kp_to_the_arm_targets() {
+    let make = |arm_gravity_comp: bool| {
+        let mut cfg = EnvConfig {
+            num_envs: 2,
+            seed: 4,
+            arm_feedforward: true,
+            arm_gravity_comp,
+            perturb: false,
+            ..EnvConfig::default()
+        };
+        cfg.randomize = ceer_env::randomize::RandomizeConfig::none();
+        let mut env = G1Env::new(cfg).unwrap();
+        env.set_auto_reset(false);
+        env.reset();
+        env
+    };
+    let (mut plain, mut comp) = (make(false), make(true));
+    assert!(plain.arm_gravity_offset(0).is_none());
+    let (ik, joints) = comp
+        .arm_ik()
+        .map(|(ik, j)| (ik.gravity_torques(0, &[0.0; 7]), j))
+        .unwrap();
+    assert!(ik.iter().any(|t| t.abs() > 0.1));
+    let zeros = vec![0.0f32; plain.action_dim() * 2];
+    let (mut largest, mut checked) = (0.0f64, 0);
+    for _ in 0..50 {
+        // The targets of a step come from the feed-forward of the command sent before it.
+        let before: Vec<_> = (0..2).map(|e| comp.arm_feedforward_q(e).unwrap()).collect();
+        plain.step(&zeros);
+        comp.step(&zeros);
+        for (e, &q_ik) in before.iter().enumerate() {
+            assert_eq!(
+                comp.arm_feedforward_q(e),
+                plain.arm_feedforward_q(e),
+                "same commands, same IK"
+            );
+            let (ik, _) = comp.arm_ik().unwrap();
+            let mut expected = vec![0.0; plain.action_dim()];
+            for h in 0..2 {
+                let tau = ik.gravity_torques(h, &q_ik[h]);
+                for k in 0..7 {
+                    let j = joints[h][k];
+                    expected[j] = tau[k] / comp.gains()[j].0;
+                }
+            }
+            for (j, want) in expected.iter().enumerate() {
+                let i = j * plain.data.stride + e;
+                let (lo, hi) = (plain.model.joints[j].lower, plain.model.joints[j].upper);
+                let target = plain.data.q_target[i] as f64 + want;
+                if target <= lo + 1e-3 || target >= hi - 1e-3 {
+                    continue; // clamped at a joint limit
+                }
+                let got = (comp.data.q_target[i] - plain.data.q_target[i]) as f64;
+                assert!(
+                    (got - want).abs() < 1e-5,
+                    "env {e} joint {j}: target difference {got}, expected {want}"
+                );
+                largest = largest.max(want.abs());
+                checked += 1;
+            }
+        }
+    }
+    assert!(largest > 0.1, "largest offset {largest} rad");
+    assert!(checked > 2000, "{checked}");
+}

@@ -382,3 +382,67 @@ fn the_arm_feedforward_targets_the_commanded_hand_pose() {
         }
     }
 }
+
+/// The arm feed-forward's gravity torques (`ArmIk::gravity_torques`, a serial-chain sum over the
+/// bodies beyond each arm joint) equal the simulator's f64 RNEA at zero velocity and
+/// acceleration on the fixed-base G1 (pelvis upright, waist and legs at the default pose, the
+/// arms at random in-limit configurations): the torque that holds the arm still. RNEA is the
+/// project's validated dynamics (against Pinocchio), an independent computation over the whole
+/// tree. Tolerance 1e-9 N·m (measured ≈ 1e-15).
+#[test]
+fn arm_gravity_torques_equal_rnea_holding_torques() {
+    use ceer_sim::dynamics::{
+        BaseState, ExtWrench, Workspace, external_wrenches, kinematics, rnea,
+    };
+    use ceer_sim::spatial::{Sv, V3};
+    let (ws, ik, default) = g1_ik(1);
+    let model = g1::load(BaseKind::Fixed).unwrap();
+    let nj = model.n_joints();
+    let base = BaseState {
+        pos: V3::new(0.0, 0.0, 1.0),
+        quat: [1.0, 0.0, 0.0, 0.0],
+        twist: Sv::zero(),
+    };
+    let mut rng = SplitMix64::new(11);
+    let mut worst = 0.0f64;
+    let mut largest = 0.0f64;
+    for sample in 0..20 {
+        let mut q = g1::stand_pose(&model);
+        let mut arms = default;
+        for (h, arm) in arms.iter_mut().enumerate() {
+            for (k, qk) in arm.iter_mut().enumerate() {
+                let j = &model.joints[ws.joints[h][k]];
+                if sample > 0 {
+                    *qk = rng.range(j.lower, j.upper);
+                }
+                q[ws.joints[h][k]] = *qk;
+            }
+        }
+        let mut w = Workspace::<f64>::new(&model);
+        kinematics(&model, &mut w, &base, &q);
+        external_wrenches(&model, &mut w, &vec![ExtWrench::zero(); model.n_bodies()]);
+        let mut tau = vec![0.0; nj];
+        rnea(
+            &model,
+            &mut w,
+            &base,
+            &vec![0.0; nj],
+            &vec![0.0; nj],
+            &mut tau,
+        );
+        for (h, arm) in arms.iter().enumerate() {
+            let mine = ik.gravity_torques(h, arm);
+            for k in 0..ARM_DOF {
+                let reference = tau[ws.joints[h][k]];
+                worst = worst.max((mine[k] - reference).abs());
+                largest = largest.max(reference.abs());
+            }
+        }
+    }
+    eprintln!("worst |Δτ| {worst:.3e} N·m, largest |τ| {largest:.2} N·m");
+    assert!(largest > 1.0, "the samples load the arms ({largest} N·m)");
+    assert!(
+        worst < 1e-9,
+        "gravity torques differ from RNEA by {worst:.3e} N·m"
+    );
+}

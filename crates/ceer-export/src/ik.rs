@@ -153,6 +153,41 @@ impl<'a> ManifestIk<'a> {
         }
     }
 
+    /// Arm `h`'s gravity-compensation offsets `τ_g(q) / kp` (rad) by the manifest's
+    /// `gravity_compensation` rule; `None` without one.
+    pub fn gravity_offsets(&self, h: usize, q: &[f64]) -> Option<Vec<f64>> {
+        let g = self.spec.gravity_compensation.as_ref()?;
+        let chain = &self.spec.chains[h];
+        let (mut pos, mut rot) = (
+            [0.0; 3],
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        );
+        // Per link: its variable (if any) with the joint's world axis and origin, and the
+        // link's mass and world centre of mass.
+        let mut joints = Vec::new();
+        let mut masses = Vec::new();
+        for link in &chain.links {
+            pos = add(pos, mat_vec(&rot, link.origin_pos));
+            rot = mat_mul(&rot, &link.origin_rot);
+            joints.push((link.variable_index, mat_vec(&rot, link.axis), pos));
+            let angle = link.variable_index.map_or(link.fixed_angle, |k| q[k]);
+            rot = mat_mul(&rot, &axis_angle(link.axis, angle));
+            masses.push((link.mass_kg, add(pos, mat_vec(&rot, link.com))));
+        }
+        let mut dq = vec![0.0; q.len()];
+        for (i, (variable, axis, origin)) in joints.iter().enumerate() {
+            let Some(k) = variable else { continue };
+            let mut moment = [0.0; 3];
+            for (m, c) in &masses[i..] {
+                let f = g.gravity_mps2.map(|x| x * m);
+                moment = add(moment, cross(sub(*c, *origin), f));
+            }
+            let tau = -(0..3).map(|r| axis[r] * moment[r]).sum::<f64>();
+            dq[*k] = tau / g.kp[h][*k];
+        }
+        Some(dq)
+    }
+
     fn iterate(&self, h: usize, target_pos: V3, target_rot: &M3, q: &mut [f64]) {
         let s = &self.spec.solver;
         let w = s.orientation_weight_m_per_rad;

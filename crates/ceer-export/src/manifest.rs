@@ -147,6 +147,24 @@ pub struct ArmFeedforward {
     pub chains: Vec<IkChain>,
     /// The solver.
     pub solver: IkSolver,
+    /// The gravity compensation added to `q_ik`, when the networks were trained with it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gravity_compensation: Option<GravityCompensation>,
+}
+
+/// The rule of [`GravityCompensation`].
+pub const GRAVITY_COMPENSATION_RULE: &str = "q_ik[j] in the arm feed-forward rule becomes q_ik[j] + tau_g[j] / kp[j]: for arm variable k of arm h, with the chain posed at q_ik (the links' frames T_i as in the IK), tau_g[k] = -a_k . sum over the links i at and after the link of variable k of (c_i - p_k) x (mass_kg_i * gravity_mps2), where a_k and p_k are the world axis and origin of variable k's joint and c_i = T_i * com_i is link i's centre of mass (links before the first arm variable, the waist, carry no arm variable); the offset is recomputed whenever q_ik is (after a reset, q_ik = default and the offset is tau_g(default) / kp)";
+
+/// The arm feed-forward's gravity compensation: the static torque that holds each arm at its
+/// IK solution against gravity, over the joint's nominal kp ([`GRAVITY_COMPENSATION_RULE`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GravityCompensation {
+    /// [`GRAVITY_COMPENSATION_RULE`].
+    pub rule: String,
+    /// Gravity in the chain's root frame (m/s²; pelvis upright).
+    pub gravity_mps2: [f64; 3],
+    /// The kp each torque is divided by (N·m/rad), per arm (left, right) in solver order.
+    pub kp: Vec<Vec<f64>>,
 }
 
 /// One arm's kinematic chain, from the pelvis outwards: `T = Π_i (origin_i · Rot(axis_i, θ_i))
@@ -176,6 +194,12 @@ pub struct IkLink {
     pub variable_index: Option<usize>,
     /// A held joint's angle (rad; 0 for a variable one).
     pub fixed_angle: f64,
+    /// Mass of the link this joint moves, fixed links merged in (kg).
+    #[serde(default)]
+    pub mass_kg: f64,
+    /// That link's centre of mass in its own frame (m).
+    #[serde(default)]
+    pub com: [f64; 3],
 }
 
 /// The arm IK's solver: damped least squares on the hand pose, warm-started.
@@ -360,6 +384,8 @@ pub fn arm_feedforward(env: &G1Env) -> Option<ArmFeedforward> {
                         axis: l.axis,
                         variable_index: l.arm_index,
                         fixed_angle: l.fixed_angle,
+                        mass_kg: l.mass,
+                        com: l.com,
                     })
                     .collect(),
                 tip_pos: tip.pos,
@@ -394,6 +420,14 @@ pub fn arm_feedforward(env: &G1Env) -> Option<ArmFeedforward> {
             iteration: IK_ITERATION_RULE.into(),
             schedule: IK_SCHEDULE_RULE.into(),
         },
+        gravity_compensation: env.config().arm_gravity_comp.then(|| GravityCompensation {
+            rule: GRAVITY_COMPENSATION_RULE.into(),
+            gravity_mps2: model.gravity,
+            kp: joints
+                .iter()
+                .map(|arm| arm.iter().map(|&j| env.gains()[j].0).collect())
+                .collect(),
+        }),
     })
 }
 

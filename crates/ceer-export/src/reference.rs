@@ -67,6 +67,10 @@ pub struct ArmIkStep {
     pub hand_quat: [[f64; 4]; 2],
     /// The IK solution (rad), in `arm_feedforward.joints` order.
     pub q: [[f64; ARM_DOF]; 2],
+    /// The gravity compensation's offsets (rad, same order), with
+    /// `arm_feedforward.gravity_compensation`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gravity_dq: Option<[[f64; ARM_DOF]; 2]>,
 }
 
 fn arm_ik_step(env: &G1Env) -> Option<ArmIkStep> {
@@ -76,6 +80,7 @@ fn arm_ik_step(env: &G1Env) -> Option<ArmIkStep> {
         hand_pos: c.hand_pos,
         hand_quat: c.hand_quat,
         q,
+        gravity_dq: env.arm_gravity_offset(0),
     })
 }
 

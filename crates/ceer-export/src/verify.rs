@@ -42,7 +42,8 @@ pub struct VerifyReport {
     /// Steps replayed.
     pub closed_loop_steps: usize,
     /// With the arm feed-forward: the largest |q_ik| difference (rad) between the IK rebuilt
-    /// from the manifest alone and the training environment's, over the trace (null without).
+    /// from the manifest alone and the training environment's, over the trace, and with a
+    /// gravity compensation the largest difference of its offsets (null without).
     pub arm_ik_max_err_rad: Option<f64>,
     /// Whether `robot.joint_names` is Unitree's G1 29-DoF motor order and the model's.
     pub joint_order_matches_unitree: bool,
@@ -210,10 +211,22 @@ fn arm_ik_err(m: &Manifest, t: &Trace, ref_path: &Path) -> Result<Option<f64>> {
     let ik = ManifestIk::new(ff);
     let mut q = default.clone();
     let mut worst = 0.0f64;
+    if ff.gravity_compensation.is_some() && t.arm_ik.iter().any(|s| s.gravity_dq.is_none()) {
+        return Err(invalid(
+            "the manifest has a gravity compensation, so every arm_ik entry needs gravity_dq"
+                .into(),
+        ));
+    }
     let mut compare = |q: &[Vec<f64>], recorded: &ArmIkStep| {
-        for (arm, rec) in q.iter().zip(&recorded.q) {
+        for (h, (arm, rec)) in q.iter().zip(&recorded.q).enumerate() {
             for (a, b) in arm.iter().zip(rec) {
                 worst = worst.max((a - b).abs());
+            }
+            // The gravity offsets from the manifest's rule at the recorded solution.
+            if let (Some(dq), Some(rec_dq)) = (ik.gravity_offsets(h, rec), &recorded.gravity_dq) {
+                for (a, b) in dq.iter().zip(&rec_dq[h]) {
+                    worst = worst.max((a - b).abs());
+                }
             }
         }
     };
