@@ -271,6 +271,10 @@ fn summary(f: &Figures, cfg: &Stage1Config, seed: u64) -> Result<serde_json::Val
     s["tracking_velocity_err_mps"] = f.tracking.base_vel_err_heading_mps.into();
     s["tracking_yaw_rate_err_radps"] = f.tracking.yaw_rate_err_radps.into();
     s["tracking_height_err_m"] = f.tracking.height_err_m.into();
+    // Diagnostics of the hand error (the tracking report's docs).
+    s["tracking_hand_err_pelvis_m"] = f.tracking.hand_pos_err_pelvis_m.into();
+    s["tracking_arm_ik_err_m"] = f.tracking.arm_ik_err_m.into();
+    s["tracking_arm_joint_err_rad"] = f.tracking.arm_joint_err_rad.into();
     s["fixed_cases"] = serde_json::to_value(&f.fixed)?;
     s["seed"] = seed.into();
     s["training_seed"] = cfg.env.seed.into();
