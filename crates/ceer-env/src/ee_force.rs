@@ -181,11 +181,24 @@ impl EeForceSchedule {
         n_envs: usize,
         seed: u64,
     ) -> Result<Self, EeForceError> {
+        Self::new_at(cfg, margin, n_envs, seed, 0)
+    }
+
+    /// [`Self::new`] for the environments `first_env .. first_env + n_envs` of a larger batch
+    /// (one rank's slice of a data-parallel run): environment `e` here draws the stream of
+    /// global environment `first_env + e`, so the forces do not depend on how the batch is split.
+    pub fn new_at(
+        cfg: &EeForceConfig,
+        margin: Option<MarginSampling>,
+        n_envs: usize,
+        seed: u64,
+        first_env: usize,
+    ) -> Result<Self, EeForceError> {
         cfg.validate()?;
         let rngs = (0..n_envs)
             .map(|e| {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_0EE0_F0C3);
-                rng.set_stream(e as u64);
+                rng.set_stream((first_env + e) as u64);
                 rng
             })
             .collect();

@@ -408,7 +408,8 @@ impl HierEnv {
             stiffness_n_per_m: expert.stiffness_n_per_m,
             hand_box,
         });
-        let forces = EeForceSchedule::new(&cfg.forces, margin, n, g1.cfg.seed)?;
+        let forces =
+            EeForceSchedule::new_at(&cfg.forces, margin, n, g1.cfg.seed, g1.cfg.first_env)?;
         let hand_links = [0, 1].map(|h| {
             LinkTarget::resolve(&g1.model, ceer_sim::g1::HAND_FRAMES[h])
                 .map_err(|e| HierError::Invalid(e.to_string()))
@@ -882,7 +883,7 @@ impl HierEnv {
             let mut rng = SplitMix64::new(
                 self.g1.cfg.seed
                     ^ 0xA5A5_0000_0000
-                    ^ ((e as u64) << 20)
+                    ^ (((self.g1.cfg.first_env + e) as u64) << 20)
                     ^ (slot.steps as u64).wrapping_mul(0x2545_F491_4F6C_DD1D),
             );
             let mut noisy =

@@ -440,11 +440,22 @@ pub struct RootForceSchedule {
 impl RootForceSchedule {
     /// A schedule whose environments start in a random rest.
     pub fn new(cfg: &RootForceConfig, n_envs: usize, seed: u64) -> Result<Self, RootError> {
+        Self::new_at(cfg, n_envs, seed, 0)
+    }
+
+    /// [`Self::new`] for the environments `first_env .. first_env + n_envs` of a larger batch:
+    /// environment `e` here draws the stream of global environment `first_env + e`.
+    pub fn new_at(
+        cfg: &RootForceConfig,
+        n_envs: usize,
+        seed: u64,
+        first_env: usize,
+    ) -> Result<Self, RootError> {
         cfg.validate()?;
         let rngs = (0..n_envs)
             .map(|e| {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_0200_7F0C);
-                rng.set_stream(e as u64);
+                rng.set_stream((first_env + e) as u64);
                 rng
             })
             .collect();
@@ -556,7 +567,7 @@ impl RootTask {
             })
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Self {
-            forces: RootForceSchedule::new(&cfg.forces, n, g1.cfg.seed)?,
+            forces: RootForceSchedule::new_at(&cfg.forces, n, g1.cfg.seed, g1.cfg.first_env)?,
             spec,
             cfg,
             bodies,

@@ -539,7 +539,7 @@ fn ppo_phase(
 /// Fault injection for the data-parallel fault test (`tests/mpi_ranks.rs`): with
 /// `CEER_FAULT_HANG=RANK:ITERATION`, that rank stops answering before that iteration, as a
 /// hung process would.
-fn hang_if_injected(rank: usize, iteration: usize) {
+pub(crate) fn hang_if_injected(rank: usize, iteration: usize) {
     let Ok(spec) = std::env::var("CEER_FAULT_HANG") else {
         return;
     };
@@ -556,7 +556,7 @@ fn hang_if_injected(rank: usize, iteration: usize) {
 
 /// Whether an interrupt was requested in this process or, in a data-parallel run, in any rank
 /// (so that every rank stops after the same iteration).
-fn interrupted_anywhere(runner: &Runner<G1VecEnv>) -> Result<bool> {
+pub(crate) fn interrupted_anywhere<E: ceer_learn::VecEnv>(runner: &Runner<E>) -> Result<bool> {
     let here = crate::interrupt::requested();
     let Some(d) = &runner.dist else {
         return Ok(here);

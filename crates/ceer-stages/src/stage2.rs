@@ -32,6 +32,7 @@ use ceer_env::env::G1Env;
 use ceer_env::hier::{HierConfig, HierEnv, hier_env_config};
 use ceer_env::policy::{FnPolicy, PolicyInput};
 use ceer_learn::checkpoint::write_atomic;
+use ceer_learn::collective::{Collective, Distributed, env_slice};
 use ceer_learn::config::PolicyConfig;
 use ceer_learn::distill::{DistillConfig, Distiller};
 use ceer_learn::fused::mlp_from_burn;
@@ -192,9 +193,24 @@ pub fn build_hier(
     seed: u64,
     backend: PhysicsBackend,
 ) -> Result<HierEnv> {
+    build_hier_slice(backbone, hier, 0..num_envs, seed, backend)
+}
+
+/// The environments `envs` of a larger hierarchy (one rank's slice of a data-parallel run):
+/// every per-environment stream (commands, pushes, randomisation, the Stage-2 forces, the
+/// observation noise) is keyed by the global index, so the slices of N ranks together are the
+/// environments of one process.
+pub fn build_hier_slice(
+    backbone: &Backbone,
+    hier: &HierConfig,
+    envs: std::ops::Range<usize>,
+    seed: u64,
+    backend: PhysicsBackend,
+) -> Result<HierEnv> {
     let mut train = backbone.cfg.env.clone();
     train.obs.history = backbone.cfg.student_history;
-    train.num_envs = num_envs;
+    train.num_envs = envs.len();
+    train.first_env = envs.start;
     train.seed = seed;
     build_hier_from(backbone, hier, hier_env_config(&train, hier), backend)
 }
@@ -280,6 +296,69 @@ pub fn run(cfg: &Stage2Config, opts: &Stage2Options) -> Result<()> {
     Ok(())
 }
 
+/// The Stage-2 teacher of `cfg` as one rank of a data-parallel run (issue 20; `mpirun -np N ceer
+/// train stage2 --phase teacher …`): this rank steps its slice of the `num_envs` global
+/// hierarchy environments ([`build_hier_slice`]), and the PPO update all-reduces every
+/// minibatch's gradient as in the Stage-1 teacher ([`crate::stage1::run_teacher_distributed`]).
+/// Rank 0 alone writes; `--resume` continues under any number of ranks, or in one process.
+pub fn run_teacher_distributed(
+    cfg: &Stage2Config,
+    opts: &Stage2Options,
+    collective: Box<dyn Collective>,
+    check_every: usize,
+) -> Result<()> {
+    anyhow::ensure!(
+        opts.phase == Phase::Teacher,
+        "a data-parallel Stage-2 run trains the teacher only so far (--phase teacher); run the \
+         force head and student phases in one process"
+    );
+    let (rank, size) = (collective.rank(), collective.size());
+    let global = cfg.num_envs;
+    anyhow::ensure!(
+        global >= size,
+        "num_envs = {global} is fewer than the {size} ranks"
+    );
+    let out = &opts.out;
+    let ckpt = out.join("teacher.ckpt");
+    if opts.resume {
+        anyhow::ensure!(
+            ckpt.exists(),
+            "--resume: no teacher.ckpt in {} to resume (drop --resume to start afresh)",
+            out.display()
+        );
+    }
+    let backbone = load_backbone(&backbone_path(None, &cfg.backbone)?)?;
+    let slice = env_slice(global, rank, size);
+    if rank == 0 {
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        write_atomic(&out.join("config.toml"), to_toml(cfg)?.as_bytes())?;
+        eprintln!(
+            "stage2 teacher: data-parallel over {size} ranks, {global} environments \
+             (rank 0: {slice:?})"
+        );
+    }
+    let hier = build_hier_slice(&backbone, &cfg.hier, slice.clone(), cfg.seed, cfg.backend)?;
+    let env = HierVecEnv::new(hier, HlView::Teacher);
+    let mut teacher = cfg.teacher.clone();
+    teacher.runner.num_envs = slice.len();
+    let dist = Distributed::new(collective, global, check_every);
+    let runner = if opts.resume {
+        Runner::resume_distributed(env, teacher, &ckpt, dist)
+            .with_context(|| format!("resuming {}", ckpt.display()))?
+    } else {
+        let mut runner = Runner::new(env, teacher)?;
+        runner.set_distributed(dist)?;
+        runner
+    };
+    let run = Stage2Run {
+        cfg,
+        backbone: &backbone,
+        out,
+        resume: opts.resume,
+    };
+    run.teacher_loop(runner)
+}
+
 /// One `train stage2` invocation.
 struct Stage2Run<'a> {
     cfg: &'a Stage2Config,
@@ -314,42 +393,61 @@ impl Stage2Run<'_> {
 
     fn teacher(&self) -> Result<()> {
         let ckpt = self.out.join("teacher.ckpt");
-        let mut runner = self.teacher_runner(self.resume && ckpt.exists())?;
+        let runner = self.teacher_runner(self.resume && ckpt.exists())?;
+        self.teacher_loop(runner)
+    }
+
+    /// The teacher's PPO iterations on `runner` (one process, or one rank of a data-parallel
+    /// run: then rank 0 alone logs and writes, and every rank stops after the same iteration).
+    fn teacher_loop(&self, mut runner: Runner<HierVecEnv>) -> Result<()> {
+        let ckpt = self.out.join("teacher.ckpt");
+        let writer = runner
+            .dist
+            .as_ref()
+            .is_none_or(|d| d.collective.rank() == 0);
         let total = self.cfg.iterations.teacher;
         let left = total.saturating_sub(runner.iteration);
-        eprintln!(
-            "stage2 {} teacher: {} iterations done, {left} to go, {} envs, HL obs {} + privileged {} + force {}",
-            self.cfg.hier.expert,
-            runner.iteration,
-            runner.env.num_envs(),
-            runner.env.env.obs_dim(),
-            runner.env.env.privileged_dim(),
-            runner.env.env.force_dim()
-        );
-        let progress = Progress::new(total as u64, runner.iteration as u64, false);
+        if writer {
+            eprintln!(
+                "stage2 {} teacher: {} iterations done, {left} to go, {} envs, HL obs {} + privileged {} + force {}",
+                self.cfg.hier.expert,
+                runner.iteration,
+                runner.env.num_envs(),
+                runner.env.env.obs_dim(),
+                runner.env.env.privileged_dim(),
+                runner.env.env.force_dim()
+            );
+        }
+        let progress = Progress::new(total as u64, runner.iteration as u64, !writer);
         let start = Instant::now();
         let every = runner.cfg.runner.save_interval.max(1);
         let metrics = self.out.join("teacher_metrics.csv");
         let tb = self.out.join("tensorboard").join("teacher");
         for _ in 0..left {
+            if let Some(d) = &runner.dist {
+                crate::stage1::hang_if_injected(d.collective.rank(), runner.iteration + 1);
+            }
             let m = runner.iterate()?;
             let logging_start = Instant::now();
             progress.update(&m);
             let stats = runner.env.env.stats();
-            eprintln!(
-                "stage2 teacher it {}: {} env steps, {:.0} env steps/s, return {}, episode length {}, kl {:.4}, std {:.3}, hand targets outside the box {:.2} %",
-                m.iteration,
-                m.env_steps,
-                m.steps_per_s,
-                m.mean_return.map_or("-".into(), |r| format!("{r:.3}")),
-                m.mean_episode_length
-                    .map_or("-".into(), |l| format!("{l:.1}")),
-                m.kl,
-                m.action_std,
-                100.0 * stats.hand_targets_outside_box as f64 / stats.hand_targets.max(1) as f64
-            );
-            let interrupted = crate::interrupt::requested();
-            if interrupted || runner.iteration.is_multiple_of(every) {
+            if writer {
+                eprintln!(
+                    "stage2 teacher it {}: {} env steps, {:.0} env steps/s, return {}, episode length {}, kl {:.4}, std {:.3}, hand targets outside the box {:.2} %",
+                    m.iteration,
+                    m.env_steps,
+                    m.steps_per_s,
+                    m.mean_return.map_or("-".into(), |r| format!("{r:.3}")),
+                    m.mean_episode_length
+                        .map_or("-".into(), |l| format!("{l:.1}")),
+                    m.kl,
+                    m.action_std,
+                    100.0 * stats.hand_targets_outside_box as f64
+                        / stats.hand_targets.max(1) as f64
+                );
+            }
+            let interrupted = crate::stage1::interrupted_anywhere(&runner)?;
+            if writer && (interrupted || runner.iteration.is_multiple_of(every)) {
                 runner.save_checkpoint(&ckpt)?;
                 runner.add_logging_time(logging_start.elapsed().as_secs_f64());
                 write_metrics(&metrics, &tb, &runner.history)?;
@@ -364,6 +462,9 @@ impl Stage2Run<'_> {
             }
         }
         progress.finish();
+        if !writer {
+            return Ok(());
+        }
         runner.save_checkpoint(&ckpt)?;
         write_metrics(&metrics, &tb, &runner.history)?;
         plot_curves(
