@@ -7,7 +7,11 @@
 //! - a 2-rank run resumes in one process (and the checkpoint records the global batch);
 //! - the same for the Stage-2 teacher (`train stage2 --phase teacher`, expert z100 on the
 //!   committed backbone): two ranks of 4 hierarchy environments train the weights of one
-//!   process with all 8.
+//!   process with all 8;
+//! - the Stage-1 student (DAgger distillation, `--phase student`): two ranks distil the student
+//!   of one process from the same teacher, its actions equal to rounding;
+//! - the Stage-2 student phase (the force head, then the student): two ranks give the deployed
+//!   expert of one process (force estimate and actions equal to rounding).
 #![cfg(feature = "mpi")]
 
 use std::path::{Path, PathBuf};
@@ -246,6 +250,222 @@ fn two_ranks_train_the_stage2_teacher_of_one_process() {
     let resumed = ceer(&[stage2_args(&b, "6"), vec!["--resume".into()]].concat());
     assert!(resumed.status.success(), "{}", text(&resumed));
     assert_eq!(summarize(&b.join("teacher.ckpt")).unwrap().iteration, 6);
+    for d in [a, b, c] {
+        std::fs::remove_dir_all(&d).ok();
+    }
+}
+
+/// The Stage-1 run folder's student (`student.policy`) acting on `obs` (deterministic mean).
+fn student_actions(out: &Path, obs: &[f32]) -> Vec<f32> {
+    let cfg = ceer_stages::stage1::load_stage1_config(&out.join("config.toml"), &[]).unwrap();
+    let mut policy = ceer_stages::stage1::load_student(&out.join("student.policy"), &cfg).unwrap();
+    policy.act(obs).unwrap()
+}
+
+#[test]
+fn two_ranks_distil_the_student_of_one_process() {
+    let (a, b) = (tmp("student-single"), tmp("student-two"));
+    // One teacher (2 iterations), copied, so that both students learn from the same one.
+    let teacher = ceer(&train_args(&a, "2"));
+    assert!(teacher.status.success(), "{}", text(&teacher));
+    std::fs::create_dir_all(&b).unwrap();
+    for f in ["teacher.ckpt", "config.toml"] {
+        std::fs::copy(a.join(f), b.join(f)).unwrap();
+    }
+    let student = |out: &Path, iterations: &str, resume: bool| -> Vec<String> {
+        let mut args = train_args(out, "2");
+        let phase = args.iter().position(|x| x == "teacher").unwrap();
+        args[phase] = "student".into();
+        if resume {
+            args.push("--resume".into());
+        }
+        args.extend(
+            [
+                "--set",
+                &format!("iterations.student={iterations}"),
+                "--set",
+                "distill.num_steps_per_env=8",
+                "--set",
+                "distill.num_mini_batches=2",
+                "--set",
+                "distill.teacher_action_share=0.5",
+            ]
+            .map(String::from),
+        );
+        args
+    };
+    let first = ceer(&student(&a, "1", false));
+    assert!(first.status.success(), "{}", text(&first));
+    let obs_dim = {
+        let cfg = ceer_stages::stage1::load_stage1_config(&a.join("config.toml"), &[]).unwrap();
+        ceer_stages::stage1::student_env(&cfg)
+            .unwrap()
+            .env
+            .obs_dim()
+    };
+    // Observations around the normal range of the student's inputs.
+    let mut rng = ceer_sim::rng::SplitMix64::new(3);
+    let obs: Vec<f32> = (0..16 * obs_dim)
+        .map(|_| rng.range(-1.0, 1.0) as f32)
+        .collect();
+    let after_one = student_actions(&a, &obs);
+    // The single-process run resumes exactly (its checkpoint holds the whole state).
+    let single = ceer(&student(&a, "4", true));
+    assert!(single.status.success(), "{}", text(&single));
+    let two = mpirun(2, &student(&b, "4", false), &[]);
+    assert!(two.status.success(), "{}", text(&two));
+    assert!(
+        text(&two).contains("stage1 student: data-parallel over 2 ranks"),
+        "{}",
+        text(&two)
+    );
+    let (xa, xb) = (student_actions(&a, &obs), student_actions(&b, &obs));
+    let max_abs = |x: &[f32], y: &[f32]| {
+        x.iter()
+            .zip(y)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0f32, f32::max)
+    };
+    let diff = max_abs(&xa, &xb);
+    let moved = max_abs(&xa, &after_one);
+    eprintln!(
+        "student, one process vs 2 ranks: max |Δa| {diff:.3e} (iterations 1 → 4 moved {moved:.3e})"
+    );
+    assert!(diff <= 1e-4, "max |Δa| = {diff}");
+    assert!(moved > 100.0 * diff.max(1e-7), "moved {moved}");
+    // Fine-tuning (PPO from the student) from the same student: 3 iterations in one process and
+    // over 2 ranks train the same weights.
+    std::fs::copy(a.join("student.policy"), b.join("student.policy")).unwrap();
+    let finetune = |out: &Path| -> Vec<String> {
+        let mut args = train_args(out, "2");
+        let phase = args.iter().position(|x| x == "teacher").unwrap();
+        args[phase] = "finetune".into();
+        args.extend(
+            [
+                "--set",
+                "iterations.finetune=3",
+                "--set",
+                "finetune.ppo.num_steps_per_env=8",
+                "--set",
+                "finetune.ppo.num_mini_batches=2",
+                "--set",
+                "critic_warmup_iterations=1",
+            ]
+            .map(String::from),
+        );
+        args
+    };
+    let single = ceer(&finetune(&a));
+    assert!(single.status.success(), "{}", text(&single));
+    let two = mpirun(2, &finetune(&b), &[]);
+    assert!(two.status.success(), "{}", text(&two));
+    assert!(text(&two).contains("stage1 finetune: data-parallel over 2 ranks"));
+    let (wa, wb) = (
+        weights(&a.join("finetune.ckpt")),
+        weights(&b.join("finetune.ckpt")),
+    );
+    let diff = wa
+        .iter()
+        .zip(&wb)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    eprintln!("finetune, one process vs 2 ranks: max |Δw| {diff:.3e}");
+    assert!(diff <= 1e-4, "max |Δw| = {diff}");
+    std::fs::remove_dir_all(&a).ok();
+    std::fs::remove_dir_all(&b).ok();
+}
+
+/// The deployed Stage-2 expert of run folder `dir` on random inputs: (force estimates, actions).
+fn expert_outputs(dir: &Path) -> (Vec<f32>, Vec<f32>) {
+    let cfg: ceer_stages::stage2::Stage2Config =
+        ceer_stages::config::load(Some(&dir.join("config.toml")), &[]).unwrap();
+    let backbone = ceer_stages::stage2::load_backbone(
+        &ceer_stages::stage2::backbone_path(None, &cfg.backbone).unwrap(),
+    )
+    .unwrap();
+    let hier = ceer_stages::stage2::build_hier(&backbone, &cfg.hier, 1, 0, cfg.backend).unwrap();
+    let (obs_dim, critic) = (
+        hier.obs_dim(),
+        hier.obs_dim() + hier.privileged_dim() + ceer_env::hier::FORCE_OBS_DIM,
+    );
+    let mut e = ceer_stages::controller::load_deployed(dir, obs_dim, critic).unwrap();
+    let mut rng = ceer_sim::rng::SplitMix64::new(7);
+    let obs: Vec<f32> = (0..16 * obs_dim)
+        .map(|_| rng.range(-1.0, 1.0) as f32)
+        .collect();
+    let force = e.force_head.act(&obs).unwrap();
+    let fd = force.len() / 16;
+    let mut actor_obs = Vec::new();
+    for k in 0..16 {
+        actor_obs.extend_from_slice(&obs[k * obs_dim..(k + 1) * obs_dim]);
+        actor_obs.extend_from_slice(&force[k * fd..(k + 1) * fd]);
+    }
+    let actions = e.actor.act(&actor_obs).unwrap();
+    (force, actions)
+}
+
+#[test]
+fn two_ranks_distil_the_stage2_expert_of_one_process() {
+    let (a, b, c) = (tmp("s2s-single"), tmp("s2s-two"), tmp("s2s-one"));
+    let teacher = ceer(&stage2_args(&a, "1"));
+    assert!(teacher.status.success(), "{}", text(&teacher));
+    for d in [&b, &c] {
+        std::fs::create_dir_all(d).unwrap();
+        std::fs::copy(a.join("teacher.ckpt"), d.join("teacher.ckpt")).unwrap();
+    }
+    let student = |out: &Path, iterations: &str| -> Vec<String> {
+        let mut args = stage2_args(out, "1");
+        let phase = args.iter().position(|x| x == "teacher").unwrap();
+        args[phase] = "student".into();
+        args.extend(
+            [
+                "--set",
+                &format!("iterations.force_head={iterations}"),
+                "--set",
+                &format!("iterations.student={iterations}"),
+                "--set",
+                "force_head.num_steps_per_env=8",
+                "--set",
+                "force_head.num_mini_batches=2",
+                "--set",
+                "distill.num_steps_per_env=8",
+                "--set",
+                "distill.num_mini_batches=2",
+            ]
+            .map(String::from),
+        );
+        args
+    };
+    for (dir, iterations) in [(&a, "3"), (&c, "1")] {
+        let r = ceer(&student(dir, iterations));
+        assert!(r.status.success(), "{}", text(&r));
+    }
+    let two = mpirun(2, &student(&b, "3"), &[]);
+    assert!(two.status.success(), "{}", text(&two));
+    assert!(
+        text(&two).contains("stage2 student: data-parallel over 2 ranks"),
+        "{}",
+        text(&two)
+    );
+    let max_abs = |x: &[f32], y: &[f32]| {
+        assert_eq!(x.len(), y.len());
+        x.iter()
+            .zip(y)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0f32, f32::max)
+    };
+    let ((fa, aa), (fb, ab), (fc, ac)) =
+        (expert_outputs(&a), expert_outputs(&b), expert_outputs(&c));
+    let (df, da) = (max_abs(&fa, &fb), max_abs(&aa, &ab));
+    let (mf, ma) = (max_abs(&fa, &fc), max_abs(&aa, &ac));
+    eprintln!(
+        "stage-2 expert, one process vs 2 ranks: force head max |Δ| {df:.3e} (1 → 3 iterations moved {mf:.3e}), actor {da:.3e} (moved {ma:.3e})"
+    );
+    assert!(df <= 1e-4 && da <= 1e-4, "{df} {da}");
+    assert!(
+        mf > 100.0 * df.max(1e-7) && ma > 100.0 * da.max(1e-7),
+        "{mf} {ma}"
+    );
     for d in [a, b, c] {
         std::fs::remove_dir_all(&d).ok();
     }

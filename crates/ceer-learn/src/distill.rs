@@ -16,6 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{bytes_f32, f32_bytes};
+use crate::collective::Distributed;
 use crate::config::PolicyConfig;
 use crate::deterministic::DeterministicPolicy;
 use crate::device::train_device;
@@ -25,6 +26,7 @@ use crate::policy::{ActorCritic, Mlp, to_tensor, to_vec};
 use crate::ppo::clip_grad_norm;
 use crate::random::{permutation, rng_from_seed};
 use crate::vec_env::{Observations, VecEnv};
+use burn::module::{ModuleVisitor, Param};
 
 /// Distillation hyperparameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -151,6 +153,8 @@ pub struct Distiller<E: VecEnv> {
     device: Device,
     iteration: usize,
     window: VecDeque<Rollout>,
+    /// Set when this distiller is one rank of a data-parallel run ([`Distiller::set_distributed`]).
+    pub dist: Option<Distributed>,
 }
 
 /// What a rollout's ended episodes showed.
@@ -221,7 +225,48 @@ impl<E: VecEnv> Distiller<E> {
             device,
             iteration: 0,
             window: VecDeque::new(),
+            dist: None,
         })
+    }
+
+    /// Makes this distiller one rank of a data-parallel run: its environments must be the
+    /// global environments `dist.envs` (their random streams keyed by the global index). Every
+    /// rank then draws the teacher-share coins and the minibatch permutation of the whole
+    /// global dataset (window × steps × global environments), takes the rows it holds, and
+    /// all-reduces each minibatch's gradient and losses (f64, summed, divided by the global
+    /// minibatch size) before the same clip and Adam step on every rank, so N ranks train the
+    /// student of one process with all the environments, to reduction-order rounding.
+    pub fn set_distributed(&mut self, dist: Distributed) -> Result<()> {
+        if self.env.num_envs() != dist.envs.len() {
+            return Err(LearnError::Env(format!(
+                "rank {} steps environments {:?}, its environment has {}",
+                dist.collective.rank(),
+                dist.envs,
+                self.env.num_envs()
+            )));
+        }
+        self.dist = Some(dist);
+        Ok(())
+    }
+
+    /// `(first, local, global)` environments: this rank's slice of the global batch.
+    fn env_layout(&self) -> (usize, usize, usize) {
+        let n = self.env.num_envs();
+        self.dist
+            .as_ref()
+            .map_or((0, n, n), |d| (d.envs.start, n, d.global_envs))
+    }
+
+    /// The local row of global dataset row `i` (window-major, then step, then global env), or
+    /// `None` when another rank holds it. With one process, `Some(i)`.
+    fn local_row(&self, i: usize) -> Option<usize> {
+        let (first, local, global) = self.env_layout();
+        let steps = self.cfg.num_steps_per_env;
+        let (w, r) = (i / (steps * global), i % (steps * global));
+        let (t, g) = (r / global, r % global);
+        (first..first + local)
+            .contains(&g)
+            .then(|| w * steps * local + t * local + (g - first))
     }
 
     /// One iteration: a student rollout labelled by the teacher, then supervised epochs. A
@@ -235,11 +280,20 @@ impl<E: VecEnv> Distiller<E> {
         }
         let roll = concat(&self.window);
         let (mut al, mut xl, mut k, mut skipped) = (0.0, 0.0, 0.0, 0u32);
-        let mb = roll.rows / self.cfg.num_mini_batches;
+        let (_, local, global) = self.env_layout();
+        let rows = roll.rows / local * global;
+        let mb = rows / self.cfg.num_mini_batches;
         for _ in 0..self.cfg.num_learning_epochs {
-            let perm = permutation(&mut self.rng, roll.rows);
+            let perm = permutation(&mut self.rng, rows);
             for chunk in perm.chunks_exact(mb) {
-                let Some((a, x)) = self.step(&roll, chunk) else {
+                let step = if self.dist.is_some() {
+                    let mine: Vec<usize> =
+                        chunk.iter().filter_map(|&i| self.local_row(i)).collect();
+                    self.step_distributed(&roll, &mine, chunk.len())?
+                } else {
+                    self.step(&roll, chunk)
+                };
+                let Some((a, x)) = step else {
                     skipped += 1;
                     continue;
                 };
@@ -249,6 +303,15 @@ impl<E: VecEnv> Distiller<E> {
             }
         }
         self.iteration += 1;
+        if let Some(d) = &self.dist
+            && d.check_every > 0
+            && self.iteration.is_multiple_of(d.check_every)
+        {
+            let mut values = ParamValues(Vec::new());
+            self.student.visit(&mut values);
+            let refs: Vec<&[f32]> = values.0.iter().map(Vec::as_slice).collect();
+            d.check_agreement(crate::collective::checksum(&refs), self.iteration)?;
+        }
         let k = f64::max(k, 1.0);
         Ok(DistillMetrics {
             iteration: self.iteration,
@@ -279,6 +342,7 @@ impl<E: VecEnv> Distiller<E> {
         let (mut ended, mut sum, mut fell) = (0usize, 0.0, 0usize);
         let beta = self.cfg.teacher_share_at(self.iteration);
         let a_dim = self.env.action_dim();
+        let (first, local, global) = self.env_layout();
         for _ in 0..self.cfg.num_steps_per_env {
             let teacher_act = teacher.act(&self.obs.critic_obs).expect(FITS);
             let mut labels = teacher_act.clone();
@@ -287,8 +351,16 @@ impl<E: VecEnv> Distiller<E> {
             }
             let mut act = student.act(&self.obs.obs).expect(FITS);
             if beta > 0.0 {
-                for (a, t) in act.chunks_mut(a_dim).zip(teacher_act.chunks(a_dim)) {
-                    if self.rng.random::<f64>() < beta {
+                // One coin per global environment, in order, so the coins of an environment do
+                // not depend on how the batch is split over ranks.
+                let coins: Vec<f64> = (0..global).map(|_| self.rng.random::<f64>()).collect();
+                let mine = &coins[first..first + local];
+                for ((a, t), &coin) in act
+                    .chunks_mut(a_dim)
+                    .zip(teacher_act.chunks(a_dim))
+                    .zip(mine)
+                {
+                    if coin < beta {
                         a.copy_from_slice(t);
                     }
                 }
@@ -359,6 +431,77 @@ impl<E: VecEnv> Distiller<E> {
         Some((action_val, aux_val))
     }
 
+    /// [`Self::step`] as one rank of a data-parallel run: `idx` are this rank's rows of a
+    /// global minibatch of `global_rows`. Each rank's loss is its rows' squared error over the
+    /// global minibatch's element count, so the ranks' gradients sum to the minibatch's; the
+    /// sum, its losses and a finiteness flag are all-reduced before the clip and the Adam step.
+    fn step_distributed(
+        &mut self,
+        roll: &Rollout,
+        idx: &[usize],
+        global_rows: usize,
+    ) -> Result<Option<(f64, f64)>> {
+        let dev = self.device.clone();
+        let (o, a, na) = (
+            self.env.obs_dim(),
+            self.env.action_dim(),
+            self.cfg.aux_target_indices.len(),
+        );
+        let mut flat = flatten_grads(None, &self.student);
+        let (mut action_val, mut aux_val) = (0.0, 0.0);
+        if !idx.is_empty() {
+            let rows = |src: &[f32], w: usize| -> Tensor<2> {
+                let mut v = Vec::with_capacity(idx.len() * w);
+                for &i in idx {
+                    v.extend_from_slice(&src[i * w..(i + 1) * w]);
+                }
+                to_tensor(&v, idx.len(), w, &dev)
+            };
+            let obs = rows(&roll.obs, o);
+            let pred = self.student.policy.actor.mean(obs.clone());
+            let action_loss = (pred - rows(&roll.labels, a))
+                .square()
+                .sum()
+                .div_scalar((global_rows * a) as f32);
+            let mut loss = action_loss.clone();
+            if let Some(aux) = &self.student.aux {
+                let aux_loss = (aux.forward(obs) - rows(&roll.targets, na))
+                    .square()
+                    .sum()
+                    .div_scalar((global_rows * na.max(1)) as f32);
+                aux_val = aux_loss.clone().into_scalar::<f32>() as f64;
+                loss = loss + aux_loss.mul_scalar(self.cfg.aux_loss_coef);
+            }
+            action_val = action_loss.into_scalar::<f32>() as f64;
+            let grads = GradientsParams::from_grads(loss.backward(), &self.student);
+            flat = flatten_grads(Some(&grads), &self.student);
+        }
+        let (mut buf, present) = flat;
+        let n = buf.len();
+        buf.extend_from_slice(&present);
+        let finite =
+            action_val.is_finite() && aux_val.is_finite() && buf.iter().all(|x| x.is_finite());
+        buf.extend([action_val, aux_val, f64::from(u8::from(!finite))]);
+        let dist = self
+            .dist
+            .as_ref()
+            .expect("step_distributed on a distributed distiller");
+        dist.sum(&mut buf, "the distillation gradient")?;
+        let tail = buf.len() - 3;
+        if buf[tail + 2] > 0.0 {
+            return Ok(None);
+        }
+        let (values, present) = buf[..tail].split_at(n);
+        let mut grads = GradUnflatten::into_grads(&self.student, values, present, &dev);
+        let norm = clip_grad_norm(&mut grads, &self.student, self.cfg.max_grad_norm);
+        if !norm.is_finite() {
+            return Ok(None);
+        }
+        let student = self.student.clone();
+        self.student = self.optim.step(self.cfg.learning_rate, student, grads);
+        Ok(Some((buf[tail], buf[tail + 1])))
+    }
+
     /// Mean squared error of the auxiliary head on a fresh student rollout of `steps` steps
     /// (`None` without a head); does not train. A failed environment step is an error.
     pub fn aux_error(&mut self, steps: usize) -> Result<Option<f64>> {
@@ -402,10 +545,17 @@ impl<E: VecEnv> Distiller<E> {
     /// [`Distiller::restore`] continues exactly.
     pub fn checkpoint_bytes(&self) -> Result<Vec<u8>> {
         let err = |e: String| LearnError::Record(e);
+        // A data-parallel rank's window, observations and environments are its slice only:
+        // its checkpoint (written by rank 0) leaves them out, and a resumed run restarts them.
+        let local = self.dist.is_none();
         let header = DistillHeader {
             iteration: self.iteration,
             rng: self.rng.clone(),
-            window_rows: self.window.iter().map(|r| r.rows).collect(),
+            window_rows: if local {
+                self.window.iter().map(|r| r.rows).collect()
+            } else {
+                Vec::new()
+            },
         };
         let student = self
             .student
@@ -421,16 +571,18 @@ impl<E: VecEnv> Distiller<E> {
             ),
             ("student".to_string(), student.to_vec()),
             ("optim".to_string(), optim.to_vec()),
-            ("obs".to_string(), f32_bytes(&self.obs.obs)),
-            ("critic_obs".to_string(), f32_bytes(&self.obs.critic_obs)),
         ];
-        for (k, r) in self.window.iter().enumerate() {
-            s.push((format!("window{k}_obs"), f32_bytes(&r.obs)));
-            s.push((format!("window{k}_labels"), f32_bytes(&r.labels)));
-            s.push((format!("window{k}_targets"), f32_bytes(&r.targets)));
-        }
-        if let Some(env) = self.env.save_state() {
-            s.push(("env".to_string(), env));
+        if local {
+            s.push(("obs".to_string(), f32_bytes(&self.obs.obs)));
+            s.push(("critic_obs".to_string(), f32_bytes(&self.obs.critic_obs)));
+            for (k, r) in self.window.iter().enumerate() {
+                s.push((format!("window{k}_obs"), f32_bytes(&r.obs)));
+                s.push((format!("window{k}_labels"), f32_bytes(&r.labels)));
+                s.push((format!("window{k}_targets"), f32_bytes(&r.targets)));
+            }
+            if let Some(env) = self.env.save_state() {
+                s.push(("env".to_string(), env));
+            }
         }
         Ok(crate::checkpoint::Sections(s).encode())
     }
@@ -468,8 +620,12 @@ impl<E: VecEnv> Distiller<E> {
                 section("optim")?.to_vec(),
             ))
             .map_err(|e| corrupt(e.to_string()))?;
+        // A data-parallel rank, or a checkpoint written by one (no observations), keeps its
+        // fresh environments and starts an empty window.
+        let local = self.dist.is_none() && sections.get("obs").is_some();
+        let window_rows = if local { &header.window_rows[..] } else { &[] };
         let mut window = VecDeque::new();
-        for (k, &rows) in header.window_rows.iter().enumerate() {
+        for (k, &rows) in window_rows.iter().enumerate() {
             window.push_back(Rollout {
                 obs: bytes_f32(section(&format!("window{k}_obs"))?),
                 labels: bytes_f32(section(&format!("window{k}_labels"))?),
@@ -477,26 +633,121 @@ impl<E: VecEnv> Distiller<E> {
                 rows,
             });
         }
-        let obs = Observations {
-            obs: bytes_f32(section("obs")?),
-            critic_obs: bytes_f32(section("critic_obs")?),
-        };
-        if obs.obs.len() != self.obs.obs.len() || obs.critic_obs.len() != self.obs.critic_obs.len()
-        {
-            return Err(corrupt(
-                "its observations do not fit these environments".into(),
-            ));
-        }
-        if let Some(env) = sections.get("env") {
-            self.env.load_state(env).map_err(LearnError::Env)?;
+        if local {
+            let obs = Observations {
+                obs: bytes_f32(section("obs")?),
+                critic_obs: bytes_f32(section("critic_obs")?),
+            };
+            if obs.obs.len() != self.obs.obs.len()
+                || obs.critic_obs.len() != self.obs.critic_obs.len()
+            {
+                return Err(corrupt(
+                    "its observations do not fit these environments".into(),
+                ));
+            }
+            if let Some(env) = sections.get("env") {
+                self.env.load_state(env).map_err(LearnError::Env)?;
+            }
+            self.obs = obs;
         }
         self.student = student;
         self.optim = optim;
         self.rng = header.rng;
         self.iteration = header.iteration;
         self.window = window;
-        self.obs = obs;
         Ok(())
+    }
+}
+
+/// A module's gradients as one flat f64 vector in visiting order (zeros where a parameter has
+/// none), with a per-parameter presence flag, for the all-reduce.
+struct GradFlatten<'a> {
+    grads: Option<&'a GradientsParams>,
+    values: Vec<f64>,
+    present: Vec<f64>,
+}
+
+/// `module`'s gradients in `grads` (zeros for every parameter without `grads`: a rank with no
+/// rows in a minibatch) as `(values, presence flags)`.
+fn flatten_grads<M: Module>(grads: Option<&GradientsParams>, module: &M) -> (Vec<f64>, Vec<f64>) {
+    let mut f = GradFlatten {
+        grads,
+        values: Vec::new(),
+        present: Vec::new(),
+    };
+    module.visit(&mut f);
+    (f.values, f.present)
+}
+
+impl ModuleVisitor for GradFlatten<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let n: usize = param.val().dims().iter().product();
+        match self.grads.and_then(|g| g.get::<D>(param.id)) {
+            Some(g) => {
+                self.values.extend(to_vec(g).into_iter().map(f64::from));
+                self.present.push(1.0);
+            }
+            None => {
+                self.values.extend(std::iter::repeat_n(0.0, n));
+                self.present.push(0.0);
+            }
+        }
+    }
+}
+
+/// The inverse of [`GradFlatten`]: registers the (all-reduced) flat gradient of every parameter
+/// that had one on some rank.
+struct GradUnflatten<'a> {
+    values: &'a [f64],
+    present: &'a [f64],
+    at: usize,
+    k: usize,
+    device: &'a Device,
+    grads: GradientsParams,
+}
+
+impl GradUnflatten<'_> {
+    fn into_grads<M: Module>(
+        module: &M,
+        values: &[f64],
+        present: &[f64],
+        device: &Device,
+    ) -> GradientsParams {
+        let mut u = GradUnflatten {
+            values,
+            present,
+            at: 0,
+            k: 0,
+            device,
+            grads: GradientsParams::new(),
+        };
+        module.visit(&mut u);
+        u.grads
+    }
+}
+
+impl ModuleVisitor for GradUnflatten<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let dims = param.val().dims();
+        let n: usize = dims.iter().product();
+        let values = &self.values[self.at..self.at + n];
+        self.at += n;
+        let present = self.present[self.k] > 0.0;
+        self.k += 1;
+        if present {
+            let v: Vec<f32> = values.iter().map(|&x| x as f32).collect();
+            let t = Tensor::<D>::from_data(burn::tensor::TensorData::new(v, dims), self.device);
+            self.grads.register(param.id, t);
+        }
+    }
+}
+
+/// Every float parameter's values in visiting order (the ranks' weight checksum).
+struct ParamValues(Vec<Vec<f32>>);
+
+impl ModuleVisitor for ParamValues {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(to_vec(param.val()));
     }
 }
 

@@ -595,9 +595,11 @@ pub fn run_teacher_distributed(
     check_every: usize,
 ) -> Result<()> {
     anyhow::ensure!(
-        args.phase == Phase::Teacher,
-        "a data-parallel run trains the teacher only so far (--phase teacher); run the student \
-         and fine-tuning phases in one process"
+        matches!(
+            args.phase,
+            Phase::Teacher | Phase::Student | Phase::Finetune
+        ),
+        "a data-parallel run trains one phase at a time (--phase teacher, student, then finetune)"
     );
     anyhow::ensure!(
         !cfg.curriculum_adaptive,
@@ -611,6 +613,19 @@ pub fn run_teacher_distributed(
         "env.num_envs = {global} is fewer than the {size} ranks"
     );
     let slice = env_slice(global, rank, size);
+    if args.phase == Phase::Student {
+        return student_distributed(cfg, args, collective, check_every);
+    }
+    if args.phase == Phase::Finetune {
+        if rank == 0 {
+            eprintln!(
+                "stage1 finetune: data-parallel over {size} ranks, {global} environments \
+                 (rank 0: {slice:?})"
+            );
+        }
+        let dist = Distributed::new(collective, global, check_every);
+        return finetune_on(cfg, args, Some(dist));
+    }
     if rank == 0 {
         let phases = [Phase::Teacher];
         if args.resume {
@@ -722,9 +737,64 @@ pub fn load_policy(cfg: &Stage1Config, env: &G1VecEnv, path: &Path) -> Result<Ac
         .map_err(|e| anyhow::anyhow!("{} does not fit the student network: {e}", path.display()))
 }
 
+/// The student phase as one rank of a data-parallel run: this rank's slice of the
+/// environments, the teacher read from its checkpoint, every minibatch all-reduced
+/// ([`Distiller::set_distributed`]); rank 0 alone writes.
+fn student_distributed(
+    cfg: &Stage1Config,
+    args: &Stage1Run,
+    collective: Box<dyn Collective>,
+    check_every: usize,
+) -> Result<()> {
+    let (rank, size) = (collective.rank(), collective.size());
+    let global = cfg.env.num_envs;
+    let slice = env_slice(global, rank, size);
+    let ckpt = args.out.join("teacher.ckpt");
+    anyhow::ensure!(
+        ckpt.exists(),
+        "no teacher checkpoint at {} (run --phase teacher first)",
+        ckpt.display()
+    );
+    let sections = ceer_learn::checkpoint::read_sections(&ckpt)?;
+    let device = ceer_learn::device::train_device(&cfg.distill.device)?;
+    let teacher = ceer_learn::checkpoint::model_from_checkpoint(&sections, &ckpt, &device)?;
+    let teacher_norm = ceer_learn::checkpoint::read_header(&sections, &ckpt)?.obs_norm;
+    if rank == 0 {
+        eprintln!(
+            "stage1 student: data-parallel over {size} ranks, {global} environments \
+             (rank 0: {slice:?})"
+        );
+    }
+    let mut local = cfg.clone();
+    local.env.num_envs = slice.len();
+    local.env.first_env = slice.start;
+    let env = make_env(&local, ActorView::Proprioceptive, 1)?;
+    let dist = Distributed::new(collective, global, check_every);
+    student_on(cfg, args, env, &teacher, teacher_norm, Some(dist))
+}
+
 fn student(cfg: &Stage1Config, args: &Stage1Run) -> Result<()> {
     let teacher = load_teacher(cfg, &args.out)?;
     let env = make_env(cfg, ActorView::Proprioceptive, 1)?;
+    student_on(
+        cfg,
+        args,
+        env,
+        &teacher.ppo.model,
+        teacher.obs_norm.clone(),
+        None,
+    )
+}
+
+/// The student phase on `env` (all environments, or one rank's slice with `dist`).
+fn student_on(
+    cfg: &Stage1Config,
+    args: &Stage1Run,
+    env: G1VecEnv,
+    teacher: &ceer_learn::policy::ActorCritic,
+    teacher_norm: Option<ceer_learn::normalizer::RunningNorm>,
+    dist: Option<Distributed>,
+) -> Result<()> {
     let mut dcfg = cfg.distill.clone();
     dcfg.aux_target_indices = force_indices(cfg, &env.env);
     let path = args.out.join("student.policy");
@@ -734,13 +804,15 @@ fn student(cfg: &Stage1Config, args: &Stage1Run) -> Result<()> {
     } else {
         None
     };
-    let mut distiller = Distiller::new(
-        env,
-        &teacher.ppo.model,
-        teacher.obs_norm.clone(),
-        &cfg.student,
-        dcfg,
-    )?;
+    let mut distiller = Distiller::new(env, teacher, teacher_norm, &cfg.student, dcfg)?;
+    if let Some(d) = dist {
+        distiller.set_distributed(d)?;
+    }
+    // In a data-parallel run rank 0 alone logs and writes.
+    let writer = distiller
+        .dist
+        .as_ref()
+        .is_none_or(|d| d.collective.rank() == 0);
     let header = "iteration,env_steps,action_mse,aux_mse,mean_return,teacher_share,fall_fraction,skipped_updates,iteration_s,steps_per_s\n";
     let mut csv = String::from(header);
     if args.resume && ckpt.exists() {
@@ -771,18 +843,23 @@ fn student(cfg: &Stage1Config, args: &Stage1Run) -> Result<()> {
     };
     while distiller.iteration() < cfg.iterations.student {
         let t0 = Instant::now();
+        if let Some(d) = &distiller.dist {
+            hang_if_injected(d.collective.rank(), distiller.iteration() + 1);
+        }
         let m = distiller.iterate()?;
         let secs = t0.elapsed().as_secs_f64();
         let ret = m.mean_return.map_or(String::new(), |r| format!("{r:.4}"));
         let falls = m.fall_fraction.map_or(String::new(), |f| format!("{f:.3}"));
-        eprintln!(
-            "stage1 student {}: action mse {:.5}, force-head mse {:.5}, return {ret}, falls {falls} of ended episodes, teacher share {:.2}, {:.0} steps/s",
-            m.iteration,
-            m.action_loss,
-            m.aux_loss,
-            m.teacher_share,
-            steps_per_iteration as f64 / secs
-        );
+        if writer {
+            eprintln!(
+                "stage1 student {}: action mse {:.5}, force-head mse {:.5}, return {ret}, falls {falls} of ended episodes, teacher share {:.2}, {:.0} steps/s",
+                m.iteration,
+                m.action_loss,
+                m.aux_loss,
+                m.teacher_share,
+                steps_per_iteration as f64 / secs
+            );
+        }
         csv.push_str(&format!(
             "{},{},{},{},{ret},{},{falls},{},{secs:.3},{:.1}\n",
             m.iteration,
@@ -793,8 +870,15 @@ fn student(cfg: &Stage1Config, args: &Stage1Run) -> Result<()> {
             m.skipped_updates,
             steps_per_iteration as f64 / secs
         ));
-        let interrupted = crate::interrupt::requested();
-        if interrupted || m.iteration.is_multiple_of(10) {
+        let interrupted = match &distiller.dist {
+            None => crate::interrupt::requested(),
+            Some(d) => {
+                let mut flag = [f64::from(u8::from(crate::interrupt::requested()))];
+                d.sum(&mut flag, "the interrupt flag")?;
+                flag[0] > 0.0
+            }
+        };
+        if writer && (interrupted || m.iteration.is_multiple_of(10)) {
             save(&distiller, &csv)?;
         }
         if interrupted {
@@ -805,8 +889,10 @@ fn student(cfg: &Stage1Config, args: &Stage1Run) -> Result<()> {
             ));
         }
     }
-    save(&distiller, &csv)?;
-    eprintln!("stage1 student: saved {}", path.display());
+    if writer {
+        save(&distiller, &csv)?;
+        eprintln!("stage1 student: saved {}", path.display());
+    }
     Ok(())
 }
 
@@ -824,10 +910,26 @@ fn metrics_rows_up_to(path: &Path, header: &str, iterations: usize) -> String {
 }
 
 fn finetune(cfg: &Stage1Config, args: &Stage1Run) -> Result<()> {
-    let env = make_env(cfg, ActorView::Proprioceptive, 2)?;
+    finetune_on(cfg, args, None)
+}
+
+/// The fine-tuning phase (PPO from the distilled student) on all environments, or as one rank
+/// of a data-parallel run with `dist` (its slice of the environments; rank 0 writes).
+fn finetune_on(cfg: &Stage1Config, args: &Stage1Run, dist: Option<Distributed>) -> Result<()> {
+    let mut local = cfg.clone();
+    if let Some(d) = &dist {
+        local.env.num_envs = d.envs.len();
+        local.env.first_env = d.envs.start;
+        local.finetune.runner.num_envs = d.envs.len();
+    }
+    let env = make_env(&local, ActorView::Proprioceptive, 2)?;
     let ckpt = args.out.join("finetune.ckpt");
+    let mut dist = dist;
     let runner = if args.resume && ckpt.exists() {
-        Runner::resume_with_config(env, Some(cfg.finetune.clone()), &ckpt)?
+        match dist.take() {
+            Some(d) => Runner::resume_distributed(env, local.finetune.clone(), &ckpt, d)?,
+            None => Runner::resume_with_config(env, Some(cfg.finetune.clone()), &ckpt)?,
+        }
     } else {
         let path = args.out.join("student.policy");
         anyhow::ensure!(
@@ -845,9 +947,19 @@ fn finetune(cfg: &Stage1Config, args: &Stage1Run) -> Result<()> {
             TensorData::new(log_std, [n]),
             &device,
         ));
-        Runner::from_model(env, cfg.finetune.clone(), policy)?
+        let mut runner = Runner::from_model(env, local.finetune.clone(), policy)?;
+        if let Some(d) = dist.take() {
+            runner.set_distributed(d)?;
+        }
+        runner
     };
-    ppo_phase("finetune", runner, cfg.iterations.finetune, &args.out, cfg)
+    ppo_phase(
+        "finetune",
+        runner,
+        cfg.iterations.finetune,
+        &args.out,
+        &local,
+    )
 }
 
 #[cfg(test)]

@@ -281,12 +281,7 @@ pub fn run(cfg: &Stage2Config, opts: &Stage2Options) -> Result<()> {
     let backbone = load_backbone(&backbone_path(None, &cfg.backbone)?)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     write_atomic(&out.join("config.toml"), to_toml(cfg)?.as_bytes())?;
-    let run = Stage2Run {
-        cfg,
-        backbone: &backbone,
-        out,
-        resume: opts.resume,
-    };
+    let run = Stage2Run::one_process(cfg, &backbone, out, opts.resume);
     if matches!(opts.phase, Phase::Teacher | Phase::All) {
         run.teacher()?;
     }
@@ -308,9 +303,9 @@ pub fn run_teacher_distributed(
     check_every: usize,
 ) -> Result<()> {
     anyhow::ensure!(
-        opts.phase == Phase::Teacher,
-        "a data-parallel Stage-2 run trains the teacher only so far (--phase teacher); run the \
-         force head and student phases in one process"
+        matches!(opts.phase, Phase::Teacher | Phase::Student),
+        "a data-parallel Stage-2 run trains one phase at a time (--phase teacher, then --phase \
+         student)"
     );
     let (rank, size) = (collective.rank(), collective.size());
     let global = cfg.num_envs;
@@ -320,10 +315,10 @@ pub fn run_teacher_distributed(
     );
     let out = &opts.out;
     let ckpt = out.join("teacher.ckpt");
-    if opts.resume {
+    if opts.resume || opts.phase == Phase::Student {
         anyhow::ensure!(
             ckpt.exists(),
-            "--resume: no teacher.ckpt in {} to resume (drop --resume to start afresh)",
+            "no teacher.ckpt in {} (train the teacher first, or drop --resume to start afresh)",
             out.display()
         );
     }
@@ -332,6 +327,26 @@ pub fn run_teacher_distributed(
     if rank == 0 {
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
         write_atomic(&out.join("config.toml"), to_toml(cfg)?.as_bytes())?;
+    }
+    if opts.phase == Phase::Student {
+        if rank == 0 {
+            eprintln!(
+                "stage2 student: data-parallel over {size} ranks, {global} environments \
+                 (rank 0: {slice:?})"
+            );
+        }
+        let run = Stage2Run {
+            cfg,
+            backbone: &backbone,
+            out,
+            resume: opts.resume,
+            envs: slice,
+            rank,
+            dist: std::cell::RefCell::new(Some(Distributed::new(collective, global, check_every))),
+        };
+        return run.student();
+    }
+    if rank == 0 {
         eprintln!(
             "stage2 teacher: data-parallel over {size} ranks, {global} environments \
              (rank 0: {slice:?})"
@@ -355,8 +370,17 @@ pub fn run_teacher_distributed(
         backbone: &backbone,
         out,
         resume: opts.resume,
+        envs: 0..global,
+        rank,
+        dist: std::cell::RefCell::new(None),
     };
     run.teacher_loop(runner)
+}
+
+/// The teacher a Stage-2 student learns from: its networks and observation normaliser.
+struct Teacher {
+    model: ceer_learn::policy::ActorCritic,
+    norm: Option<ceer_learn::normalizer::RunningNorm>,
 }
 
 /// One `train stage2` invocation.
@@ -365,15 +389,39 @@ struct Stage2Run<'a> {
     backbone: &'a Backbone,
     out: &'a Path,
     resume: bool,
+    /// The global environments this process steps (all of them, or one rank's slice).
+    envs: std::ops::Range<usize>,
+    /// This process's rank in a data-parallel run (0 in one process): rank 0 alone writes.
+    rank: usize,
+    /// A data-parallel run's collectives, lent to each distillation phase in turn.
+    dist: std::cell::RefCell<Option<Distributed>>,
 }
 
-impl Stage2Run<'_> {
+impl<'a> Stage2Run<'a> {
+    /// A run of every environment in this process.
+    fn one_process(
+        cfg: &'a Stage2Config,
+        backbone: &'a Backbone,
+        out: &'a Path,
+        resume: bool,
+    ) -> Self {
+        Stage2Run {
+            cfg,
+            backbone,
+            out,
+            resume,
+            envs: 0..cfg.num_envs,
+            rank: 0,
+            dist: std::cell::RefCell::new(None),
+        }
+    }
+
     fn env(&self, view: HlView, seed_offset: u64) -> Result<HierVecEnv> {
         let c = self.cfg;
-        let hier = build_hier(
+        let hier = build_hier_slice(
             self.backbone,
             &c.hier,
-            c.num_envs,
+            self.envs.clone(),
             c.seed.wrapping_add(seed_offset),
             c.backend,
         )?;
@@ -511,31 +559,57 @@ impl Stage2Run<'_> {
             "no teacher checkpoint at {} (run --phase teacher first)",
             ckpt.display()
         );
-        let teacher = self.teacher_runner(true)?;
+        // The teacher's networks and normaliser, read from its checkpoint (no environments).
+        let sections = ceer_learn::checkpoint::read_sections(&ckpt)?;
+        let device = ceer_learn::device::train_device(&self.cfg.teacher.runner.device)?;
+        let teacher = Teacher {
+            model: ceer_learn::checkpoint::model_from_checkpoint(&sections, &ckpt, &device)?,
+            norm: ceer_learn::checkpoint::read_header(&sections, &ckpt)?.obs_norm,
+        };
         let mut progress = self.progress();
         let head = self.force_head(&teacher, &mut progress)?;
         self.distill(&teacher, head, &mut progress)
     }
 
-    /// The force head: the auxiliary head of a DAgger run whose student sees the HL observation.
-    fn force_head(
+    /// A distiller of `env` from `teacher`, made one rank of the data-parallel run if this is one.
+    fn distiller(
         &self,
-        teacher: &Runner<HierVecEnv>,
-        progress: &mut StudentProgress,
-    ) -> Result<Mlp> {
+        env: HierVecEnv,
+        teacher: &Teacher,
+        cfg: DistillConfig,
+    ) -> Result<Distiller<HierVecEnv>> {
+        let mut d = Distiller::new(
+            env,
+            &teacher.model,
+            teacher.norm.clone(),
+            &self.cfg.student,
+            cfg,
+        )?;
+        if let Some(dist) = self.dist.borrow_mut().take() {
+            d.set_distributed(dist)?;
+        }
+        Ok(d)
+    }
+
+    /// Takes the collectives back from a finished distiller, for the next phase.
+    fn reclaim(&self, d: &mut Distiller<HierVecEnv>) {
+        *self.dist.borrow_mut() = d.dist.take();
+    }
+
+    /// Whether this process writes the run's files (one process, or rank 0).
+    fn writer(&self) -> bool {
+        self.rank == 0
+    }
+
+    /// The force head: the auxiliary head of a DAgger run whose student sees the HL observation.
+    fn force_head(&self, teacher: &Teacher, progress: &mut StudentProgress) -> Result<Mlp> {
         let c = self.cfg;
         let env = self.env(HlView::Student(None), 1)?;
         let obs_dim = env.obs_dim();
         let mut dcfg = c.force_head.clone();
         dcfg.aux_target_indices = env.force_indices();
         let path = self.out.join("force_head.bpk");
-        let mut d = Distiller::new(
-            env,
-            &teacher.ppo.model,
-            teacher.obs_norm.clone(),
-            &c.student,
-            dcfg,
-        )?;
+        let mut d = self.distiller(env, teacher, dcfg)?;
         let ckpt = self.out.join("force_head.ckpt");
         if self.resume && ckpt.exists() && progress.force_head > 0 {
             // The whole distillation state (head, optimiser, data window, random streams).
@@ -559,6 +633,9 @@ impl Stage2Run<'_> {
             let rmse = m.aux_loss.sqrt() * ceer_env::hier::FORCE_OBS_SCALE_N;
             let ret = m.mean_return.map_or(String::new(), |r| format!("{r:.4}"));
             let steps = c.num_envs * c.force_head.num_steps_per_env;
+            if !self.writer() {
+                continue;
+            }
             eprintln!(
                 "stage2 force head it {}: force rmse {rmse:.2} N, action mse {:.4}, return {ret}, {:.0} env steps/s",
                 progress.force_head,
@@ -579,9 +656,12 @@ impl Stage2Run<'_> {
             write_atomic(&self.out.join("force_head_metrics.csv"), csv.as_bytes())?;
             self.save_progress(progress)?;
         }
+        self.reclaim(&mut d);
         match d.student.aux.take() {
             Some(head) => {
-                save_module(&head, &path)?;
+                if self.writer() {
+                    save_module(&head, &path)?;
+                }
                 Ok(head)
             }
             None => unreachable!("the force-head run has an auxiliary head"),
@@ -589,24 +669,13 @@ impl Stage2Run<'_> {
     }
 
     /// DAgger into the student on the HL observation + the (fixed) force head's estimate.
-    fn distill(
-        &self,
-        teacher: &Runner<HierVecEnv>,
-        head: Mlp,
-        progress: &mut StudentProgress,
-    ) -> Result<()> {
+    fn distill(&self, teacher: &Teacher, head: Mlp, progress: &mut StudentProgress) -> Result<()> {
         let c = self.cfg;
         let estimator = DeterministicPolicy::from_mlp(mlp_from_burn(&head.valid()), None)?;
         let env = self.env(HlView::Student(Some(estimator)), 2)?;
         let (obs_dim, critic_dim) = (env.env.obs_dim(), env.critic_obs_dim());
         let path = self.out.join("student.policy");
-        let mut d = Distiller::new(
-            env,
-            &teacher.ppo.model,
-            teacher.obs_norm.clone(),
-            &c.student,
-            c.distill.clone(),
-        )?;
+        let mut d = self.distiller(env, teacher, c.distill.clone())?;
         let ckpt = self.out.join("student.ckpt");
         if self.resume && ckpt.exists() && progress.student > 0 {
             restore_distiller(&mut d, &ckpt)?;
@@ -625,6 +694,9 @@ impl Stage2Run<'_> {
         while progress.student < c.iterations.student {
             let m = d.iterate()?;
             progress.student += 1;
+            if !self.writer() {
+                continue;
+            }
             let ret = m.mean_return.map_or(String::new(), |r| format!("{r:.4}"));
             eprintln!(
                 "stage2 student it {}: action mse {:.5}, return {ret}",
@@ -638,6 +710,10 @@ impl Stage2Run<'_> {
             write_atomic(&ckpt, &d.checkpoint_bytes()?)?;
             write_atomic(&self.out.join("student_metrics.csv"), csv.as_bytes())?;
             self.save_progress(progress)?;
+        }
+        self.reclaim(&mut d);
+        if !self.writer() {
+            return Ok(());
         }
         save_module(&d.student.policy, &path)?;
         eprintln!(
@@ -681,12 +757,7 @@ mod tests {
         let cfg: Stage2Config = load(None, &sets).unwrap();
         let backbone = load_backbone(&backbone_path(None, &cfg.backbone).unwrap()).unwrap();
         write_atomic(&dir.join("config.toml"), to_toml(&cfg).unwrap().as_bytes()).unwrap();
-        let run = Stage2Run {
-            cfg: &cfg,
-            backbone: &backbone,
-            out: &dir,
-            resume: false,
-        };
+        let run = Stage2Run::one_process(&cfg, &backbone, &dir, false);
         run.teacher().unwrap();
         run.student().unwrap();
         let csv = std::fs::read_to_string(dir.join("student_metrics.csv")).unwrap();
