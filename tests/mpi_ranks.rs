@@ -156,6 +156,28 @@ fn two_ranks_train_the_weights_of_one_process() {
 }
 
 #[test]
+fn a_dead_rank_stops_the_job_and_is_named() {
+    let out = tmp("exit");
+    let run = mpirun(
+        2,
+        &train_args(&out, ITERATIONS),
+        &[("CEER_FAULT_EXIT", "1:3")],
+    );
+    let t = text(&run);
+    assert!(!run.status.success(), "{t}");
+    // The rank's own message, then the launcher's report of the rank that exited.
+    assert!(t.contains("rank 1: CEER_FAULT_EXIT"), "{t}");
+    // Open MPI: "The first process to do so was: Process name: [[job,1],1] Exit code: 3".
+    assert!(t.contains("],1]") && t.contains("Exit code:    3"), "{t}");
+    // The checkpoints written before the fault remain, and the job resumes from them.
+    let s = summarize(&out.join("teacher.ckpt")).unwrap();
+    assert_eq!(s.iteration, 2);
+    let resumed = ceer(&[train_args(&out, "3"), vec!["--resume".into()]].concat());
+    assert!(resumed.status.success(), "{}", text(&resumed));
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
 fn a_hung_rank_stops_the_job_and_is_named() {
     let out = tmp("hang");
     let start = Instant::now();

@@ -536,17 +536,22 @@ fn ppo_phase(
     Ok(())
 }
 
-/// Fault injection for the data-parallel fault test (`tests/mpi_ranks.rs`): with
+/// Fault injection for the data-parallel fault tests (`tests/mpi_ranks.rs`): with
 /// `CEER_FAULT_HANG=RANK:ITERATION`, that rank stops answering before that iteration, as a
-/// hung process would.
+/// hung process would; with `CEER_FAULT_EXIT=RANK:ITERATION` it exits (status 3) there, as a
+/// crashed one would.
 pub(crate) fn hang_if_injected(rank: usize, iteration: usize) {
-    let Ok(spec) = std::env::var("CEER_FAULT_HANG") else {
-        return;
+    let parse = |name: &str| {
+        std::env::var(name).ok().and_then(|spec| {
+            let (r, i) = spec.split_once(':')?;
+            Some((r.parse::<usize>().ok()?, i.parse::<usize>().ok()?))
+        })
     };
-    let parsed = spec
-        .split_once(':')
-        .and_then(|(r, i)| Some((r.parse::<usize>().ok()?, i.parse::<usize>().ok()?)));
-    if parsed == Some((rank, iteration)) {
+    if parse("CEER_FAULT_EXIT") == Some((rank, iteration)) {
+        eprintln!("rank {rank}: CEER_FAULT_EXIT: exiting before iteration {iteration}");
+        std::process::exit(3);
+    }
+    if parse("CEER_FAULT_HANG") == Some((rank, iteration)) {
         eprintln!("rank {rank}: CEER_FAULT_HANG: hanging before iteration {iteration}");
         loop {
             std::thread::sleep(std::time::Duration::from_secs(3600));
