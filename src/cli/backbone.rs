@@ -275,6 +275,7 @@ fn summary(f: &Figures, cfg: &Stage1Config, seed: u64) -> Result<serde_json::Val
     s["tracking_hand_err_pelvis_m"] = f.tracking.hand_pos_err_pelvis_m.into();
     s["tracking_arm_ik_err_m"] = f.tracking.arm_ik_err_m.into();
     s["tracking_arm_joint_err_rad"] = f.tracking.arm_joint_err_rad.into();
+    s["tracking_waist_joint_err_rad"] = f.tracking.waist_joint_err_rad.into();
     s["fixed_cases"] = serde_json::to_value(&f.fixed)?;
     s["seed"] = seed.into();
     s["training_seed"] = cfg.env.seed.into();

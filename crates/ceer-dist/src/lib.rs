@@ -93,6 +93,25 @@ mod backend {
             }
         }
 
+        /// Waits for the non-blocking `req` ([`Self::wait`]: a deadline, then the check-in).
+        fn wait_for<'a, D: ?Sized, S: mpi::request::Scope<'a>>(
+            &self,
+            what: &str,
+            req: mpi::request::Request<'a, D, S>,
+        ) {
+            let mut req = Some(req);
+            self.wait(what, || match req.take() {
+                Some(r) => match r.test() {
+                    Ok(_) => true,
+                    Err(r) => {
+                        req = Some(r);
+                        false
+                    }
+                },
+                None => true,
+            });
+        }
+
         /// After a timeout: every live rank reports to rank 0, which names the ranks that did
         /// not; then the job is aborted.
         fn stop_naming_missing(&self, what: &str) -> ! {
@@ -180,22 +199,13 @@ mod backend {
         fn all_reduce_sum(&self, buf: &mut [f64]) -> Result<(), String> {
             let send = buf.to_vec();
             mpi::request::scope(|scope| {
-                let mut req = Some(self.world.immediate_all_reduce_into(
+                let req = self.world.immediate_all_reduce_into(
                     scope,
                     &send[..],
                     buf,
                     SystemOperation::sum(),
-                ));
-                self.wait("all-reduce", || match req.take() {
-                    Some(r) => match r.test() {
-                        Ok(_) => true,
-                        Err(r) => {
-                            req = Some(r);
-                            false
-                        }
-                    },
-                    None => true,
-                });
+                );
+                self.wait_for("all-reduce", req);
             });
             Ok(())
         }
@@ -204,21 +214,10 @@ mod backend {
             let mut all = vec![0u64; self.size()];
             let send = [value];
             mpi::request::scope(|scope| {
-                let mut req = Some(self.world.immediate_all_gather_into(
-                    scope,
-                    &send[..],
-                    &mut all[..],
-                ));
-                self.wait("weight-checksum all-gather", || match req.take() {
-                    Some(r) => match r.test() {
-                        Ok(_) => true,
-                        Err(r) => {
-                            req = Some(r);
-                            false
-                        }
-                    },
-                    None => true,
-                });
+                let req = self
+                    .world
+                    .immediate_all_gather_into(scope, &send[..], &mut all[..]);
+                self.wait_for("weight-checksum all-gather", req);
             });
             Ok(all)
         }

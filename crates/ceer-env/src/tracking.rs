@@ -106,6 +106,10 @@ pub struct TrackingReport {
     /// Diagnostic, with the arm feed-forward: RMS over the arm joints of `q − q_ik` (rad).
     #[serde(default)]
     pub arm_joint_err_rad: Option<f64>,
+    /// Diagnostic: RMS over the three waist joints of `q − q_default` (rad). The IK (and the
+    /// hand command's frame) hold the waist at its default pose, so the hands ride on its error.
+    #[serde(default)]
+    pub waist_joint_err_rad: f64,
     /// Policy steps (over all environments) the means are over.
     pub measured_steps: usize,
 }
@@ -135,6 +139,7 @@ struct Errors {
     hand_pelvis_m: f64,
     ik_m: f64,
     arm_q_rad: f64,
+    waist_rad: f64,
 }
 
 impl Errors {
@@ -146,7 +151,27 @@ impl Errors {
         self.hand_pelvis_m += o.hand_pelvis_m;
         self.ik_m += o.ik_m;
         self.arm_q_rad += o.arm_q_rad;
+        self.waist_rad += o.waist_rad;
     }
+}
+
+/// RMS over the waist joints of env `e`'s deviation from the default pose (rad).
+fn waist_error(env: &G1Env, e: usize) -> f64 {
+    let v = EnvView {
+        model: &env.model,
+        state: &env.state,
+        data: &env.data,
+        env: e,
+    };
+    let joints: Vec<usize> = ["waist_yaw_joint", "waist_roll_joint", "waist_pitch_joint"]
+        .iter()
+        .filter_map(|n| env.model.joint_index(n))
+        .collect();
+    let sq: f64 = joints
+        .iter()
+        .map(|&j| (v.q(j) - env.default_pose()[j]).powi(2))
+        .sum();
+    (sq / joints.len().max(1) as f64).sqrt()
 }
 
 /// The arm diagnostics of env `e` (pelvis-frame hand error, IK residual, arm joint error), the
@@ -283,6 +308,7 @@ pub fn run_tracking(
                 let mut err = errors(&v, &state.current, hands);
                 [err.hand_pelvis_m, err.ik_m, err.arm_q_rad] =
                     arm_diagnostics(env, e, &state.current, hands);
+                err.waist_rad = waist_error(env, e);
                 sum.add(err);
                 count += 1;
             }
@@ -301,6 +327,7 @@ pub fn run_tracking(
         hand_pos_err_pelvis_m: mean(sum.hand_pelvis_m),
         arm_ik_err_m: env.arm_ik().map(|_| mean(sum.ik_m)),
         arm_joint_err_rad: env.arm_ik().map(|_| mean(sum.arm_q_rad)),
+        waist_joint_err_rad: mean(sum.waist_rad),
         measured_steps: count,
     })
 }
