@@ -33,7 +33,8 @@ resume=()
 [[ -f "$OUT/$PHASE.ckpt" ]] && resume=(--resume)
 
 # Open MPI's mpirun reads the Slurm allocation (nodes, tasks) itself and starts the ranks
-# through Slurm; `srun --mpi=pmi2 "$CEER" …` works too (ceer reads PMI_SIZE).
+# through Slurm; a direct `srun --mpi=pmix "$CEER" …` works too (ceer reads SLURM_STEP_NUM_TASKS;
+# Debian's Open MPI 4.1 has no PMI2 support, so `--mpi=pmi2` fails in MPI_Init).
 mpirun -np "$NTASKS" "$CEER" train stage1 --phase "$PHASE" --config "$CONFIG" \
     --num-envs "$ENVS" --threads 1 --mpi-timeout-s "$TIMEOUT_S" --out "$OUT" \
     "${resume[@]}" "$@" &

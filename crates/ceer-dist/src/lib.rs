@@ -10,11 +10,13 @@
 use std::time::Duration;
 
 /// The number of processes of the MPI job that started this process, read from the
-/// launcher's environment: Open MPI's `mpirun` (`OMPI_COMM_WORLD_SIZE`) or a PMI launcher such
-/// as Slurm's `srun --mpi=pmi2` (`PMI_SIZE`); `None` when no launcher started it. A job of one
-/// process runs as a plain single-process run.
+/// launcher's environment: Open MPI's `mpirun` (`OMPI_COMM_WORLD_SIZE`), a PMI launcher
+/// (`PMI_SIZE`), or Slurm's `srun` (`SLURM_STEP_NUM_TASKS`, the tasks of this job step: `srun
+/// --mpi=pmix` sets neither of the others); `None` when no launcher started it. A job of one
+/// process runs as a plain single-process run. The batch script of a Slurm job is not a
+/// multi-task step, so `ceer` run directly in it (not through `srun` or `mpirun`) is one process.
 pub fn launch_size() -> Option<usize> {
-    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE"]
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "SLURM_STEP_NUM_TASKS"]
         .iter()
         .find_map(|v| std::env::var(v).ok()?.trim().parse().ok())
 }
