@@ -98,6 +98,15 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// The largest element-wise difference of two equally long vectors.
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max)
+}
+
 fn weights(ckpt: &Path) -> Vec<f32> {
     let device: Device = train_device("ndarray").unwrap();
     let sections = read_sections(ckpt).unwrap();
@@ -130,16 +139,8 @@ fn two_ranks_train_the_weights_of_one_process() {
         let first = a.join("teacher-000001.ckpt");
         weights(&first)
     };
-    let moved = wa
-        .iter()
-        .zip(&initial)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max);
-    let diff = wa
-        .iter()
-        .zip(&wb)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max);
+    let moved = max_abs_diff(&wa, &initial);
+    let diff = max_abs_diff(&wa, &wb);
     eprintln!("one process vs 2 ranks: max |Δw| {diff:.3e} (iterations 1 → 5 moved {moved:.3e})");
     assert_eq!(wa.len(), wb.len());
     assert!(diff <= 1e-4, "max |Δw| = {diff}");
@@ -250,16 +251,8 @@ fn two_ranks_train_the_stage2_teacher_of_one_process() {
         weights(&c.join("teacher.ckpt")),
         weights(&b.join("teacher.ckpt")),
     );
-    let moved = wa
-        .iter()
-        .zip(&initial)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max);
-    let diff = wa
-        .iter()
-        .zip(&wb)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max);
+    let moved = max_abs_diff(&wa, &initial);
+    let diff = max_abs_diff(&wa, &wb);
     eprintln!(
         "stage 2, one process vs 2 ranks: max |Δw| {diff:.3e} (iterations 1 → 5 moved {moved:.3e})"
     );
@@ -342,14 +335,8 @@ fn two_ranks_distil_the_student_of_one_process() {
         text(&two)
     );
     let (xa, xb) = (student_actions(&a, &obs), student_actions(&b, &obs));
-    let max_abs = |x: &[f32], y: &[f32]| {
-        x.iter()
-            .zip(y)
-            .map(|(p, q)| (p - q).abs())
-            .fold(0.0f32, f32::max)
-    };
-    let diff = max_abs(&xa, &xb);
-    let moved = max_abs(&xa, &after_one);
+    let diff = max_abs_diff(&xa, &xb);
+    let moved = max_abs_diff(&xa, &after_one);
     eprintln!(
         "student, one process vs 2 ranks: max |Δa| {diff:.3e} (iterations 1 → 4 moved {moved:.3e})"
     );
@@ -386,11 +373,7 @@ fn two_ranks_distil_the_student_of_one_process() {
         weights(&a.join("finetune.ckpt")),
         weights(&b.join("finetune.ckpt")),
     );
-    let diff = wa
-        .iter()
-        .zip(&wb)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max);
+    let diff = max_abs_diff(&wa, &wb);
     eprintln!("finetune, one process vs 2 ranks: max |Δw| {diff:.3e}");
     assert!(diff <= 1e-4, "max |Δw| = {diff}");
     std::fs::remove_dir_all(&a).ok();
@@ -469,17 +452,10 @@ fn two_ranks_distil_the_stage2_expert_of_one_process() {
         "{}",
         text(&two)
     );
-    let max_abs = |x: &[f32], y: &[f32]| {
-        assert_eq!(x.len(), y.len());
-        x.iter()
-            .zip(y)
-            .map(|(p, q)| (p - q).abs())
-            .fold(0.0f32, f32::max)
-    };
     let ((fa, aa), (fb, ab), (fc, ac)) =
         (expert_outputs(&a), expert_outputs(&b), expert_outputs(&c));
-    let (df, da) = (max_abs(&fa, &fb), max_abs(&aa, &ab));
-    let (mf, ma) = (max_abs(&fa, &fc), max_abs(&aa, &ac));
+    let (df, da) = (max_abs_diff(&fa, &fb), max_abs_diff(&aa, &ab));
+    let (mf, ma) = (max_abs_diff(&fa, &fc), max_abs_diff(&aa, &ac));
     eprintln!(
         "stage-2 expert, one process vs 2 ranks: force head max |Δ| {df:.3e} (1 → 3 iterations moved {mf:.3e}), actor {da:.3e} (moved {ma:.3e})"
     );

@@ -65,14 +65,8 @@ pub struct Stage1Args {
     /// Physics backend of the environments (shorthand for `--set backend=…`).
     #[arg(long, value_enum)]
     backend: Option<PhysicsBackend>,
-    /// Under an MPI launcher (`mpirun -np N`, `srun`): seconds a rank waits in one collective
-    /// before the run stops, naming the ranks that did not arrive.
-    #[arg(long, default_value_t = 120)]
-    mpi_timeout_s: u64,
-    /// Under an MPI launcher: every this many iterations the ranks compare a checksum of their
-    /// weights and stop, naming the rank that differs (0: never).
-    #[arg(long, default_value_t = 10)]
-    mpi_check_every: usize,
+    #[command(flatten)]
+    mpi: super::mpi::MpiArgs,
 }
 
 /// The shorthand flags as `--set` overrides, before the explicit ones (which win).
@@ -125,14 +119,12 @@ pub fn run(args: Stage1Args) -> Result<()> {
         resume: args.resume,
         overwrite: args.overwrite,
     };
-    if ceer_dist::launch_size().is_some_and(|n| n > 1) {
-        let timeout = std::time::Duration::from_secs(args.mpi_timeout_s.max(1));
-        let collective = super::mpi::collective(timeout)?;
-        return ceer_stages::stage1::run_teacher_distributed(
+    if let Some(collective) = args.mpi.collective_if_launched()? {
+        return ceer_stages::stage1::run_distributed(
             &cfg,
             &run,
             collective,
-            args.mpi_check_every,
+            args.mpi.mpi_check_every,
         );
     }
     ceer_stages::stage1::run(&cfg, &run)

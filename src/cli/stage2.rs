@@ -51,14 +51,8 @@ pub struct Stage2Args {
     /// CPU threads (0: every core).
     #[arg(long, default_value_t = 0)]
     threads: usize,
-    /// Under an MPI launcher (`mpirun -np N`, `srun`; teacher phase only): seconds a rank waits
-    /// in one collective before the run stops, naming the ranks that did not arrive.
-    #[arg(long, default_value_t = 120)]
-    mpi_timeout_s: u64,
-    /// Under an MPI launcher: every this many iterations the ranks compare a checksum of their
-    /// weights and stop, naming the rank that differs (0: never).
-    #[arg(long, default_value_t = 10)]
-    mpi_check_every: usize,
+    #[command(flatten)]
+    mpi: super::mpi::MpiArgs,
 }
 
 /// The shorthand flags as `--set` overrides, before the explicit ones.
@@ -101,10 +95,9 @@ pub fn run(args: Stage2Args) -> Result<()> {
     init_threads(args.threads);
     tune_allocator();
     ceer_stages::interrupt::install();
-    let distributed = ceer_dist::launch_size().is_some_and(|n| n > 1);
     if args.expert == "all" {
         anyhow::ensure!(
-            !distributed,
+            !super::mpi::launched(),
             "--expert all under an MPI launcher: launch one data-parallel run per policy"
         );
         return run_all(args);
@@ -170,14 +163,12 @@ fn run_one(args: Stage2Args) -> Result<()> {
         out,
         resume: args.resume,
     };
-    if ceer_dist::launch_size().is_some_and(|n| n > 1) {
-        let timeout = std::time::Duration::from_secs(args.mpi_timeout_s.max(1));
-        let collective = super::mpi::collective(timeout)?;
-        return ceer_stages::stage2::run_teacher_distributed(
+    if let Some(collective) = args.mpi.collective_if_launched()? {
+        return ceer_stages::stage2::run_distributed(
             &cfg,
             &opts,
             collective,
-            args.mpi_check_every,
+            args.mpi.mpi_check_every,
         );
     }
     ceer_stages::stage2::run(&cfg, &opts)

@@ -487,7 +487,7 @@ fn ppo_phase(
                 m.action_std
             );
         }
-        let interrupted = interrupted_anywhere(&runner)?;
+        let interrupted = interrupted_anywhere(runner.dist.as_ref())?;
         if writer && (interrupted || runner.iteration.is_multiple_of(save_every)) {
             runner.save_checkpoint_keeping(&ckpt, cfg.keep_checkpoints)?;
             runner.add_logging_time(logging_start.elapsed().as_secs_f64());
@@ -561,9 +561,9 @@ pub(crate) fn hang_if_injected(rank: usize, iteration: usize) {
 
 /// Whether an interrupt was requested in this process or, in a data-parallel run, in any rank
 /// (so that every rank stops after the same iteration).
-pub(crate) fn interrupted_anywhere<E: ceer_learn::VecEnv>(runner: &Runner<E>) -> Result<bool> {
+pub(crate) fn interrupted_anywhere(dist: Option<&Distributed>) -> Result<bool> {
     let here = crate::interrupt::requested();
-    let Some(d) = &runner.dist else {
+    let Some(d) = dist else {
         return Ok(here);
     };
     let mut flag = [f64::from(u8::from(here))];
@@ -587,13 +587,13 @@ pub fn adapt_force_scale(env: &mut G1Env, cfg: &Stage1Config, mean_episode_lengt
     }
 }
 
-/// The teacher phase as one rank of a data-parallel run (`mpirun -np N ceer train stage1
-/// --phase teacher …`, issue 20): this rank steps its slice of the `env.num_envs` global
+/// One phase (teacher, student or finetune) as one rank of a data-parallel run (`mpirun -np N
+/// ceer train stage1 --phase P …`, issue 20): this rank steps its slice of the `env.num_envs` global
 /// environments (keyed by their global indices), every minibatch's gradient is summed over the
 /// ranks, rank 0 alone writes the config, checkpoints and metrics, and every `check_every`
 /// iterations the ranks compare a checksum of their weights. A resumed run (under any number
 /// of ranks) restarts its environments from a reset.
-pub fn run_teacher_distributed(
+pub fn run_distributed(
     cfg: &Stage1Config,
     args: &Stage1Run,
     collective: Box<dyn Collective>,
@@ -875,14 +875,7 @@ fn student_on(
             m.skipped_updates,
             steps_per_iteration as f64 / secs
         ));
-        let interrupted = match &distiller.dist {
-            None => crate::interrupt::requested(),
-            Some(d) => {
-                let mut flag = [f64::from(u8::from(crate::interrupt::requested()))];
-                d.sum(&mut flag, "the interrupt flag")?;
-                flag[0] > 0.0
-            }
-        };
+        let interrupted = interrupted_anywhere(distiller.dist.as_ref())?;
         if writer && (interrupted || m.iteration.is_multiple_of(10)) {
             save(&distiller, &csv)?;
         }

@@ -291,12 +291,12 @@ pub fn run(cfg: &Stage2Config, opts: &Stage2Options) -> Result<()> {
     Ok(())
 }
 
-/// The Stage-2 teacher of `cfg` as one rank of a data-parallel run (issue 20; `mpirun -np N ceer
-/// train stage2 --phase teacher …`): this rank steps its slice of the `num_envs` global
+/// The Stage-2 teacher or student phase of `cfg` as one rank of a data-parallel run (issue 20;
+/// `mpirun -np N ceer train stage2 --phase teacher|student …`): this rank steps its slice of the `num_envs` global
 /// hierarchy environments ([`build_hier_slice`]), and the PPO update all-reduces every
-/// minibatch's gradient as in the Stage-1 teacher ([`crate::stage1::run_teacher_distributed`]).
+/// minibatch's gradient as in the Stage-1 teacher ([`crate::stage1::run_distributed`]).
 /// Rank 0 alone writes; `--resume` continues under any number of ranks, or in one process.
-pub fn run_teacher_distributed(
+pub fn run_distributed(
     cfg: &Stage2Config,
     opts: &Stage2Options,
     collective: Box<dyn Collective>,
@@ -494,7 +494,7 @@ impl<'a> Stage2Run<'a> {
                         / stats.hand_targets.max(1) as f64
                 );
             }
-            let interrupted = crate::stage1::interrupted_anywhere(&runner)?;
+            let interrupted = crate::stage1::interrupted_anywhere(runner.dist.as_ref())?;
             if writer && (interrupted || runner.iteration.is_multiple_of(every)) {
                 runner.save_checkpoint(&ckpt)?;
                 runner.add_logging_time(logging_start.elapsed().as_secs_f64());
