@@ -276,6 +276,7 @@ fn summary(f: &Figures, cfg: &Stage1Config, seed: u64) -> Result<serde_json::Val
     s["tracking_arm_ik_err_m"] = f.tracking.arm_ik_err_m.into();
     s["tracking_arm_joint_err_rad"] = f.tracking.arm_joint_err_rad.into();
     s["tracking_waist_joint_err_rad"] = f.tracking.waist_joint_err_rad.into();
+    s["tracking_falls_by_pushed_link"] = falls_by_pushed_link(&f.tracking.fall_events);
     s["fixed_cases"] = serde_json::to_value(&f.fixed)?;
     s["seed"] = seed.into();
     s["training_seed"] = cfg.env.seed.into();
@@ -285,6 +286,21 @@ fn summary(f: &Figures, cfg: &Stage1Config, seed: u64) -> Result<serde_json::Val
     s["kd"] = serde_json::to_value(&f.student.kd)?;
     s["pd_only"] = stiffness_summary(&f.pd_only);
     Ok(s)
+}
+
+/// Tracking falls counted by the link pushed hardest in the second before each (`none`: no
+/// push), with how many of them fell while walking (the details are in `tracking.json`).
+fn falls_by_pushed_link(events: &[ceer_env::tracking::FallEvent]) -> serde_json::Value {
+    let mut by_link = serde_json::Map::new();
+    for e in events {
+        let name = e.link.clone().unwrap_or_else(|| "none".into());
+        let entry = by_link
+            .entry(name)
+            .or_insert_with(|| serde_json::json!({"falls": 0, "walking": 0}));
+        entry["falls"] = (entry["falls"].as_u64().unwrap_or(0) + 1).into();
+        entry["walking"] = (entry["walking"].as_u64().unwrap_or(0) + u64::from(e.walking)).into();
+    }
+    serde_json::Value::Object(by_link)
 }
 
 fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {

@@ -112,6 +112,99 @@ pub struct TrackingReport {
     pub waist_joint_err_rad: f64,
     /// Policy steps (over all environments) the means are over.
     pub measured_steps: usize,
+    /// What pushed each episode that fell, in the order they fell.
+    #[serde(default)]
+    pub fall_events: Vec<FallEvent>,
+}
+
+/// The push that preceded a fall in [`run_tracking`]: the largest training force on any link
+/// over the last [`FALL_LOOKBACK_S`] before the fall.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FallEvent {
+    /// The episode (environment).
+    pub env: usize,
+    /// Time of the fall from the episode start (s).
+    pub time_s: f64,
+    /// Whether the command at the fall asked for a planar velocity or a yaw rate.
+    pub walking: bool,
+    /// Base tilt from upright at the fall (rad).
+    pub tilt_rad: f64,
+    /// Pelvis height at the fall (m).
+    pub height_m: f64,
+    /// The pushed link with the largest force in the look-back window (`None`: no push).
+    pub link: Option<String>,
+    /// That force's magnitude (N).
+    pub peak_force_n: f64,
+    /// That force in the heading frame of its step (N).
+    pub peak_force_heading_n: [f64; 3],
+    /// How long before the fall the peak was (s).
+    pub peak_before_fall_s: f64,
+}
+
+/// How far back before a fall [`FallEvent`] looks for the push (s).
+pub const FALL_LOOKBACK_S: f64 = 1.0;
+
+/// The largest push on env `e` in one step: `(link, force in the heading frame, |F|)`.
+type StepPush = Option<(usize, [f64; 3], f64)>;
+
+fn largest_push(env: &G1Env, e: usize) -> StepPush {
+    let view = EnvView {
+        model: &env.model,
+        state: &env.state,
+        data: &env.data,
+        env: e,
+    };
+    (0..env.perturbations.links().len())
+        .map(|l| {
+            let f = env.perturbations.force_world(e, l).map(f64::from);
+            (l, view.world_to_heading(f), DVec3::from(f).length())
+        })
+        .filter(|p| p.2 > 0.0)
+        .max_by(|a, b| a.2.total_cmp(&b.2))
+}
+
+/// The [`FallEvent`] of env `e` falling at step `k` after the pushes `recent` (oldest first).
+fn fall_event(
+    env: &G1Env,
+    e: usize,
+    k: usize,
+    recent: &std::collections::VecDeque<StepPush>,
+) -> FallEvent {
+    let dt = env.policy_dt();
+    let view = EnvView {
+        model: &env.model,
+        state: &env.state,
+        data: &env.data,
+        env: e,
+    };
+    let tilt_rad = (-view.projected_gravity()[2]).clamp(-1.0, 1.0).acos();
+    let command = &env.commands.envs[e].current;
+    let walking = command.lin_vel.iter().any(|v| *v != 0.0) || command.yaw_rate != 0.0;
+    let peak = recent
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| p.map(|p| (i, p)))
+        .max_by(|a, b| a.1.2.total_cmp(&b.1.2));
+    let (link, peak_force_n, peak_force_heading_n, peak_before_fall_s) = match peak {
+        Some((i, (l, f, m))) => (
+            Some(env.perturbations.links()[l].name.clone()),
+            m,
+            f,
+            (recent.len() - 1 - i) as f64 * dt,
+        ),
+        None => (None, 0.0, [0.0; 3], 0.0),
+    };
+    FallEvent {
+        env: e,
+        time_s: (k + 1) as f64 * dt,
+        walking,
+        tilt_rad,
+        height_m: view.base_pos_world()[2],
+        link,
+        peak_force_n,
+        peak_force_heading_n,
+        peak_before_fall_s,
+    }
 }
 
 /// The environment settings of [`run_tracking`] derived from a training config.
@@ -283,13 +376,28 @@ pub fn run_tracking(
     let mut goals: Vec<Command> = (0..n).map(|e| env.commands.envs[e].goal).collect();
     let mut since_target_s = vec![0.0; n];
     let (mut sum, mut count) = (Errors::default(), 0usize);
+    let lookback = (FALL_LOOKBACK_S / dt).round().max(1.0) as usize;
+    let mut recent_pushes = vec![std::collections::VecDeque::with_capacity(lookback + 1); n];
+    let mut fall_events = Vec::new();
     for k in 0..steps {
         let out = env.try_step(&actions)?;
-        for (f, t) in fell.iter_mut().zip(&out.terminated) {
-            *f |= *t;
-        }
+        let terminated = out.terminated.clone();
         if k + 1 < steps {
             actions = policy.act(out, n)?;
+        }
+        for e in 0..n {
+            if fell[e] {
+                continue;
+            }
+            let recent = &mut recent_pushes[e];
+            if recent.len() == lookback {
+                recent.pop_front();
+            }
+            recent.push_back(largest_push(env, e));
+            if terminated[e] {
+                fell[e] = true;
+                fall_events.push(fall_event(env, e, k, recent));
+            }
         }
         for e in (0..n).filter(|&e| !fell[e]) {
             let state = &env.commands.envs[e];
@@ -329,6 +437,7 @@ pub fn run_tracking(
         arm_joint_err_rad: env.arm_ik().map(|_| mean(sum.arm_q_rad)),
         waist_joint_err_rad: mean(sum.waist_rad),
         measured_steps: count,
+        fall_events,
     })
 }
 

@@ -613,3 +613,71 @@ fn env_steps_are_bit_identical_for_any_thread_count() {
     assert_eq!(one, trajectory_bits(2), "1 vs 2 threads");
     assert_eq!(one, trajectory_bits(3), "1 vs 3 threads");
 }
+
+/// A tracking fall names the push before it. PD alone on the stand gains, pushed only on the
+/// torso with up to 600 N, falls, and each event names the torso with a force
+/// no larger than the maximum, whose heading-frame vector has the reported magnitude; unpushed,
+/// PD alone on the deployed gains falls with no push named. One event per fall, in time order.
+#[test]
+fn tracking_fall_events_name_the_push_before_the_fall() {
+    use ceer_env::perturbation::StepRange;
+    use ceer_env::policy::ZeroAction;
+    use ceer_env::tracking::{TrackingConfig, run_tracking};
+    let tracking = TrackingConfig {
+        episodes: 4,
+        episode_s: 8.0,
+        ..TrackingConfig::default()
+    };
+    for (actuation, pushed) in [
+        (ActuationKind::Stand, true),
+        (ActuationKind::Deployed, false),
+    ] {
+        let mut cfg = EnvConfig {
+            num_envs: 4,
+            seed: 5,
+            actuation,
+            perturb: pushed,
+            randomize: RandomizeConfig::none(),
+            ..EnvConfig::default()
+        };
+        let p = &mut cfg.perturbation;
+        p.links = vec!["torso_link".into()];
+        p.max_force_n = 600.0;
+        p.zero_force_prob = 0.0;
+        p.rest_steps = StepRange::new(5, 10);
+        p.hold_steps = StepRange::new(100, 200);
+        let mut env = G1Env::new(cfg).unwrap();
+        let mut policy = ZeroAction {
+            action_dim: env.action_dim(),
+        };
+        let report = run_tracking(&mut env, &mut policy, &tracking).unwrap();
+        // Unpushed, the deployed gains fall every time; the stand gains fall to large pushes.
+        let least = if pushed { 2 } else { 4 };
+        assert!(
+            report.falls >= least,
+            "{actuation:?}: {} falls",
+            report.falls
+        );
+        assert_eq!(report.fall_events.len(), report.falls);
+        let times: Vec<f64> = report.fall_events.iter().map(|e| e.time_s).collect();
+        assert!(times.windows(2).all(|w| w[0] <= w[1]), "{times:?}");
+        for e in &report.fall_events {
+            assert!(e.time_s > 0.0 && e.time_s <= 8.0, "{e:?}");
+            assert!(e.tilt_rad > 1.0 - 1e-9 || e.height_m < 0.45 + 1e-9, "{e:?}");
+            if pushed {
+                assert_eq!(e.link.as_deref(), Some("torso_link"), "{e:?}");
+                let f = e.peak_force_heading_n;
+                let norm = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+                assert!((norm - e.peak_force_n).abs() < 1e-3, "{e:?}");
+                assert!(
+                    e.peak_force_n > 0.0 && e.peak_force_n <= 600.0 + 1e-3,
+                    "{e:?}"
+                );
+                assert!(e.peak_before_fall_s < 1.0 + 1e-9, "{e:?}");
+            } else {
+                assert_eq!(e.link, None, "{e:?}");
+                assert_eq!(e.peak_force_n, 0.0, "{e:?}");
+            }
+        }
+    }
+}
