@@ -148,12 +148,7 @@ pub const FALL_LOOKBACK_S: f64 = 1.0;
 type StepPush = Option<(usize, [f64; 3], f64)>;
 
 fn largest_push(env: &G1Env, e: usize) -> StepPush {
-    let view = EnvView {
-        model: &env.model,
-        state: &env.state,
-        data: &env.data,
-        env: e,
-    };
+    let view = env.view(e);
     (0..env.perturbations.links().len())
         .map(|l| {
             let f = env.perturbations.force_world(e, l).map(f64::from);
@@ -171,12 +166,7 @@ fn fall_event(
     recent: &std::collections::VecDeque<StepPush>,
 ) -> FallEvent {
     let dt = env.policy_dt();
-    let view = EnvView {
-        model: &env.model,
-        state: &env.state,
-        data: &env.data,
-        env: e,
-    };
+    let view = env.view(e);
     let tilt_rad = (-view.projected_gravity()[2]).clamp(-1.0, 1.0).acos();
     let command = &env.commands.envs[e].current;
     let walking = command.lin_vel.iter().any(|v| *v != 0.0) || command.yaw_rate != 0.0;
@@ -250,12 +240,7 @@ impl Errors {
 
 /// RMS over the waist joints of env `e`'s deviation from the default pose (rad).
 fn waist_error(env: &G1Env, e: usize) -> f64 {
-    let v = EnvView {
-        model: &env.model,
-        state: &env.state,
-        data: &env.data,
-        env: e,
-    };
+    let v = env.view(e);
     let joints: Vec<usize> = ["waist_yaw_joint", "waist_roll_joint", "waist_pitch_joint"]
         .iter()
         .filter_map(|n| env.model.joint_index(n))
@@ -270,12 +255,7 @@ fn waist_error(env: &G1Env, e: usize) -> f64 {
 /// The arm diagnostics of env `e` (pelvis-frame hand error, IK residual, arm joint error), the
 /// last two zero without the arm feed-forward.
 fn arm_diagnostics(env: &G1Env, e: usize, c: &Command, hand_frames: [usize; 2]) -> [f64; 3] {
-    let v = EnvView {
-        model: &env.model,
-        state: &env.state,
-        data: &env.data,
-        env: e,
-    };
+    let v = env.view(e);
     let r = mat3(&v.base_rot());
     let dist = |a: DVec3, b: [f64; 3]| (a - DVec3::from(b)).length();
     let pelvis = hand_frames
@@ -407,12 +387,7 @@ pub fn run_tracking(
             }
             since_target_s[e] += dt;
             if since_target_s[e] > cfg.settle_after_target_s + 1e-9 {
-                let v = EnvView {
-                    model: &env.model,
-                    state: &env.state,
-                    data: &env.data,
-                    env: e,
-                };
+                let v = env.view(e);
                 let mut err = errors(&v, &state.current, hands);
                 [err.hand_pelvis_m, err.ik_m, err.arm_q_rad] =
                     arm_diagnostics(env, e, &state.current, hands);
@@ -653,12 +628,7 @@ pub fn run_fixed_cases_traced(
             actions = policy.act(out, n)?;
         }
         for e in (0..n).filter(|&e| !fell[e]) {
-            let v = EnvView {
-                model: &env.model,
-                state: &env.state,
-                data: &env.data,
-                env: e,
-            };
+            let v = env.view(e);
             let (lin, yaw_rate) = base_velocity(&v);
             let sent = &env.last_sent_actions()[e * na..(e + 1) * na];
             let change: f64 = sent
