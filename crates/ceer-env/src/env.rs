@@ -67,6 +67,10 @@ pub struct ObsConfig {
     pub history: usize,
     /// Uniform noise half-width per actor term, `(term, scale)`; others are noise-free.
     pub noise: Vec<(ObsTerm, f64)>,
+    /// Diagnostic ablation: these terms are written as zeros in the actor and critic frames
+    /// (their width stays), so an evaluation can show what a trained policy does without them.
+    /// Empty in training.
+    pub zeroed: Vec<ObsTerm>,
 }
 
 impl Default for ObsConfig {
@@ -102,6 +106,7 @@ impl Default for ObsConfig {
                 (JointPos, 0.01),
                 (JointVel, 1.5),
             ],
+            zeroed: Vec::new(),
         }
     }
 }
@@ -1017,6 +1022,15 @@ impl G1Env {
         }
     }
 
+    /// Writes `term`'s values, or zeros for a term of `obs.zeroed`.
+    fn write_term(&self, term: ObsTerm, v: &EnvView<'_>, t: &TermInputs<'_>, out: &mut [f32]) {
+        if self.cfg.obs.zeroed.contains(&term) {
+            out.fill(0.0);
+        } else {
+            term.write(v, t, out);
+        }
+    }
+
     /// The critic observation of env `e` (noise-free).
     fn critic_frame(&self, e: usize, out: &mut [f32]) {
         let v = self.view(e);
@@ -1025,7 +1039,7 @@ impl G1Env {
         let mut k = 0;
         for term in &self.cfg.obs.critic {
             let d = term.dim(&self.model, self.cfg.commands.interface, n_pert);
-            term.write(&v, &t, &mut out[k..k + d]);
+            self.write_term(*term, &v, &t, &mut out[k..k + d]);
             k += d;
         }
     }
@@ -1227,7 +1241,7 @@ impl G1Env {
         );
         for term in &self.cfg.obs.actor {
             let d = term.dim(&self.model, iface, n_pert);
-            term.write(&v, &t, &mut out[k..k + d]);
+            self.write_term(*term, &v, &t, &mut out[k..k + d]);
             if let Some((_, scale)) = self.cfg.obs.noise.iter().find(|(n, _)| n == term) {
                 for x in &mut out[k..k + d] {
                     *x += rng.range(-scale, *scale) as f32;

@@ -681,3 +681,54 @@ fn tracking_fall_events_name_the_push_before_the_fall() {
         }
     }
 }
+
+/// `obs.zeroed` blinds a policy to a term and to nothing else: under the same pushes, the
+/// zeroed env's critic frame has zeros where the forces were (which are nonzero in the plain
+/// env) and is bit-identical elsewhere, and the physics does not change (same rewards).
+#[test]
+fn zeroed_terms_read_zero_and_change_nothing_else() {
+    use ceer_env::terms::ObsTerm;
+    let make = |zeroed: Vec<ObsTerm>| {
+        let mut cfg = EnvConfig {
+            num_envs: 3,
+            seed: 4,
+            ..EnvConfig::default()
+        };
+        cfg.obs.zeroed = zeroed;
+        G1Env::new(cfg).unwrap()
+    };
+    let mut plain = make(Vec::new());
+    let mut blind = make(vec![ObsTerm::ExternalForces]);
+    // The force slice of the critic frame: the terms before it, then 3 per pushed link.
+    let cfg = plain.config().clone();
+    let n_pert = plain.perturbed_bodies().len();
+    let at = cfg
+        .obs
+        .critic
+        .iter()
+        .take_while(|t| **t != ObsTerm::ExternalForces)
+        .map(|t| t.dim(&plain.model, cfg.commands.interface, n_pert))
+        .sum::<usize>();
+    let forces = at..at + 3 * n_pert;
+    let width = plain.critic_obs_dim();
+    plain.reset();
+    blind.reset();
+    let zeros = vec![0.0; 3 * plain.action_dim()];
+    let mut pushed = 0;
+    for _ in 0..150 {
+        let a = plain.step(&zeros).clone();
+        let b = blind.step(&zeros);
+        assert_eq!(a.rewards, b.rewards);
+        for (ra, rb) in a.critic_obs.chunks(width).zip(b.critic_obs.chunks(width)) {
+            for j in 0..width {
+                if forces.contains(&j) {
+                    assert_eq!(rb[j], 0.0);
+                    pushed += usize::from(ra[j] != 0.0);
+                } else {
+                    assert_eq!(ra[j].to_bits(), rb[j].to_bits(), "critic obs {j}");
+                }
+            }
+        }
+    }
+    assert!(pushed > 0, "no push in 150 steps");
+}
