@@ -54,6 +54,10 @@ impl<'a> EnvView<'a> {
     pub fn projected_gravity(&self) -> [f64; 3] {
         mat_t_vec(&self.base_rot(), [0.0, 0.0, -1.0])
     }
+    /// Tilt of the base from upright: the angle between its z axis and the world's (rad).
+    pub fn tilt_rad(&self) -> f64 {
+        (-self.projected_gravity()[2]).clamp(-1.0, 1.0).acos()
+    }
     /// Heading (yaw of the base x axis) (rad).
     pub fn heading(&self) -> f64 {
         let r = self.base_rot();
@@ -977,8 +981,7 @@ pub fn mean_hand_error_m(v: &EnvView<'_>, hand_frames: [usize; 2], command: &Com
 
 /// Whether the environment has fallen (height or tilt) or its state is not finite.
 pub fn terminated(cfg: &TerminationConfig, v: &EnvView<'_>) -> bool {
-    let g = v.projected_gravity();
-    let tilt = (-g[2]).clamp(-1.0, 1.0).acos();
+    let tilt = v.tilt_rad();
     let h = v.base_pos_world()[2];
     v.data.nonfinite[v.env] || !h.is_finite() || h < cfg.min_height || tilt > cfg.max_tilt
 }

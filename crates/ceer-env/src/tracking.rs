@@ -167,7 +167,6 @@ fn fall_event(
 ) -> FallEvent {
     let dt = env.policy_dt();
     let view = env.view(e);
-    let tilt_rad = (-view.projected_gravity()[2]).clamp(-1.0, 1.0).acos();
     let command = &env.commands.envs[e].current;
     let walking = command.lin_vel.iter().any(|v| *v != 0.0) || command.yaw_rate != 0.0;
     let peak = recent
@@ -188,7 +187,7 @@ fn fall_event(
         env: e,
         time_s: (k + 1) as f64 * dt,
         walking,
-        tilt_rad,
+        tilt_rad: view.tilt_rad(),
         height_m: view.base_pos_world()[2],
         link,
         peak_force_n,
