@@ -17,8 +17,14 @@ new=${2:?usage: $0 OLD_CEER NEW_CEER [ITERATIONS] [REPEATS] [THREADS]}
 iterations=${3:-12}
 repeats=${4:-2}
 threads=${5:-2}
+old=$(realpath "$old")
+new=$(realpath "$new")
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
+# Each build runs on its own built-in defaults: older builds read
+# `experiments/stage1/default.toml` from the working directory when it exists, so the runs
+# start in an empty one.
+cd "$work"
 
 summarise() {
     python3 -c '

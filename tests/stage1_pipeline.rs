@@ -130,3 +130,84 @@ fn median(sorted: &[f64]) -> Option<f64> {
         _ => Some(0.5 * (sorted[n / 2 - 1] + sorted[n / 2])),
     }
 }
+
+/// A teacher trained blind to the push force (`env.obs.zeroed`), then given zero weights on
+/// the force features (`checkpoint zero-inputs`) and shown the force on a fixed scale
+/// (`force_obs_std_n`): the resumed run's normalisers hold the force features at mean 0 and
+/// the fixed deviation, every other feature at its running statistics.
+#[test]
+fn a_blind_teacher_is_shown_the_force_on_a_fixed_scale() {
+    let dir = std::env::temp_dir().join(format!("ceer-stage1-sighted-{}", std::process::id()));
+    let out = dir.to_str().unwrap();
+    let base = [
+        "train",
+        "stage1",
+        "--phase",
+        "teacher",
+        "--num-envs",
+        "16",
+        "--threads",
+        "1",
+        "--out",
+        out,
+    ];
+    ceer(
+        &[
+            &base[..],
+            &[
+                "--iterations",
+                "1",
+                "--set",
+                "env.obs.zeroed=[\"external_forces\"]",
+            ],
+        ]
+        .concat(),
+    );
+    let ckpt = dir.join("teacher.ckpt");
+    let zeroed = ceer(&[
+        "checkpoint",
+        "zero-inputs",
+        ckpt.to_str().unwrap(),
+        ckpt.to_str().unwrap(),
+    ]);
+    let message = String::from_utf8_lossy(&zeroed.stderr);
+    assert!(message.contains("ExternalForces"), "{message}");
+    ceer(
+        &[
+            &base[..],
+            &[
+                "--iterations",
+                "2",
+                "--resume",
+                "--set",
+                "force_obs_std_n=10.0",
+            ],
+        ]
+        .concat(),
+    );
+    let sections = ceer_learn::checkpoint::read_sections(&ckpt).unwrap();
+    let header = ceer_learn::checkpoint::read_header(&sections, &ckpt).unwrap();
+    let cfg: ceer_stages::stage1::Stage1Config = ceer_stages::config::load(None, &[]).unwrap();
+    let force = ceer_stages::stage1::privileged_term_indices(
+        &cfg,
+        ceer_env::terms::ObsTerm::ExternalForces,
+    )
+    .unwrap();
+    for norm in [header.obs_norm.unwrap(), header.critic_norm.unwrap()] {
+        let var = norm.variance();
+        for &j in &force {
+            assert_eq!(norm.mean[j], 0.0);
+            assert!(
+                (var[j] - 100.0).abs() < 1e-9,
+                "feature {j}: variance {}",
+                var[j]
+            );
+        }
+        let other = (0..norm.dim()).find(|j| !force.contains(j) && var[*j] > 0.0);
+        assert!(
+            other.is_some(),
+            "the other features keep running statistics"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -1,4 +1,5 @@
-//! `ceer checkpoint`: what a checkpoint holds, and a copy without its environment state.
+//! `ceer checkpoint`: what a checkpoint holds, a copy without its environment state, and a
+//! copy whose networks ignore one observation term (`zero-inputs`).
 //!
 //! A checkpoint of 1024 G1 environments is ~17 MB, of which ~13 MB is the environments' state
 //! (simulator state, command generators, perturbation schedules) that makes `--resume` an exact
@@ -9,7 +10,10 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use ceer_learn::checkpoint::{summarize, write_without_environment};
+use ceer_env::terms::ObsTerm;
+use ceer_learn::checkpoint::{summarize, write_without_environment, zero_input_weights};
+use ceer_stages::config::load;
+use ceer_stages::stage1::{Stage1Config, privileged_term_indices};
 use clap::{Args, Subcommand};
 
 /// Arguments of `ceer checkpoint`.
@@ -37,6 +41,25 @@ enum CheckpointCommand {
         /// Where to write the copy (may equal the input).
         output: PathBuf,
     },
+    /// Write a copy of a Stage-1 teacher checkpoint whose actor and critic ignore one
+    /// privileged observation term (first-layer weights from its features and their Adam
+    /// moments set to zero): the step before showing a teacher trained with the term in
+    /// `env.obs.zeroed` that term, so that its use of the term is learned from a no-op.
+    ZeroInputs {
+        /// The teacher checkpoint to read.
+        input: PathBuf,
+        /// Where to write the copy (may equal the input).
+        output: PathBuf,
+        /// The observation term (its TOML name, e.g. `external_forces`).
+        #[arg(long, default_value = "external_forces")]
+        term: String,
+        /// The Stage-1 config the checkpoint was trained with (its observation layout).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Overrides of that config (`key=value`, dotted keys).
+        #[arg(long = "set")]
+        set: Vec<String>,
+    },
 }
 
 /// Runs `ceer checkpoint …`.
@@ -55,7 +78,40 @@ pub fn run(args: CheckpointArgs) -> Result<()> {
             );
             Ok(())
         }
+        CheckpointCommand::ZeroInputs {
+            input,
+            output,
+            term,
+            config,
+            set,
+        } => zero_inputs(&input, &output, &term, config.as_deref(), &set),
     }
+}
+
+fn zero_inputs(
+    input: &Path,
+    output: &Path,
+    term: &str,
+    config: Option<&Path>,
+    sets: &[String],
+) -> Result<()> {
+    let cfg: Stage1Config = load(config, sets).context("loading the Stage-1 config")?;
+    let term: ObsTerm = toml::Value::String(term.to_string())
+        .try_into()
+        .with_context(|| format!("`{term}` is not an observation term"))?;
+    let inputs = privileged_term_indices(&cfg, term)?;
+    let zeroed = zero_input_weights(input, output, &inputs, &inputs)
+        .with_context(|| format!("zeroing the {term:?} inputs of {}", input.display()))?;
+    eprintln!(
+        "{} → {}: {zeroed} first-layer weights from the {} features of {term:?} (observation \
+         {}..{}) set to zero in the actor and the critic",
+        input.display(),
+        output.display(),
+        inputs.len(),
+        inputs.first().copied().unwrap_or(0),
+        inputs.last().map_or(0, |i| i + 1),
+    );
+    Ok(())
 }
 
 fn info(path: &Path, json: bool) -> Result<()> {

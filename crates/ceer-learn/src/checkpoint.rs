@@ -536,6 +536,79 @@ pub fn model_from_checkpoint(
         })
 }
 
+/// Writes (atomically) a copy of checkpoint `src` whose actor and critic ignore chosen inputs:
+/// the first-layer weights from actor inputs `actor_inputs` and critic inputs `critic_inputs`
+/// (indices into the observation) are set to zero, and so are their fused-Adam moments. The
+/// networks' output no longer depends on those inputs, and their gradients start from zero.
+///
+/// Why: a teacher trained with an input zeroed (`env.obs.zeroed`) never received a gradient on
+/// its weights from that input, which are still at their random initial values; before it is
+/// shown the input, zeroing them makes the switch a no-op at first, so that whatever use of the
+/// input follows is learned. Returns how many weights were zeroed.
+pub fn zero_input_weights(
+    src: &Path,
+    dst: &Path,
+    actor_inputs: &[usize],
+    critic_inputs: &[usize],
+) -> Result<usize> {
+    let bytes = std::fs::read(src).map_err(|e| LearnError::io(src, e))?;
+    let mut sections = Sections::decode(&bytes, src)?;
+    let model = model_from_checkpoint(&sections, src, &Default::default())?;
+    let mut host = host_from_burn(&model);
+    let actor_rows = host.actor.dims[0];
+    let critic_rows = host.critic.dims[0];
+    for (inputs, rows, what) in [
+        (actor_inputs, actor_rows, "actor"),
+        (critic_inputs, critic_rows, "critic"),
+    ] {
+        if let Some(&bad) = inputs.iter().find(|&&i| i >= rows) {
+            return Err(LearnError::ShapeMismatch {
+                path: src.to_path_buf(),
+                message: format!("{what} input {bad} out of range: the {what} has {rows} inputs"),
+            });
+        }
+    }
+    let actor_width = host.actor.dims[1];
+    let critic_width = host.critic.dims[1];
+    let zero_rows = |w: &mut [f32], rows: &[usize], width: usize| {
+        for &i in rows {
+            w[i * width..(i + 1) * width].fill(0.0);
+        }
+    };
+    zero_rows(&mut host.actor.weights[0], actor_inputs, actor_width);
+    zero_rows(&mut host.critic.weights[0], critic_inputs, critic_width);
+    let critic_first = host.num_actor_tensors();
+    let model = crate::fused::write_to_burn(&host, model);
+    let model_bytes = model.into_record().into_bytes().map_err(record_err)?;
+    set_section(&mut sections, "model", model_bytes.to_vec());
+    if let Some(adam_bytes) = sections.get("fused_adam") {
+        let lengths: Vec<usize> = host.tensors().iter().map(|t| t.len()).collect();
+        let mut adam =
+            adam_from_bytes(adam_bytes, &lengths).map_err(|e| LearnError::CorruptCheckpoint {
+                path: src.to_path_buf(),
+                message: e.to_string(),
+            })?;
+        for (tensor, rows, width) in [
+            (0, actor_inputs, actor_width),
+            (critic_first, critic_inputs, critic_width),
+        ] {
+            let m = &mut adam.moments[tensor];
+            zero_rows(&mut m.moment_1, rows, width);
+            zero_rows(&mut m.moment_2, rows, width);
+        }
+        set_section(&mut sections, "fused_adam", adam_to_bytes(&adam));
+    }
+    write_atomic(dst, &sections.encode())?;
+    Ok((actor_inputs.len() * actor_width) + (critic_inputs.len() * critic_width))
+}
+
+fn set_section(sections: &mut Sections, name: &str, bytes: Vec<u8>) {
+    match sections.0.iter_mut().find(|(n, _)| n == name) {
+        Some((_, b)) => *b = bytes,
+        None => sections.0.push((name.to_string(), bytes)),
+    }
+}
+
 #[cfg(test)]
 mod rotating_tests {
     use super::*;

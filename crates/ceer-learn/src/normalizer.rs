@@ -91,6 +91,18 @@ impl RunningNorm {
         self.count = total;
     }
 
+    /// Fixes features `indices` at mean 0 and standard deviation `std` (their statistics are
+    /// overwritten, so call it after every [`RunningNorm::update`]): for inputs with a known
+    /// physical scale that are zero for long stretches of training, where a running estimate
+    /// would divide the first non-zero values by a near-zero deviation.
+    pub fn pin(&mut self, indices: &[usize], std: f64) {
+        let count = self.count.max(1.0);
+        for &j in indices {
+            self.mean[j] = 0.0;
+            self.m2[j] = count * std * std;
+        }
+    }
+
     /// Normalises rows `[n, dim]` in place: `(x − mean) / (std + eps)`; identity before any update.
     pub fn normalize(&self, x: &mut [f32]) {
         if self.count == 0.0 {

@@ -198,6 +198,21 @@ pub struct Runner<E: VecEnv> {
     /// This process's place in a data-parallel run ([`Runner::set_distributed`]); none: the
     /// run is this process alone.
     pub dist: Option<Distributed>,
+    /// Observation features with a fixed normalisation ([`RunningNorm::pin`]); not part of
+    /// the checkpoint (the caller sets them from its config after building or resuming).
+    pub pinned: PinnedFeatures,
+}
+
+/// Features of the actor and critic observations normalised with mean 0 and a fixed standard
+/// deviation instead of their running statistics.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PinnedFeatures {
+    /// Indices into the actor observation.
+    pub actor: Vec<usize>,
+    /// Indices into the critic observation.
+    pub critic: Vec<usize>,
+    /// Their standard deviation (in the observation's units).
+    pub std: f64,
 }
 
 /// Checks that an environment has the widths the runner was built for.
@@ -251,6 +266,7 @@ impl<E: VecEnv> Runner<E> {
             recent: VecDeque::new(),
             history: Vec::new(),
             dist: None,
+            pinned: PinnedFeatures::default(),
         })
     }
 
@@ -410,9 +426,9 @@ impl<E: VecEnv> Runner<E> {
     fn normalized(&mut self, update: bool) -> Result<(Vec<f32>, Vec<f32>)> {
         let mut obs = self.obs.obs.clone();
         let mut cobs = self.obs.critic_obs.clone();
-        for (norm, x) in [
-            (&mut self.obs_norm, &mut obs),
-            (&mut self.critic_norm, &mut cobs),
+        for (norm, x, pinned) in [
+            (&mut self.obs_norm, &mut obs, &self.pinned.actor),
+            (&mut self.critic_norm, &mut cobs, &self.pinned.critic),
         ] {
             if let Some(n) = norm {
                 if update {
@@ -421,6 +437,7 @@ impl<E: VecEnv> Runner<E> {
                         None => n.update(x),
                     }
                 }
+                n.pin(pinned, self.pinned.std);
                 n.normalize(x);
             }
         }

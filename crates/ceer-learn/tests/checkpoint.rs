@@ -226,3 +226,61 @@ fn slim_copy_drops_only_the_environment_state() {
     assert!(err.contains("bad.ckpt"), "{err}");
     assert!(!out.exists());
 }
+
+/// `zero_input_weights` makes the actor and the critic independent of the chosen inputs (a
+/// change of those inputs moves neither output) and leaves every other parameter, the
+/// normaliser and the history bit-for-bit as they were; a resumed run trains on from it.
+#[test]
+fn zeroed_input_weights_make_both_networks_ignore_those_inputs() {
+    use ceer_learn::checkpoint::zero_input_weights;
+    use ceer_learn::fused::host_from_burn;
+    use ceer_learn::fused::mlp::Activations;
+    let dir = tempfile::tempdir().unwrap();
+    let (full_path, _) = saved(dir.path());
+    let out = dir.path().join("zeroed.ckpt");
+    let zeroed = zero_input_weights(&full_path, &out, &[1], &[1]).unwrap();
+    assert_eq!(zeroed, 2 * 16, "one input row of each 16-wide first layer");
+    let cfg = small_config(3);
+    let before = Runner::resume(env(&cfg), &full_path).unwrap();
+    let mut after = Runner::resume(env(&cfg), &out).unwrap();
+    let (b, a) = (
+        host_from_burn(&before.ppo.model),
+        host_from_burn(&after.ppo.model),
+    );
+    let outputs = |net: &ceer_learn::fused::DenseMlp, x: &[f32]| {
+        let mut acts = Activations::default();
+        net.forward(x, 1, &mut acts);
+        acts.outputs.last().unwrap().clone()
+    };
+    for (old, new) in [(&b.actor, &a.actor), (&b.critic, &a.critic)] {
+        let width = old.dims[1];
+        for (l, (wo, wn)) in old.weights.iter().zip(&new.weights).enumerate() {
+            for (k, (x, y)) in wo.iter().zip(wn).enumerate() {
+                if l == 0 && k / width == 1 {
+                    assert_eq!(*y, 0.0);
+                } else {
+                    assert_eq!(x.to_bits(), y.to_bits(), "layer {l} weight {k} changed");
+                }
+            }
+        }
+        assert_eq!(old.biases, new.biases);
+        let base = outputs(new, &[0.3, -0.8, 1.5]);
+        assert_eq!(outputs(new, &[0.3, 5.0, 1.5]), base, "input 1 still acts");
+        assert_ne!(
+            outputs(new, &[-0.9, -0.8, 1.5]),
+            base,
+            "input 0 no longer acts"
+        );
+        assert_ne!(
+            outputs(old, &[0.3, 5.0, 1.5]),
+            outputs(old, &[0.3, -0.8, 1.5])
+        );
+    }
+    assert_eq!(before.obs_norm, after.obs_norm);
+    assert_eq!(before.history, after.history);
+    run(&mut after, 1);
+    let err = zero_input_weights(&full_path, &out, &[3], &[])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("actor input 3 out of range"), "{err}");
+}

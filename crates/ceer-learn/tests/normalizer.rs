@@ -42,3 +42,29 @@ fn fresh_normaliser_is_identity() {
     norm.normalize(&mut x);
     assert_eq!(x, vec![1.5, -2.0]);
 }
+
+/// Pinned features normalise as `x / (std + eps)` whatever the data, and the others keep
+/// their running statistics.
+#[test]
+fn pinned_features_use_the_fixed_scale() {
+    let mut norm = RunningNorm::new(2);
+    let rows: Vec<f32> = (0..100)
+        .flat_map(|i| [i as f32, 0.001 * i as f32])
+        .collect();
+    norm.update(&rows);
+    let unpinned = norm.clone();
+    norm.pin(&[1], 10.0);
+    let mut x = vec![50.0f32, 20.0];
+    norm.normalize(&mut x);
+    assert!(
+        (x[1] as f64 - 20.0 / (10.0 + norm.eps)).abs() < 1e-6,
+        "{x:?}"
+    );
+    let mut y = vec![50.0f32, 20.0];
+    unpinned.normalize(&mut y);
+    assert_eq!(x[0], y[0]);
+    assert!(
+        y[1] > 100.0,
+        "the running scale of a near-constant feature blows it up: {y:?}"
+    );
+}

@@ -31,6 +31,7 @@ use ceer_learn::distill::{DistillConfig, Distiller};
 use ceer_learn::logging::{Curve, Progress, plot_curves, write_metrics};
 use ceer_learn::policy::ActorCritic;
 use ceer_learn::random::rng_from_seed;
+use ceer_learn::runner::PinnedFeatures;
 use ceer_learn::{DeterministicPolicy, Runner, TrainConfig, VecEnv};
 use serde::{Deserialize, Serialize};
 
@@ -112,6 +113,12 @@ pub struct Stage1Config {
     /// Numbered checkpoint copies (`teacher-000350.ckpt`, …) kept beside each PPO phase's
     /// checkpoint, newest first; 0 keeps only the latest.
     pub keep_checkpoints: usize,
+    /// With a value > 0: the privileged external-force features (teacher actor and critic,
+    /// fine-tuning critic) are normalised as mean 0 and this standard deviation (N) instead of
+    /// by their running statistics. They are zero in every push-free step (phase 1, the rest
+    /// between pushes, the `zero_force_prob` episodes), so a running estimate starts near zero
+    /// and drifts all run long (issue 12, session 14); a fixed physical scale does not.
+    pub force_obs_std_n: f64,
 }
 
 /// The committed default config, compiled in.
@@ -410,6 +417,7 @@ fn ppo_phase(
     out: &Path,
     cfg: &Stage1Config,
 ) -> Result<()> {
+    pin_force_features(&mut runner, cfg, name == "teacher");
     let ckpt = out.join(format!("{name}.ckpt"));
     let left = iterations.saturating_sub(runner.iteration);
     // In a data-parallel run rank 0 alone logs and writes.
@@ -686,11 +694,41 @@ fn load_teacher(cfg: &Stage1Config, out: &Path) -> Result<Runner<G1VecEnv>> {
         ckpt.display()
     );
     let env = make_env(cfg, ActorView::Privileged, 0)?;
-    Ok(Runner::resume_with_config(
-        env,
-        Some(cfg.teacher.clone()),
-        &ckpt,
-    )?)
+    let mut runner = Runner::resume_with_config(env, Some(cfg.teacher.clone()), &ckpt)?;
+    pin_force_features(&mut runner, cfg, true);
+    Ok(runner)
+}
+
+/// Pins the normalisation of the critic's (and with `actor`, the privileged actor's)
+/// external-force features to `cfg.force_obs_std_n`, when it is set.
+fn pin_force_features(runner: &mut Runner<G1VecEnv>, cfg: &Stage1Config, actor: bool) {
+    if cfg.force_obs_std_n <= 0.0 {
+        return;
+    }
+    let critic = force_indices(cfg, &runner.env.env);
+    runner.pinned = PinnedFeatures {
+        actor: if actor { critic.clone() } else { Vec::new() },
+        critic,
+        std: cfg.force_obs_std_n,
+    };
+}
+
+/// Indices of observation term `term` inside the privileged observation of `cfg` (the
+/// teacher's actor and the critics see it), or an error naming the term if it is absent.
+pub fn privileged_term_indices(cfg: &Stage1Config, term: ObsTerm) -> Result<Vec<usize>> {
+    let mut small = cfg.clone();
+    small.env.num_envs = 1;
+    let env = G1Env::new(small.env.clone()).context("building the G1 environment")?;
+    let n_pert = env.perturbed_bodies().len();
+    let mut start = 0;
+    for t in &cfg.env.obs.critic {
+        let d = t.dim(&env.model, cfg.env.commands.interface, n_pert);
+        if *t == term {
+            return Ok((start..start + d).collect());
+        }
+        start += d;
+    }
+    anyhow::bail!("observation term {term:?} is not in the privileged observation (env.obs.critic)")
 }
 
 /// Indices of the privileged `ExternalForces` term inside the critic observation (the force
