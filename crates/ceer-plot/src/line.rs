@@ -206,12 +206,23 @@ impl LineChart {
         }
         for (i, s) in self.series.iter().enumerate() {
             let color = PALETTE[i % PALETTE.len()];
-            let pts = s
+            let pts: Vec<(f64, f64)> = s
                 .points
                 .iter()
                 .copied()
-                .filter(|(x, y)| x.is_finite() && y.is_finite());
-            chart.draw_series(LineSeries::new(pts, color.stroke_width(2)))?;
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect();
+            // One path per segment: plotters joins the segments of a wide polyline with
+            // unlimited miter joins, and a dense noisy series (a value jumping 0 → 1 → 0 within
+            // a pixel) then throws spikes far past the axes.
+            let style = color.stroke_width(2);
+            chart.draw_series(
+                pts.windows(2)
+                    .map(|w| PathElement::new(vec![w[0], w[1]], style)),
+            )?;
+            if let [only] = pts.as_slice() {
+                chart.draw_series(std::iter::once(Circle::new(*only, 2, color.filled())))?;
+            }
         }
         if self.data_bounds().is_none() {
             let (w, h) = plot.dim_in_pixel();

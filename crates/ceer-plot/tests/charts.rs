@@ -190,3 +190,35 @@ fn a_tiny_image_is_an_error() {
     let err = c.render_rgb().unwrap_err().to_string();
     assert!(err.contains("10×10"), "{err}");
 }
+
+/// A dense series that jumps between 0 and 1 from one point to the next (a fall share over
+/// thousands of iterations) stays inside the plot: no pixel of its colour in the title band
+/// above the plot. (Wide polylines with miter joins used to throw spikes across the image.)
+#[test]
+fn a_dense_jumping_series_draws_nothing_outside_the_plot() {
+    let mut c = LineChart::new("", "iteration (count)", "falls / ended episodes");
+    let mut state = 12345u64;
+    c.series = vec![Series {
+        label: "fall share".into(),
+        points: (0..3000)
+            .map(|i| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let y = match state >> 62 {
+                    0 => 0.0,
+                    1 => 1.0,
+                    _ => (state >> 11) as f64 / (1u64 << 53) as f64,
+                };
+                (i as f64, y)
+            })
+            .collect(),
+    }];
+    let rgb = c.render_rgb().expect("rendered");
+    let want = [PALETTE[0].0, PALETTE[0].1, PALETTE[0].2];
+    let width = c.size.0 as usize;
+    let band = &rgb[..3 * width * 40];
+    let stray = band.chunks(3).filter(|p| *p == want).count();
+    assert_eq!(stray, 0, "{stray} series pixels in the top 40 rows");
+    assert!(rgb.chunks(3).filter(|p| *p == want).count() > 1000);
+}
