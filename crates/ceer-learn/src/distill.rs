@@ -18,10 +18,17 @@ use serde::{Deserialize, Serialize};
 use crate::checkpoint::{bytes_f32, f32_bytes};
 use crate::collective::Distributed;
 use crate::config::PolicyConfig;
+use crate::config::UpdateEngine;
 use crate::deterministic::DeterministicPolicy;
 use crate::device::train_device;
 use crate::error::{LearnError, Result};
+use crate::fused::mlp::{Activations, BackwardScratch};
+use crate::fused::{
+    Adam, DenseMlp, adam_from_bytes, adam_to_bytes, mlp_from_burn,
+    update::clip_grad_norm as clip_grad_norm_host, write_mlp,
+};
 use crate::normalizer::RunningNorm;
+use crate::policy::GaussianActor;
 use crate::policy::{ActorCritic, Mlp, to_tensor, to_vec};
 use crate::ppo::clip_grad_norm;
 use crate::random::{permutation, rng_from_seed};
@@ -69,6 +76,11 @@ pub struct DistillConfig {
     /// Iterations over which β decays linearly to 0 (0: β is 0 from the start, plain DAgger on
     /// the student's own rollouts).
     pub teacher_action_decay_iterations: usize,
+    /// Which implementation runs the supervised steps: `fused` (the hand-written CPU MLP
+    /// forward, backward and Adam of [`crate::fused`], several times faster on CPU) or `burn`
+    /// (autodiff on `device`). A data-parallel run always uses burn. The two compute the same
+    /// function up to f32 rounding; the burn student stays the model of record.
+    pub engine: UpdateEngine,
 }
 
 impl Default for DistillConfig {
@@ -88,6 +100,7 @@ impl Default for DistillConfig {
             aggregate_rollouts: 1,
             teacher_action_share: 0.0,
             teacher_action_decay_iterations: 0,
+            engine: UpdateEngine::Fused,
         }
     }
 }
@@ -155,6 +168,167 @@ pub struct Distiller<E: VecEnv> {
     window: VecDeque<Rollout>,
     /// Set when this distiller is one rank of a data-parallel run ([`Distiller::set_distributed`]).
     pub dist: Option<Distributed>,
+    /// The fused engine's copy of the trained networks and its Adam state (`engine = fused`).
+    fused: Option<FusedStudent>,
+}
+
+/// Host copies of the student's actor mean network and auxiliary head, their Adam state (actor
+/// tensors first, then the head's) and the buffers of one minibatch step.
+struct FusedStudent {
+    actor: DenseMlp,
+    aux: Option<DenseMlp>,
+    adam: Adam,
+    actor_grads: DenseMlp,
+    aux_grads: Option<DenseMlp>,
+    obs: Vec<f32>,
+    labels: Vec<f32>,
+    targets: Vec<f32>,
+    actor_acts: Activations,
+    aux_acts: Activations,
+    d_actor: Vec<f32>,
+    d_aux: Vec<f32>,
+    scratch: BackwardScratch,
+}
+
+impl FusedStudent {
+    /// The host copy of `student`, with `adam` (fresh when `None`).
+    fn new(student: &Student, adam: Option<Adam>) -> Self {
+        let actor = mlp_from_burn(&student.policy.actor.mlp);
+        let aux = student.aux.as_ref().map(mlp_from_burn);
+        let adam = adam.unwrap_or_else(|| Adam::new(1e-8, &Self::lengths(&actor, aux.as_ref())));
+        Self {
+            actor_grads: DenseMlp::zeros(&actor.dims),
+            aux_grads: aux.as_ref().map(|a| DenseMlp::zeros(&a.dims)),
+            actor,
+            aux,
+            adam,
+            obs: Vec::new(),
+            labels: Vec::new(),
+            targets: Vec::new(),
+            actor_acts: Activations::default(),
+            aux_acts: Activations::default(),
+            d_actor: Vec::new(),
+            d_aux: Vec::new(),
+            scratch: BackwardScratch::default(),
+        }
+    }
+
+    /// Lengths of the trained tensors in Adam order.
+    fn lengths(actor: &DenseMlp, aux: Option<&DenseMlp>) -> Vec<usize> {
+        actor
+            .tensors()
+            .into_iter()
+            .chain(aux.map(|a| a.tensors()).unwrap_or_default())
+            .map(<[f32]>::len)
+            .collect()
+    }
+
+    /// `student` with the host weights written back.
+    fn write_back(&self, student: Student) -> Student {
+        let Student { policy, aux } = student;
+        let ActorCritic { actor, critic } = policy;
+        let GaussianActor { mlp, log_std } = actor;
+        Student {
+            policy: ActorCritic {
+                actor: GaussianActor {
+                    mlp: write_mlp(&self.actor, mlp),
+                    log_std,
+                },
+                critic,
+            },
+            aux: match (aux, &self.aux) {
+                (Some(burn), Some(host)) => Some(write_mlp(host, burn)),
+                (other, _) => other,
+            },
+        }
+    }
+
+    /// One supervised minibatch step on rows `idx` of `roll` (the burn path's loss: mean
+    /// squared action error + `aux_coef` × mean squared head error, global-norm clip, Adam);
+    /// `None`, with nothing changed, when the loss or the gradient is not finite.
+    fn step(
+        &mut self,
+        roll: &Rollout,
+        idx: &[usize],
+        dims: (usize, usize, usize),
+        cfg: &DistillConfig,
+    ) -> Option<(f64, f64)> {
+        let (o, a, na) = dims;
+        let b = idx.len();
+        gather(&mut self.obs, &roll.obs, o, idx);
+        gather(&mut self.labels, &roll.labels, a, idx);
+        gather(&mut self.targets, &roll.targets, na, idx);
+        self.actor.forward(&self.obs, b, &mut self.actor_acts);
+        let action_val = squared_error_grad(
+            self.actor_acts.output(),
+            &self.labels,
+            1.0,
+            &mut self.d_actor,
+        );
+        let mut aux_val = 0.0;
+        if let Some(aux) = &self.aux {
+            aux.forward(&self.obs, b, &mut self.aux_acts);
+            aux_val = squared_error_grad(
+                self.aux_acts.output(),
+                &self.targets,
+                cfg.aux_loss_coef,
+                &mut self.d_aux,
+            );
+        }
+        if !(action_val.is_finite() && aux_val.is_finite()) {
+            return None;
+        }
+        let (actor_acts, scratch) = (&self.actor_acts, &mut self.scratch);
+        self.actor.backward(
+            &self.obs,
+            actor_acts,
+            &mut self.d_actor,
+            scratch,
+            &mut self.actor_grads,
+        );
+        if let (Some(aux), Some(grads)) = (&self.aux, &mut self.aux_grads) {
+            aux.backward(&self.obs, &self.aux_acts, &mut self.d_aux, scratch, grads);
+        }
+        let mut grads: Vec<&mut [f32]> = self.actor_grads.tensors_mut();
+        if let Some(g) = &mut self.aux_grads {
+            grads.extend(g.tensors_mut());
+        }
+        let norm = clip_grad_norm_host(&mut grads, cfg.max_grad_norm);
+        if !norm.is_finite() {
+            return None;
+        }
+        let mut params: Vec<&mut [f32]> = self.actor.tensors_mut();
+        if let Some(h) = &mut self.aux {
+            params.extend(h.tensors_mut());
+        }
+        for (k, (p, g)) in params.into_iter().zip(grads).enumerate() {
+            self.adam.step_tensor(k, cfg.learning_rate, p, g);
+        }
+        Some((action_val, aux_val))
+    }
+}
+
+/// Rows `idx` of the row-major `src` (`width` wide) into `dst`.
+fn gather(dst: &mut Vec<f32>, src: &[f32], width: usize, idx: &[usize]) {
+    dst.clear();
+    dst.reserve(idx.len() * width);
+    for &i in idx {
+        dst.extend_from_slice(&src[i * width..(i + 1) * width]);
+    }
+}
+
+/// The mean squared error of `pred` against `target` (as burn computes it, in f32), and into
+/// `grad` its gradient scaled by `coef`: `coef · 2 (pred − target) / n`.
+fn squared_error_grad(pred: &[f32], target: &[f32], coef: f32, grad: &mut Vec<f32>) -> f64 {
+    let n = pred.len().max(1) as f32;
+    grad.clear();
+    let mut sum = 0.0f64;
+    for (p, t) in pred.iter().zip(target) {
+        let d = p - t;
+        sum += (d * d) as f64;
+        grad.push(coef * 2.0 * d / n);
+    }
+    sum / n as f64
 }
 
 /// What a rollout's ended episodes showed.
@@ -213,12 +387,15 @@ impl<E: VecEnv> Distiller<E> {
         let obs = env.reset();
         // Spread the environments over the episode so each rollout covers every phase.
         env.randomize_episode_progress();
+        let student = Student { policy, aux };
+        let fused = (cfg.engine == UpdateEngine::Fused).then(|| FusedStudent::new(&student, None));
         Ok(Self {
             obs,
             env,
             teacher: teacher.valid(),
             teacher_norm,
-            student: Student { policy, aux },
+            fused,
+            student,
             optim: AdamConfig::new().with_epsilon(1e-8).init(),
             cfg,
             rng,
@@ -244,6 +421,11 @@ impl<E: VecEnv> Distiller<E> {
                 dist.envs,
                 self.env.num_envs()
             )));
+        }
+        // The data-parallel step all-reduces burn gradients; the host copy was never stepped
+        // apart from the burn student, so dropping it loses nothing.
+        if let Some(f) = self.fused.take() {
+            self.student = f.write_back(self.student.clone());
         }
         self.dist = Some(dist);
         Ok(())
@@ -286,10 +468,17 @@ impl<E: VecEnv> Distiller<E> {
         for _ in 0..self.cfg.num_learning_epochs {
             let perm = permutation(&mut self.rng, rows);
             for chunk in perm.chunks_exact(mb) {
+                let dims = (
+                    self.env.obs_dim(),
+                    self.env.action_dim(),
+                    self.cfg.aux_target_indices.len(),
+                );
                 let step = if self.dist.is_some() {
                     let mine: Vec<usize> =
                         chunk.iter().filter_map(|&i| self.local_row(i)).collect();
                     self.step_distributed(&roll, &mine, chunk.len())?
+                } else if let Some(f) = &mut self.fused {
+                    f.step(&roll, chunk, dims, &self.cfg)
                 } else {
                     self.step(&roll, chunk)
                 };
@@ -301,6 +490,9 @@ impl<E: VecEnv> Distiller<E> {
                 xl += x;
                 k += 1.0;
             }
+        }
+        if let Some(f) = &self.fused {
+            self.student = f.write_back(self.student.clone());
         }
         self.iteration += 1;
         if let Some(d) = &self.dist
@@ -572,6 +764,9 @@ impl<E: VecEnv> Distiller<E> {
             ("student".to_string(), student.to_vec()),
             ("optim".to_string(), optim.to_vec()),
         ];
+        if let Some(f) = &self.fused {
+            s.push(("fused_adam".to_string(), adam_to_bytes(&f.adam)));
+        }
         if local {
             s.push(("obs".to_string(), f32_bytes(&self.obs.obs)));
             s.push(("critic_obs".to_string(), f32_bytes(&self.obs.critic_obs)));
@@ -650,6 +845,21 @@ impl<E: VecEnv> Distiller<E> {
             }
             self.obs = obs;
         }
+        // The fused engine continues from its own Adam state. A checkpoint without one was
+        // written by the burn engine: past iteration 0 the run continues on burn, whose state
+        // the checkpoint holds, so that it resumes exactly.
+        self.fused = match (self.cfg.engine, &self.dist, sections.get("fused_adam")) {
+            (UpdateEngine::Fused, None, Some(bytes)) => {
+                let host = FusedStudent::new(&student, None);
+                let lengths = FusedStudent::lengths(&host.actor, host.aux.as_ref());
+                let adam = adam_from_bytes(bytes, &lengths).map_err(|e| corrupt(e.to_string()))?;
+                Some(FusedStudent::new(&student, Some(adam)))
+            }
+            (UpdateEngine::Fused, None, None) if header.iteration == 0 => {
+                Some(FusedStudent::new(&student, None))
+            }
+            _ => None,
+        };
         self.student = student;
         self.optim = optim;
         self.rng = header.rng;

@@ -319,3 +319,82 @@ fn a_failing_environment_step_is_an_error_not_a_panic() {
     );
     assert_eq!(d.iteration(), 0);
 }
+
+/// The fused engine computes burn's distillation step: from the same start, three iterations
+/// (action and head losses, clip, Adam; the rollouts follow the student, so they depend on
+/// the weights too) leave the actor and the head within f32 rounding of burn's, far closer to
+/// each other than to where they started, with the same losses.
+#[test]
+fn fused_distillation_equals_burn_autodiff() {
+    use ceer_learn::UpdateEngine;
+    use ceer_learn::fused::mlp_from_burn;
+    let teacher_env = PendulumVecEnv::new(64, 1, PendulumObs::Full);
+    let mut teacher = Runner::new(teacher_env, anchor_config(1)).unwrap();
+    teacher.learn(2, |_, _| Ok(())).unwrap();
+    let student_cfg = PolicyConfig {
+        actor_hidden: vec![32, 16],
+        critic_hidden: vec![16],
+        ..PolicyConfig::default()
+    };
+    let run = |engine: UpdateEngine| {
+        let dcfg = DistillConfig {
+            aux_target_indices: vec![2],
+            aggregate_rollouts: 2,
+            max_grad_norm: 0.5,
+            label_clip: Some(2.0),
+            seed: 4,
+            engine,
+            ..DistillConfig::default()
+        };
+        let env = PendulumVecEnv::new(16, 3, HISTORY);
+        let mut d = Distiller::new(env, &teacher.ppo.model, None, &student_cfg, dcfg).unwrap();
+        let start = mlp_from_burn(&d.student.policy.actor.mlp);
+        let metrics: Vec<_> = (0..3).map(|_| d.iterate().unwrap()).collect();
+        let actor = mlp_from_burn(&d.student.policy.actor.mlp);
+        let aux = mlp_from_burn(d.student.aux.as_ref().unwrap());
+        (start, actor, aux, metrics)
+    };
+    let (start, burn_actor, burn_aux, burn_m) = run(UpdateEngine::Burn);
+    let (start_f, fused_actor, fused_aux, fused_m) = run(UpdateEngine::Fused);
+    assert_eq!(start.weights, start_f.weights, "same initial student");
+    let dist = |a: &ceer_learn::fused::DenseMlp, b: &ceer_learn::fused::DenseMlp| {
+        a.tensors()
+            .iter()
+            .zip(b.tensors())
+            .flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| ((p - q) as f64).powi(2)))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let moved = dist(&burn_actor, &start);
+    let gap = dist(&burn_actor, &fused_actor);
+    eprintln!(
+        "actor moved {moved:.3e}, burn-fused gap {gap:.3e}; head gap {:.3e}",
+        dist(&burn_aux, &fused_aux)
+    );
+    assert!(moved > 1e-2, "the student trained ({moved})");
+    assert!(
+        gap < 1e-3 * moved,
+        "actor: gap {gap} against a move of {moved}"
+    );
+    assert!(dist(&burn_aux, &fused_aux) < 1e-3 * dist(&burn_aux, &DenseMlpZero::of(&burn_aux)));
+    for (b, f) in burn_m.iter().zip(&fused_m) {
+        assert!(
+            (b.action_loss - f.action_loss).abs() <= 1e-4 * b.action_loss.max(1e-6),
+            "{b:?} vs {f:?}"
+        );
+        assert!(
+            (b.aux_loss - f.aux_loss).abs() <= 1e-4 * b.aux_loss.max(1e-6),
+            "{b:?} vs {f:?}"
+        );
+        assert_eq!(b.skipped_updates, f.skipped_updates);
+    }
+}
+
+/// An all-zero network of another's widths (the distance to it is that network's norm).
+struct DenseMlpZero;
+
+impl DenseMlpZero {
+    fn of(m: &ceer_learn::fused::DenseMlp) -> ceer_learn::fused::DenseMlp {
+        ceer_learn::fused::DenseMlp::zeros(&m.dims)
+    }
+}

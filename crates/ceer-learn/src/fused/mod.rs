@@ -62,7 +62,9 @@ pub fn write_to_burn(host: &HostActorCritic, model: ActorCritic) -> ActorCritic 
     }
 }
 
-fn write_mlp(host: &DenseMlp, mlp: Mlp) -> Mlp {
+/// `mlp` with its parameters replaced by `host`'s (same parameter ids, devices and gradient
+/// settings).
+pub fn write_mlp(host: &DenseMlp, mlp: Mlp) -> Mlp {
     let layers = mlp
         .layers
         .into_iter()
