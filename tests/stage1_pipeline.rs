@@ -17,11 +17,9 @@ fn ceer(args: &[&str]) -> std::process::Output {
     out
 }
 
-#[test]
-fn stage1_phases_resume_and_evaluate() {
-    let dir = std::env::temp_dir().join(format!("ceer-stage1-test-{}", std::process::id()));
-    let out = dir.to_str().unwrap();
-    let base = [
+/// `train stage1` on 16 environments, one thread, into `out`.
+fn tiny_stage1(out: &str) -> [&str; 8] {
+    [
         "train",
         "stage1",
         "--num-envs",
@@ -30,7 +28,14 @@ fn stage1_phases_resume_and_evaluate() {
         "1",
         "--out",
         out,
-    ];
+    ]
+}
+
+#[test]
+fn stage1_phases_resume_and_evaluate() {
+    let dir = std::env::temp_dir().join(format!("ceer-stage1-test-{}", std::process::id()));
+    let out = dir.to_str().unwrap();
+    let base = tiny_stage1(out);
     ceer(&[&base[..], &["--iterations", "1"]].concat());
     for file in [
         "teacher.ckpt",
@@ -139,18 +144,7 @@ fn median(sorted: &[f64]) -> Option<f64> {
 fn a_blind_teacher_is_shown_the_force_on_a_fixed_scale() {
     let dir = std::env::temp_dir().join(format!("ceer-stage1-sighted-{}", std::process::id()));
     let out = dir.to_str().unwrap();
-    let base = [
-        "train",
-        "stage1",
-        "--phase",
-        "teacher",
-        "--num-envs",
-        "16",
-        "--threads",
-        "1",
-        "--out",
-        out,
-    ];
+    let base = [&tiny_stage1(out)[..], &["--phase", "teacher"]].concat();
     ceer(
         &[
             &base[..],

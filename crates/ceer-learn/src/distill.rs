@@ -25,7 +25,8 @@ use crate::error::{LearnError, Result};
 use crate::fused::mlp::{Activations, BackwardScratch};
 use crate::fused::{
     Adam, DenseMlp, adam_from_bytes, adam_to_bytes, mlp_from_burn,
-    update::clip_grad_norm as clip_grad_norm_host, write_mlp,
+    update::{clip_grad_norm as clip_grad_norm_host, gather_rows},
+    write_mlp,
 };
 use crate::normalizer::RunningNorm;
 use crate::policy::GaussianActor;
@@ -191,11 +192,11 @@ struct FusedStudent {
 }
 
 impl FusedStudent {
-    /// The host copy of `student`, with `adam` (fresh when `None`).
-    fn new(student: &Student, adam: Option<Adam>) -> Self {
+    /// The host copy of `student`, with fresh Adam state.
+    fn new(student: &Student) -> Self {
         let actor = mlp_from_burn(&student.policy.actor.mlp);
         let aux = student.aux.as_ref().map(mlp_from_burn);
-        let adam = adam.unwrap_or_else(|| Adam::new(1e-8, &Self::lengths(&actor, aux.as_ref())));
+        let adam = Adam::new(1e-8, &Self::lengths(&actor, aux.as_ref()));
         Self {
             actor_grads: DenseMlp::zeros(&actor.dims),
             aux_grads: aux.as_ref().map(|a| DenseMlp::zeros(&a.dims)),
@@ -255,9 +256,9 @@ impl FusedStudent {
     ) -> Option<(f64, f64)> {
         let (o, a, na) = dims;
         let b = idx.len();
-        gather(&mut self.obs, &roll.obs, o, idx);
-        gather(&mut self.labels, &roll.labels, a, idx);
-        gather(&mut self.targets, &roll.targets, na, idx);
+        gather_rows(&mut self.obs, &roll.obs, o, idx);
+        gather_rows(&mut self.labels, &roll.labels, a, idx);
+        gather_rows(&mut self.targets, &roll.targets, na, idx);
         self.actor.forward(&self.obs, b, &mut self.actor_acts);
         let action_val = squared_error_grad(
             self.actor_acts.output(),
@@ -305,15 +306,6 @@ impl FusedStudent {
             self.adam.step_tensor(k, cfg.learning_rate, p, g);
         }
         Some((action_val, aux_val))
-    }
-}
-
-/// Rows `idx` of the row-major `src` (`width` wide) into `dst`.
-fn gather(dst: &mut Vec<f32>, src: &[f32], width: usize, idx: &[usize]) {
-    dst.clear();
-    dst.reserve(idx.len() * width);
-    for &i in idx {
-        dst.extend_from_slice(&src[i * width..(i + 1) * width]);
     }
 }
 
@@ -388,7 +380,7 @@ impl<E: VecEnv> Distiller<E> {
         // Spread the environments over the episode so each rollout covers every phase.
         env.randomize_episode_progress();
         let student = Student { policy, aux };
-        let fused = (cfg.engine == UpdateEngine::Fused).then(|| FusedStudent::new(&student, None));
+        let fused = (cfg.engine == UpdateEngine::Fused).then(|| FusedStudent::new(&student));
         Ok(Self {
             obs,
             env,
@@ -850,13 +842,13 @@ impl<E: VecEnv> Distiller<E> {
         // the checkpoint holds, so that it resumes exactly.
         self.fused = match (self.cfg.engine, &self.dist, sections.get("fused_adam")) {
             (UpdateEngine::Fused, None, Some(bytes)) => {
-                let host = FusedStudent::new(&student, None);
+                let mut host = FusedStudent::new(&student);
                 let lengths = FusedStudent::lengths(&host.actor, host.aux.as_ref());
-                let adam = adam_from_bytes(bytes, &lengths).map_err(|e| corrupt(e.to_string()))?;
-                Some(FusedStudent::new(&student, Some(adam)))
+                host.adam = adam_from_bytes(bytes, &lengths).map_err(|e| corrupt(e.to_string()))?;
+                Some(host)
             }
             (UpdateEngine::Fused, None, None) if header.iteration == 0 => {
-                Some(FusedStudent::new(&student, None))
+                Some(FusedStudent::new(&student))
             }
             _ => None,
         };

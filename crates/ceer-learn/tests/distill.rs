@@ -376,7 +376,11 @@ fn fused_distillation_equals_burn_autodiff() {
         gap < 1e-3 * moved,
         "actor: gap {gap} against a move of {moved}"
     );
-    assert!(dist(&burn_aux, &fused_aux) < 1e-3 * dist(&burn_aux, &DenseMlpZero::of(&burn_aux)));
+    let head_norm = dist(
+        &burn_aux,
+        &ceer_learn::fused::DenseMlp::zeros(&burn_aux.dims),
+    );
+    assert!(dist(&burn_aux, &fused_aux) < 1e-3 * head_norm);
     for (b, f) in burn_m.iter().zip(&fused_m) {
         assert!(
             (b.action_loss - f.action_loss).abs() <= 1e-4 * b.action_loss.max(1e-6),
@@ -387,14 +391,5 @@ fn fused_distillation_equals_burn_autodiff() {
             "{b:?} vs {f:?}"
         );
         assert_eq!(b.skipped_updates, f.skipped_updates);
-    }
-}
-
-/// An all-zero network of another's widths (the distance to it is that network's norm).
-struct DenseMlpZero;
-
-impl DenseMlpZero {
-    fn of(m: &ceer_learn::fused::DenseMlp) -> ceer_learn::fused::DenseMlp {
-        ceer_learn::fused::DenseMlp::zeros(&m.dims)
     }
 }

@@ -719,34 +719,30 @@ pub fn privileged_term_indices(cfg: &Stage1Config, term: ObsTerm) -> Result<Vec<
     let mut small = cfg.clone();
     small.env.num_envs = 1;
     let env = G1Env::new(small.env.clone()).context("building the G1 environment")?;
-    let n_pert = env.perturbed_bodies().len();
-    let mut start = 0;
-    for t in &cfg.env.obs.critic {
-        let d = t.dim(&env.model, cfg.env.commands.interface, n_pert);
-        if *t == term {
-            return Ok((start..start + d).collect());
-        }
-        start += d;
+    if let Some(indices) = term_indices(cfg, &env, term) {
+        return Ok(indices);
     }
     anyhow::bail!("observation term {term:?} is not in the privileged observation (env.obs.critic)")
 }
 
 /// Indices of the privileged `ExternalForces` term inside the critic observation (the force
-/// estimation head's targets).
+/// estimation head's targets); empty without it.
 fn force_indices(cfg: &Stage1Config, env: &G1Env) -> Vec<usize> {
+    term_indices(cfg, env, ObsTerm::ExternalForces).unwrap_or_default()
+}
+
+/// Indices of `term` inside the privileged (critic) observation of `cfg` on `env`'s model.
+fn term_indices(cfg: &Stage1Config, env: &G1Env, term: ObsTerm) -> Option<Vec<usize>> {
+    let n_pert = env.perturbed_bodies().len();
     let mut start = 0;
-    for term in &cfg.env.obs.critic {
-        let d = term.dim(
-            &env.model,
-            cfg.env.commands.interface,
-            env.perturbed_bodies().len(),
-        );
-        if *term == ObsTerm::ExternalForces {
-            return (start..start + d).collect();
+    for t in &cfg.env.obs.critic {
+        let d = t.dim(&env.model, cfg.env.commands.interface, n_pert);
+        if *t == term {
+            return Some((start..start + d).collect());
         }
         start += d;
     }
-    Vec::new()
+    None
 }
 
 /// Saves an actor-critic's parameters atomically.

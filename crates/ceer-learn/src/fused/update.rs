@@ -815,7 +815,8 @@ fn gather_into(ws: &mut Workspace, s: &RolloutStorage, idx: &[usize]) {
     gather_rows(&mut ws.old_values, &s.values, 1, idx);
 }
 
-fn gather_rows(dst: &mut Vec<f32>, src: &[f32], width: usize, idx: &[usize]) {
+/// Rows `idx` of the row-major `src` (`width` wide) into `dst`.
+pub(crate) fn gather_rows(dst: &mut Vec<f32>, src: &[f32], width: usize, idx: &[usize]) {
     dst.clear();
     dst.reserve(idx.len() * width);
     for &i in idx {
