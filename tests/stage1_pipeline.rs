@@ -205,3 +205,38 @@ fn a_blind_teacher_is_shown_the_force_on_a_fixed_scale() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `teacher_hidden` fades a privileged term out of the teacher's actor: after iterations 1–3
+/// with the fade starting at iteration 1 over 2 iterations, the checkpoint's actor normaliser
+/// holds gain 0.5 (the third iteration's) on the base velocity's features and 1 elsewhere, and
+/// the critic's normaliser keeps every feature.
+#[test]
+fn the_teachers_actor_is_weaned_off_a_hidden_term() {
+    let dir = std::env::temp_dir().join(format!("ceer-stage1-hidden-{}", std::process::id()));
+    let out = dir.to_str().unwrap();
+    let set = [
+        "--set",
+        "teacher_hidden.terms=[\"base_lin_vel\"]",
+        "--set",
+        "teacher_hidden.start_iteration=1",
+        "--set",
+        "teacher_hidden.fade_iterations=2",
+    ];
+    let base = [&tiny_stage1(out)[..], &["--phase", "teacher"], &set[..]].concat();
+    ceer(&[&base[..], &["--iterations", "3"]].concat());
+    let ckpt = dir.join("teacher.ckpt");
+    let sections = ceer_learn::checkpoint::read_sections(&ckpt).unwrap();
+    let header = ceer_learn::checkpoint::read_header(&sections, &ckpt).unwrap();
+    let cfg: ceer_stages::stage1::Stage1Config = ceer_stages::config::load(None, &[]).unwrap();
+    let hidden =
+        ceer_stages::stage1::privileged_term_indices(&cfg, ceer_env::terms::ObsTerm::BaseLinVel)
+            .unwrap();
+    assert_eq!(hidden.len(), 3);
+    let actor = header.obs_norm.unwrap();
+    for j in 0..actor.dim() {
+        let expect = if hidden.contains(&j) { 0.5 } else { 1.0 };
+        assert_eq!(actor.gain_of(j), expect, "actor feature {j}");
+    }
+    assert!(header.critic_norm.unwrap().gain.is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -209,7 +209,7 @@ pub struct Dimension {
     pub dim_param: Option<String>,
 }
 
-/// The first layer with the normaliser folded in (`W' = diag(s)·W`, `b' = b − μᵀ·W'`); the
+/// The first layer with the normaliser folded in (`W' = diag(s)·W`, s = gain / (σ + ε), `b' = b − μᵀ·W'`); the
 /// network unchanged without a normaliser or before it has seen data.
 pub fn fold_normalizer(mlp: &DenseMlp, norm: Option<&RunningNorm>) -> DenseMlp {
     let mut out = mlp.clone();
@@ -217,10 +217,7 @@ pub fn fold_normalizer(mlp: &DenseMlp, norm: Option<&RunningNorm>) -> DenseMlp {
         return out;
     };
     let d_out = mlp.dims[1];
-    let scale = norm
-        .variance()
-        .into_iter()
-        .map(|v| 1.0 / (v.sqrt() + norm.eps));
+    let scale = norm.scales().into_iter();
     let mut bias: Vec<f64> = mlp.biases[0].iter().map(|&b| b as f64).collect();
     let rows = out.weights[0]
         .chunks_mut(d_out)

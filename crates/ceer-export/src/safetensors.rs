@@ -4,7 +4,7 @@
 //!
 //! A network's file holds its layers (`layers.{l}.weight` `[in, out]` so that `y = x·W + b`,
 //! `layers.{l}.bias` `[out]`, F32) and, when it has one, the exact state of its observation
-//! normaliser (`obs_norm.count`, `obs_norm.mean`, `obs_norm.m2`, `obs_norm.eps`, F64):
+//! normaliser (`obs_norm.count`, `obs_norm.mean`, `obs_norm.m2`, `obs_norm.eps`, and `obs_norm.gain` where a feature is scaled or hidden, F64):
 //! [`network_tensors`] and [`policy_from_tensors`] convert both ways, bit for bit.
 
 use std::collections::BTreeMap;
@@ -237,6 +237,10 @@ pub fn network_tensors(policy: &DeterministicPolicy) -> SafeTensors {
             .insert("obs_norm.mean".into(), Tensor::f64(vec![n.dim()], &n.mean));
         st.tensors
             .insert("obs_norm.m2".into(), Tensor::f64(vec![n.dim()], &n.m2));
+        if !n.gain.is_empty() {
+            st.tensors
+                .insert("obs_norm.gain".into(), Tensor::f64(vec![n.dim()], &n.gain));
+        }
     }
     let meta = [
         ("format", "ceer-network/1"),
@@ -244,8 +248,8 @@ pub fn network_tensors(policy: &DeterministicPolicy) -> SafeTensors {
         ("activation", "elu(alpha=1) after every layer but the last"),
         (
             "normalizer",
-            "x_n = (x - obs_norm.mean) / (sqrt(obs_norm.m2 / max(obs_norm.count, 1)) + obs_norm.eps), \
-             identity when obs_norm.* are absent or count = 0",
+            "x_n = obs_norm.gain * (x - obs_norm.mean) / (sqrt(obs_norm.m2 / max(obs_norm.count, 1)) + obs_norm.eps), \
+             obs_norm.gain 1 where absent; identity when obs_norm.* are absent or count = 0",
         ),
     ];
     st.metadata = meta
@@ -333,5 +337,10 @@ fn norm_from_tensors(st: &SafeTensors, path: &Path, dim: usize) -> Result<Option
         eps: f64_of(st, "obs_norm.eps", path, 1)?[0],
         mean: f64_of(st, "obs_norm.mean", path, dim)?,
         m2: f64_of(st, "obs_norm.m2", path, dim)?,
+        gain: if st.tensors.contains_key("obs_norm.gain") {
+            f64_of(st, "obs_norm.gain", path, dim)?
+        } else {
+            Vec::new()
+        },
     }))
 }

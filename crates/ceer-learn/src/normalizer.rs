@@ -15,6 +15,11 @@ pub struct RunningNorm {
     pub m2: Vec<f64>,
     /// Added to the standard deviation before dividing.
     pub eps: f64,
+    /// Per-feature factor applied after normalising (all 1 when empty, as in checkpoints
+    /// written before it existed). 0 hides a feature from the network: a teacher whose actor
+    /// is weaned off a privileged input its student cannot estimate ([`RunningNorm::set_gain`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub gain: Vec<f64>,
 }
 
 impl RunningNorm {
@@ -25,6 +30,7 @@ impl RunningNorm {
             mean: vec![0.0; dim],
             m2: vec![0.0; dim],
             eps: 1e-2,
+            gain: Vec::new(),
         }
     }
 
@@ -103,17 +109,42 @@ impl RunningNorm {
         }
     }
 
-    /// Normalises rows `[n, dim]` in place: `(x − mean) / (std + eps)`; identity before any update.
+    /// Sets the gain of features `indices` to `gain` (the others keep theirs, 1 by default).
+    pub fn set_gain(&mut self, indices: &[usize], gain: f64) {
+        if self.gain.len() != self.dim() {
+            self.gain = vec![1.0; self.dim()];
+        }
+        for &j in indices {
+            self.gain[j] = gain;
+        }
+        if self.gain.iter().all(|&g| g == 1.0) {
+            self.gain.clear();
+        }
+    }
+
+    /// The gain of feature `j` (1 unless set).
+    pub fn gain_of(&self, j: usize) -> f64 {
+        self.gain.get(j).copied().unwrap_or(1.0)
+    }
+
+    /// Per-feature multipliers `gain / (std + eps)` of the normalisation
+    /// `x_n = (x − mean) · scale`.
+    pub fn scales(&self) -> Vec<f64> {
+        self.variance()
+            .iter()
+            .enumerate()
+            .map(|(j, v)| self.gain_of(j) / (v.sqrt() + self.eps))
+            .collect()
+    }
+
+    /// Normalises rows `[n, dim]` in place: `gain · (x − mean) / (std + eps)`; identity before
+    /// any update.
     pub fn normalize(&self, x: &mut [f32]) {
         if self.count == 0.0 {
             return;
         }
         let d = self.dim();
-        let scale: Vec<f64> = self
-            .variance()
-            .iter()
-            .map(|v| 1.0 / (v.sqrt() + self.eps))
-            .collect();
+        let scale = self.scales();
         for row in x.chunks_mut(d) {
             for j in 0..d {
                 row[j] = ((row[j] as f64 - self.mean[j]) * scale[j]) as f32;

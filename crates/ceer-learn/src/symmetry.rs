@@ -107,18 +107,21 @@ impl NormalizedMirror {
                 offset: vec![0.0; map.len()],
             };
         };
-        // x = n·(σ + ε) + μ, so n'_i = (s_i·x[src_i] − μ_i) / (σ_i + ε).
-        let denom: Vec<f64> = norm
-            .variance()
-            .iter()
-            .map(|v| v.sqrt() + norm.eps)
-            .collect();
+        // n = k·(x − μ) with k = gain / (σ + ε), so x = n / k + μ and
+        // n'_i = k_i·(g_i·x[src_i] − μ_i) = g_i·(k_i / k_s)·n_s + k_i·(g_i·μ_s − μ_i).
+        // A hidden feature (k = 0) carries nothing: its mirror image reads 0 too.
+        let k = norm.scales();
         let mut scale = Vec::with_capacity(map.len());
         let mut offset = Vec::with_capacity(map.len());
         for (i, (&s, &g)) in map.src.iter().zip(&map.sign).enumerate() {
             let g = f64::from(g);
-            scale.push((g * denom[s] / denom[i]) as f32);
-            offset.push(((g * norm.mean[s] - norm.mean[i]) / denom[i]) as f32);
+            if k[s] == 0.0 || k[i] == 0.0 {
+                scale.push(0.0);
+                offset.push(0.0);
+                continue;
+            }
+            scale.push((g * k[i] / k[s]) as f32);
+            offset.push((k[i] * (g * norm.mean[s] - norm.mean[i])) as f32);
         }
         Self {
             src: map.src.clone(),

@@ -68,3 +68,29 @@ fn pinned_features_use_the_fixed_scale() {
         "the running scale of a near-constant feature blows it up: {y:?}"
     );
 }
+
+/// A gain scales a feature after normalising, 0 hides it (exactly 0 whatever the input), and
+/// a normaliser serialised before gains existed reads back with all gains 1.
+#[test]
+fn gains_scale_and_hide_features() {
+    let mut norm = RunningNorm::new(3);
+    let rows: Vec<f32> = (0..50)
+        .flat_map(|i| [i as f32, -0.5 * i as f32, (i % 7) as f32])
+        .collect();
+    norm.update(&rows);
+    let plain = norm.clone();
+    norm.set_gain(&[1], 0.5);
+    norm.set_gain(&[2], 0.0);
+    let mut x = vec![3.0f32, 4.0, 1e6];
+    let mut y = x.clone();
+    norm.normalize(&mut x);
+    plain.normalize(&mut y);
+    assert_eq!(x[0], y[0]);
+    assert!(((x[1] - 0.5 * y[1]) as f64).abs() < 1e-6, "{x:?} {y:?}");
+    assert_eq!(x[2], 0.0);
+    norm.set_gain(&[1, 2], 1.0);
+    assert!(norm.gain.is_empty(), "all-one gains are stored as none");
+    let old_json = serde_json::json!({"count": 2.0, "mean": [1.0], "m2": [2.0], "eps": 0.01});
+    let old: RunningNorm = serde_json::from_value(old_json).unwrap();
+    assert_eq!(old.gain_of(0), 1.0);
+}

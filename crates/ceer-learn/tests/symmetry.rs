@@ -160,6 +160,17 @@ fn the_mirror_loss_gradient_matches_finite_differences() {
 
 #[test]
 fn the_normalised_mirror_equals_normalising_the_mirrored_rows() {
+    normalised_mirror_matches(&[]);
+}
+
+/// The same with gains that respect the mirror: a scaled pair (0, 1) and a hidden feature (2,
+/// its own image), as a teacher being weaned off a privileged input has.
+#[test]
+fn the_normalised_mirror_holds_with_scaled_and_hidden_features() {
+    normalised_mirror_matches(&[(&[0, 1], 0.4), (&[2], 0.0)]);
+}
+
+fn normalised_mirror_matches(gains: &[(&[usize], f64)]) {
     let mut rng = rng_from_seed(9, 2);
     let raw: Vec<f32> = normal(&mut rng, 200 * OBS, 1.0)
         .iter()
@@ -168,6 +179,9 @@ fn the_normalised_mirror_equals_normalising_the_mirrored_rows() {
         .collect();
     let mut norm = RunningNorm::new(OBS);
     norm.update(&raw);
+    for (indices, gain) in gains {
+        norm.set_gain(indices, *gain);
+    }
     let map = obs_map();
     let mut expected = Vec::new();
     map.apply_rows(&raw, &mut expected);

@@ -119,6 +119,42 @@ pub struct Stage1Config {
     /// between pushes, the `zero_force_prob` episodes), so a running estimate starts near zero
     /// and drifts all run long (issue 12, session 14); a fixed physical scale does not.
     pub force_obs_std_n: f64,
+    /// Privileged inputs the teacher's actor is weaned off (its critic keeps them); absent in
+    /// configs written before it existed.
+    #[serde(default)]
+    pub teacher_hidden: TeacherHidden,
+}
+
+/// Privileged terms faded out of the teacher's actor, so that its student (which cannot
+/// measure them) can imitate it: the actor normaliser's gain on their features falls linearly
+/// from 1 at teacher iteration `start_iteration` to 0 at `start_iteration + fade_iterations`
+/// and stays 0 ([`ceer_learn::normalizer::RunningNorm::set_gain`]). The gain lives in the
+/// checkpoint's normaliser, so evaluation, distillation and export see the same teacher. Why
+/// (issue 12, session 15): a teacher that leans on the base's linear velocity falls in every
+/// episode without it, and no student with 5 or 15 frames of proprioception recovers it.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TeacherHidden {
+    /// Terms of the privileged observation (`env.obs.critic`) to fade out.
+    pub terms: Vec<ObsTerm>,
+    /// Teacher iteration at which the fade starts.
+    pub start_iteration: usize,
+    /// Iterations from gain 1 to gain 0 (0: hidden at once).
+    pub fade_iterations: usize,
+}
+
+impl TeacherHidden {
+    /// The actor's gain on the hidden features after `iteration` completed teacher iterations.
+    pub fn gain(&self, iteration: usize) -> f64 {
+        if iteration < self.start_iteration {
+            return 1.0;
+        }
+        if self.fade_iterations == 0 {
+            return 0.0;
+        }
+        let done = (iteration - self.start_iteration) as f64;
+        (1.0 - done / self.fade_iterations as f64).clamp(0.0, 1.0)
+    }
 }
 
 /// The committed default config, compiled in.
@@ -179,6 +215,13 @@ impl Stage1Config {
             ),
         )?;
         self.finetune.check().map_err(|e| e.under("finetune"))?;
+        for term in &self.teacher_hidden.terms {
+            require(
+                self.env.obs.critic.contains(term),
+                "teacher_hidden.terms",
+                format!("{term:?} is not in the privileged observation (env.obs.critic)"),
+            )?;
+        }
         require(
             (0.0..=1.0).contains(&self.curriculum_start),
             "curriculum_start",
@@ -440,7 +483,22 @@ fn ppo_phase(
         cfg.curriculum_iterations,
         name == "teacher",
     );
+    let hidden = if name == "teacher" {
+        hidden_indices(cfg, &runner.env.env)?
+    } else {
+        Vec::new()
+    };
+    if writer && !hidden.is_empty() {
+        eprintln!(
+            "stage1 teacher: actor gain on {:?} ({} features) {:.3} now, 0 from iteration {}",
+            cfg.teacher_hidden.terms,
+            hidden.len(),
+            cfg.teacher_hidden.gain(runner.iteration),
+            cfg.teacher_hidden.start_iteration + cfg.teacher_hidden.fade_iterations
+        );
+    }
     for _ in 0..left {
+        fade_hidden_inputs(&mut runner, &hidden, &cfg.teacher_hidden);
         if curriculum.2 {
             runner.env.env.cfg.perturb =
                 cfg.env.perturb && runner.iteration >= cfg.push_start_iteration;
@@ -701,6 +759,33 @@ fn load_teacher(cfg: &Stage1Config, out: &Path) -> Result<Runner<G1VecEnv>> {
 
 /// Pins the normalisation of the critic's (and with `actor`, the privileged actor's)
 /// external-force features to `cfg.force_obs_std_n`, when it is set.
+/// Sets the teacher actor's gain on the `teacher_hidden` features for its next iteration (a
+/// no-op without hidden terms, so a normaliser stays gain-free).
+fn fade_hidden_inputs(runner: &mut Runner<G1VecEnv>, indices: &[usize], cfg: &TeacherHidden) {
+    if indices.is_empty() {
+        return;
+    }
+    let gain = cfg.gain(runner.iteration);
+    if let Some(norm) = runner.obs_norm.as_mut() {
+        norm.set_gain(indices, gain);
+    }
+}
+
+/// Indices of the `teacher_hidden` terms in the privileged observation (the teacher's actor
+/// input), or an error naming a term that is not there.
+fn hidden_indices(cfg: &Stage1Config, env: &G1Env) -> Result<Vec<usize>> {
+    let mut out = Vec::new();
+    for &term in &cfg.teacher_hidden.terms {
+        let idx = term_indices(cfg, env, term).ok_or_else(|| {
+            anyhow::anyhow!(
+                "teacher_hidden.terms: {term:?} is not in the privileged observation (env.obs.critic)"
+            )
+        })?;
+        out.extend(idx);
+    }
+    Ok(out)
+}
+
 fn pin_force_features(runner: &mut Runner<G1VecEnv>, cfg: &Stage1Config, actor: bool) {
     if cfg.force_obs_std_n <= 0.0 {
         return;

@@ -40,7 +40,8 @@ pub fn random_mlp(dims: &[usize], seed: u64) -> DenseMlp {
 }
 
 /// A normaliser of `dim` features that has seen 64 rows with per-feature means in ±2 and
-/// standard deviations in [0.01, 3].
+/// standard deviations in [0.01, 3]; feature 0 is hidden (gain 0) and feature 1 halved, so
+/// every exporter carries the gains too.
 pub fn random_norm(dim: usize, seed: u64) -> RunningNorm {
     let mut rng = SplitMix64::new(seed ^ 0xABCD);
     let centre: Vec<f32> = (0..dim).map(|_| rng.range(-2.0, 2.0) as f32).collect();
@@ -54,6 +55,8 @@ pub fn random_norm(dim: usize, seed: u64) -> RunningNorm {
         .collect();
     let mut norm = RunningNorm::new(dim);
     norm.update(&rows);
+    norm.set_gain(&[0], 0.0);
+    norm.set_gain(&[1], 0.5);
     norm
 }
 
