@@ -1,6 +1,8 @@
 //! `ceer export` through the built binary (issue 16): the committed student exports from any
 //! working directory and its bundle verifies (exact forward and replay, ONNX within bounds,
-//! Unitree joint order); Stage-2 folders that do not exist fail with "not trained yet".
+//! Unitree joint order); tiny trained Stage-2 policies export with it (force head + student per
+//! policy, the `moe` and `root_modes` sections) and verify; Stage-2 folders that do not exist
+//! fail with "not trained yet", incomplete ones name the missing file.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -203,6 +205,175 @@ fn missing_stage2_folders_are_not_trained_yet() {
         assert!(e.contains(flag) && e.contains("not trained yet"), "{e}");
         assert!(!out.exists());
     }
+    std::fs::remove_dir_all(&tmp).ok();
+}
+
+/// A Stage-2 folder without its networks: the error names the missing files, nothing is written.
+#[test]
+fn incomplete_stage2_folder_names_the_missing_file() {
+    let tmp = tempfile_dir();
+    let (experts, out) = (tmp.join("experts"), tmp.join("bundle"));
+    std::fs::create_dir_all(experts.join("z100")).unwrap();
+    std::fs::write(experts.join("z100/config.toml"), "num_envs = 4\n").unwrap();
+    let r = ceer_in(
+        &tmp,
+        &[
+            "export",
+            "bundle",
+            "--out",
+            out.to_str().unwrap(),
+            "--experts",
+            experts.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(r.status.code(), Some(1));
+    let e = stderr(&r);
+    assert!(
+        e.contains("z100") && e.contains("force_head.bpk") && e.contains("student.policy"),
+        "{e}"
+    );
+    assert!(!out.exists());
+    // A folder with none of the policies' sub-folders says which names it looks for.
+    std::fs::remove_dir_all(experts.join("z100")).unwrap();
+    let r = ceer_in(
+        &tmp,
+        &[
+            "export",
+            "bundle",
+            "--out",
+            out.to_str().unwrap(),
+            "--root",
+            experts.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(r.status.code(), Some(1));
+    let e = stderr(&r);
+    assert!(e.contains("--root") && e.contains("b60-yaw"), "{e}");
+    std::fs::remove_dir_all(&tmp).ok();
+}
+
+/// `ceer train stage2` of `policy` into `out` (4 envs, 1 iteration per phase).
+fn train_tiny(tmp: &Path, policy: &str, out: &Path) {
+    let r = ceer_in(
+        tmp,
+        &[
+            "train",
+            "stage2",
+            "--expert",
+            policy,
+            "--num-envs",
+            "4",
+            "--iterations",
+            "1",
+            "--threads",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert!(r.status.success(), "train {policy}:\n{}", stderr(&r));
+}
+
+/// Tiny trained Stage-2 policies (the EE expert z100, the root policy b60) export with the
+/// committed backbone: each as its force head and student, every network verified (project
+/// forward, safetensors, ONNX; each student's estimate input equal to its force head's output),
+/// and the `moe` section holds the mixture's numbers (anchors 100/200/400/600 N/m, weights linear
+/// in C = 1/K, iso600 as the 600 anchor of every axis).
+#[test]
+fn trained_stage2_policies_export_and_verify() {
+    let tmp = tempfile_dir();
+    let (experts, root) = (tmp.join("experts"), tmp.join("root"));
+    train_tiny(&tmp, "z100", &experts.join("z100"));
+    train_tiny(&tmp, "b60", &root.join("b60"));
+    let out = tmp.join("bundle-stage2");
+    let out_s = out.to_str().unwrap();
+    let exported = ceer_in(
+        &tmp,
+        &[
+            "export",
+            "bundle",
+            "--out",
+            out_s,
+            "--experts",
+            experts.to_str().unwrap(),
+            "--root",
+            root.to_str().unwrap(),
+            "--trace-steps",
+            "40",
+            "--json",
+        ],
+    );
+    assert!(exported.status.success(), "{}", stderr(&exported));
+    let summary: serde_json::Value = serde_json::from_slice(&exported.stdout).unwrap();
+    assert_eq!(
+        summary["networks"],
+        serde_json::json!([
+            "backbone",
+            "ee/z100/force_head",
+            "ee/z100",
+            "root/b60/force_head",
+            "root/b60"
+        ])
+    );
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["format"], "ceer-bundle/1");
+    let (z, head) = (
+        &m["networks"]["ee/z100"],
+        &m["networks"]["ee/z100/force_head"],
+    );
+    assert_eq!(head["input_dim"], 296);
+    assert_eq!(z["input_dim"], 302);
+    assert_eq!(z["output_dim"], 6);
+    assert_eq!(m["networks"]["root/b60/force_head"]["input_dim"], 284);
+    assert_eq!(m["networks"]["root/b60"]["input_dim"], 284 + 10);
+    assert_eq!(m["networks"]["root/b60"]["output_dim"], 2);
+    let terms = z["observation"]["terms"].as_array().unwrap();
+    assert_eq!(terms.last().unwrap()["from_network"], "ee/z100/force_head");
+    assert_eq!(z["stage2"]["force_scale_n"], 30.0);
+    assert_eq!(z["source"], experts.join("z100").display().to_string());
+    let moe = &m["moe"];
+    let anchors: Vec<f64> = serde_json::from_value(moe["anchors_n_per_m"].clone()).unwrap();
+    assert_eq!(anchors, [100.0, 200.0, 400.0, 600.0]);
+    assert_eq!(
+        moe["axis_experts"]["z"],
+        serde_json::json!(["z100", "z200", "z400", "iso600"])
+    );
+    assert_eq!(
+        moe["limits"]["z100"]["stiffness_n_per_m"],
+        serde_json::json!([600.0, 600.0, 100.0])
+    );
+    assert_eq!(moe["networks"], serde_json::json!({"z100": "ee/z100"}));
+    // K = 300 N/m lies between the 200 and 400 anchors: w_200 = (1/300 − 1/400) / (1/200 − 1/400).
+    let w = ceer_env::mixture::gate_weights(300.0).unwrap();
+    assert!(
+        (w[1] - 1.0 / 3.0).abs() < 1e-12 && (w[2] - 2.0 / 3.0).abs() < 1e-12,
+        "{w:?}"
+    );
+    let c: f64 = w.iter().zip(&anchors).map(|(w, k)| w / k).sum();
+    assert!((c - 1.0 / 300.0).abs() < 1e-15);
+    assert_eq!(m["root_modes"]["modes"]["b60"]["damping_ns_per_m"], 60.0);
+    assert_eq!(m["root_modes"]["modes"]["b60"]["network"], "root/b60");
+    assert!(
+        m["not_included"]["moe"]
+            .as_str()
+            .unwrap()
+            .contains("iso600")
+    );
+    let verified = ceer_in(&tmp, &["export", "verify", "--bundle", out_s, "--json"]);
+    assert!(
+        verified.status.success(),
+        "verify failed:\n{}",
+        stderr(&verified)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&verified.stdout).unwrap();
+    eprintln!("verify: {r}");
+    assert_eq!(r["networks_checked"], 5);
+    assert!(r["max_abs_err"].as_f64().unwrap() <= 1e-5);
+    assert!(r["onnx_max_abs_err"].as_f64().unwrap() <= 1e-4);
+    assert_eq!(r["stage2_input_max_err"].as_f64(), Some(0.0));
+    assert_eq!(r["stage2_sections_match"], true);
+    assert_eq!(r["closed_loop_max_err"].as_f64(), Some(0.0));
     std::fs::remove_dir_all(&tmp).ok();
 }
 

@@ -32,6 +32,9 @@ pub enum ExportError {
     /// The environment could not be built or stepped.
     #[error("environment: {0}")]
     Env(#[from] ceer_env::env::EnvError),
+    /// The Stage-2 hierarchy could not be built or stepped.
+    #[error("hierarchy: {0}")]
+    Hier(#[from] ceer_env::hier::HierError),
     /// The policy rejected its input.
     #[error("policy: {0}")]
     Policy(#[from] ceer_learn::LearnError),

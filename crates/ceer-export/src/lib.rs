@@ -1,4 +1,5 @@
-//! Deployable bundles (issue 16): every trained network as a safetensors file and an ONNX file
+//! Deployable bundles (issue 16): every trained network (the backbone, and each Stage-2 policy's
+//! force head and student, [`stage2`]) as a safetensors file and an ONNX file
 //! (opset 17, normaliser folded in), `manifest.json` with the whole observation / action contract
 //! read off the training environment, and `reference_io.json` with reference samples and a
 //! closed-loop trace; [`verify::verify_bundle`] checks a bundle against all of it.
@@ -15,9 +16,12 @@ pub mod manifest;
 pub mod onnx;
 pub mod reference;
 pub mod safetensors;
+pub mod stage2;
 pub mod verify;
 pub mod vocab;
 
-pub use bundle::{BundleSpec, BundleSummary, NetworkSpec, export_bundle};
+pub use bundle::{
+    BundleSpec, BundleSummary, NetworkSpec, export_bundle, export_bundle_with_stage2,
+};
 pub use error::{ExportError, Result};
 pub use verify::{VerifyReport, verify_bundle};

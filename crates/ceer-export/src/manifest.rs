@@ -68,8 +68,15 @@ pub struct Manifest {
     pub command: CommandLayout,
     /// The ranges the networks were trained on.
     pub trained_ranges: serde_json::Value,
-    /// Networks by name (`backbone`; later `ee/iso600` …, `root/resist` …).
+    /// Networks by name (`backbone`; the Stage-2 policies `ee/iso600` …, `root/resist` …, each
+    /// with its force head `ee/iso600/force_head` …).
     pub networks: BTreeMap<String, Network>,
+    /// The compliance-space mixture of the EE experts, when the bundle holds any EE expert.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub moe: Option<crate::stage2::Moe>,
+    /// The root modes, when the bundle holds any root policy.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub root_modes: Option<crate::stage2::RootModes>,
     /// Policies of the paper this bundle does not hold yet, and why.
     pub not_included: BTreeMap<String, String>,
     /// The reference inputs/outputs and closed-loop trace (`reference_io.json`).
@@ -266,11 +273,29 @@ pub struct Network {
     pub output: String,
     /// The checkpoint it was exported from.
     pub source: String,
+    /// A Stage-2 network: what it is part of and how its output is applied (absent for the
+    /// backbone).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage2: Option<crate::stage2::Stage2Network>,
+}
+
+/// [`Observation::stacking`] of the backbone: whole frames stacked.
+pub const FRAME_MAJOR: &str = "frame_major";
+/// [`Observation::stacking`] of the Stage-2 networks: each term's own history, one term after
+/// the other.
+pub const TERM_MAJOR: &str = "term_major";
+
+fn frame_major() -> String {
+    FRAME_MAJOR.into()
 }
 
 /// How a network's input is built.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Observation {
+    /// [`FRAME_MAJOR`] (`history` whole frames, oldest first) or [`TERM_MAJOR`] (one frame of
+    /// the terms in order, each term its own `history` values oldest first; `history` is 1).
+    #[serde(default = "frame_major")]
+    pub stacking: String,
     /// Frames stacked (policy steps).
     pub history: usize,
     /// Order of the stacked frames.
@@ -294,7 +319,8 @@ pub struct ObsTermSpec {
     pub dim: usize,
     /// First index within a frame.
     pub offset: usize,
-    /// Frames stacked (same for every term).
+    /// Frames stacked: the observation's `history` ([`FRAME_MAJOR`]), or this term's own
+    /// ([`TERM_MAJOR`]: the term then spans `dim × history` values from `offset`, oldest first).
     pub history: usize,
     /// Frame of its vectors.
     pub frame: String,
@@ -306,6 +332,10 @@ pub struct ObsTermSpec {
     pub train_noise: f64,
     /// Definition.
     pub definition: String,
+    /// The network whose output this term is, computed at the same step (the Stage-2 student's
+    /// `force_estimate`: its force head); absent for a measured term.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from_network: Option<String>,
 }
 
 /// Digest of one file.
@@ -523,12 +553,14 @@ pub fn observation(env: &G1Env) -> Observation {
                 scale: 1.0,
                 train_noise: noise,
                 definition: i.definition,
+                from_network: None,
             };
             offset += dim;
             spec
         })
         .collect();
     Observation {
+        stacking: FRAME_MAJOR.into(),
         history,
         history_order: "oldest_first".into(),
         frame_dim: offset,

@@ -1,6 +1,9 @@
-//! `export verify`: loads every network of a bundle from its files and checks it against the
-//! training model's recorded outputs, re-runs the closed-loop trace with the bundle's weights,
-//! checks the joint order, the URDF and every file's digest.
+//! `export verify`: loads every network of a bundle (the backbone and each Stage-2 force head
+//! and student) from its files and checks it against the training model's recorded outputs,
+//! checks that each Stage-2 student's reference input is built as its manifest says (the force
+//! head's input and output on the same rows) and that the `moe` / `root_modes` sections are this
+//! build's, re-runs the closed-loop trace with the bundle's weights, checks the joint order, the
+//! URDF and every file's digest.
 
 use std::path::{Path, PathBuf};
 
@@ -51,6 +54,13 @@ pub struct VerifyReport {
     pub urdf_matches: bool,
     /// Whether every file has the size and SHA-256 the manifest lists.
     pub files_match: bool,
+    /// With Stage-2 networks: the largest difference between a student's reference input and
+    /// what its manifest says it is built from (the force head's reference input and output on
+    /// the same rows); null without.
+    pub stage2_input_max_err: Option<f32>,
+    /// With a `moe` / `root_modes` section: whether it equals this build's mixture and root
+    /// modes for the networks the bundle holds (null without either).
+    pub stage2_sections_match: Option<bool>,
     /// Every check within its bound.
     pub passed: bool,
 }
@@ -245,6 +255,87 @@ fn arm_ik_err(m: &Manifest, t: &Trace, ref_path: &Path) -> Result<Option<f64>> {
     Ok(Some(worst))
 }
 
+/// The largest |a − b| over equally long slices (∞ when the lengths differ).
+fn slice_err(a: &[f32], b: &[f32]) -> f32 {
+    if a.len() != b.len() {
+        return f32::INFINITY;
+    }
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+/// For every network with a `from_network` term: its reference inputs against that network's
+/// reference inputs (the other terms) and outputs (the term itself), row by row. `None` when no
+/// network has such a term.
+fn stage2_input_err(m: &Manifest, refs: &ReferenceIo, ref_path: &Path) -> Result<Option<f32>> {
+    let mut worst = None;
+    for (name, net) in &m.networks {
+        for term in &net.observation.terms {
+            let Some(src) = &term.from_network else {
+                continue;
+            };
+            let missing = |n: &str| ExportError::invalid(ref_path, format!("no samples for '{n}'"));
+            let (s, h) = (
+                refs.networks.get(name).ok_or_else(|| missing(name))?,
+                refs.networks.get(src).ok_or_else(|| missing(src))?,
+            );
+            let span = term.offset..term.offset + term.dim * term.history;
+            let mut e = if s.inputs.len() == h.inputs.len() {
+                0.0f32
+            } else {
+                f32::INFINITY
+            };
+            for ((x, hx), hy) in s.inputs.iter().zip(&h.inputs).zip(&h.outputs) {
+                if span.end > x.len() {
+                    e = f32::INFINITY;
+                    continue;
+                }
+                let rest: Vec<f32> = x[..span.start]
+                    .iter()
+                    .chain(&x[span.end..])
+                    .copied()
+                    .collect();
+                e = e
+                    .max(slice_err(&x[span.clone()], hy))
+                    .max(slice_err(&rest, hx));
+            }
+            worst = Some(worst.map_or(e, |w: f32| w.max(e)));
+        }
+    }
+    Ok(worst)
+}
+
+/// Whether the manifest's `moe` and `root_modes` equal this build's for the networks it holds
+/// (`None` when it has neither).
+fn stage2_sections_ok(m: &Manifest) -> Result<Option<bool>> {
+    if m.moe.is_none() && m.root_modes.is_none() {
+        return Ok(None);
+    }
+    let policies: Vec<String> = m
+        .networks
+        .values()
+        .filter_map(|n| n.stage2.as_ref())
+        .filter(|s| s.role != "force_head")
+        .map(|s| s.policy.clone())
+        .collect();
+    let (ee, root): (Vec<String>, Vec<String>) = policies
+        .into_iter()
+        .partition(|p| !ceer_env::root::is_root_policy(p));
+    let moe = m
+        .moe
+        .as_ref()
+        .map(|s| crate::stage2::moe_section(&ee).map(|ours| ours == *s))
+        .transpose()?;
+    let root = m
+        .root_modes
+        .as_ref()
+        .map(|s| crate::stage2::root_modes_section(&root).map(|ours| ours == *s))
+        .transpose()?;
+    Ok(Some(moe.unwrap_or(true) && root.unwrap_or(true)))
+}
+
 /// Verifies the bundle in `dir`.
 pub fn verify_bundle(dir: &Path) -> Result<VerifyReport> {
     let m = read_manifest(dir)?;
@@ -277,7 +368,11 @@ pub fn verify_bundle(dir: &Path) -> Result<VerifyReport> {
     let joints = joint_order_ok(&m)?;
     let urdf = m.robot.urdf_sha256 == manifest::sha256_hex(ceer_sim::g1::G1_URDF.as_bytes());
     let files = files_match(dir, &m)?;
+    let stage2_input = stage2_input_err(&m, &refs, &ref_path)?;
+    let sections = stage2_sections_ok(&m)?;
     let passed = err <= MAX_ABS_ERR
+        && stage2_input.is_none_or(|e| e <= MAX_ABS_ERR)
+        && sections.unwrap_or(true)
         && onnx_err <= ONNX_MAX_ABS_ERR
         && closed <= CLOSED_LOOP_MAX_ERR
         && arm_ik.is_none_or(|e| e <= ARM_IK_MAX_ERR)
@@ -298,6 +393,8 @@ pub fn verify_bundle(dir: &Path) -> Result<VerifyReport> {
         joint_order_matches_unitree: joints,
         urdf_matches: urdf,
         files_match: files,
+        stage2_input_max_err: stage2_input,
+        stage2_sections_match: sections,
         passed,
     })
 }

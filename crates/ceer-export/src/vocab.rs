@@ -273,3 +273,117 @@ pub fn command_fields(interface: Interface) -> Vec<CommandField> {
     );
     f
 }
+
+/// The terms of a Stage-2 network's input: the hierarchy's deployable HL observation
+/// (`ceer_env::hier::HierEnv`, written in this order) and, for a student, its force head's
+/// estimate. Each has its own history ([`crate::manifest::TERM_MAJOR`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HlTerm {
+    /// The user's command, without any Stage-2 residual.
+    NominalCommand,
+    /// As the backbone's `base_ang_vel`.
+    BaseAngVel,
+    /// As the backbone's `projected_gravity`.
+    ProjectedGravity,
+    /// As the backbone's `joint_pos_rel`.
+    JointPosRel,
+    /// The backbone's previous raw actions (its `prev_actions`).
+    LlPrevActions,
+    /// The hand positions sent to the backbone at the previous step.
+    PrevEeCmdPos,
+    /// This network's previous raw actions.
+    PrevHlActions,
+    /// An EE expert's force head estimate `[F_L, F_R] / 30 N`.
+    ForceEstimate,
+    /// A root policy's force head estimate `[F_net / 30 N, one-hot(body)]`.
+    RootForceEstimate,
+}
+
+fn hl_info(name: &str, env_term: &str, frame: &str, units: &str, definition: &str) -> TermInfo {
+    TermInfo {
+        name: name.into(),
+        env_term: env_term.into(),
+        frame: frame.into(),
+        units: units.into(),
+        definition: definition.into(),
+    }
+}
+
+/// A backbone term's entry under the hierarchy's name for it.
+fn shared(term: ObsTerm, env_term: &str) -> TermInfo {
+    TermInfo {
+        env_term: env_term.into(),
+        ..term_info(term)
+    }
+}
+
+/// The vocabulary entry of a Stage-2 input term (`env_term`: `hier:` and the part of
+/// `HierEnv`'s observation, or `force_head:` for an estimate).
+pub fn hl_term_info(term: HlTerm) -> TermInfo {
+    use HlTerm::*;
+    const HEADING: &str =
+        "heading frame: origin at the pelvis, z up, x along the pelvis heading (yaw only)";
+    match term {
+        NominalCommand => hl_info(
+            "nominal_command",
+            "hier:command",
+            "heading frame (see command.frames)",
+            "see command.fields",
+            "the command as the user sets it, in the manifest's `command` layout, without any \
+             Stage-2 residual (the backbone's `command` term is this plus the residual of \
+             stage2.apply)",
+        ),
+        BaseAngVel => shared(ObsTerm::BaseAngVel, "hier:base_ang_vel"),
+        ProjectedGravity => shared(ObsTerm::ProjectedGravity, "hier:projected_gravity"),
+        JointPosRel => shared(ObsTerm::JointPos, "hier:joint_pos"),
+        LlPrevActions => hl_info(
+            "ll_prev_actions",
+            "hier:ll_prev_actions",
+            "action space, robot.joint_names order",
+            "1 (backbone output units)",
+            "the backbone's raw output sent at the previous policy step, exactly the backbone's \
+             `prev_actions` term (before the action filter and the joint-limit clamp; non-finite \
+             entries replaced by 0); zeros after a reset",
+        ),
+        PrevEeCmdPos => hl_info(
+            "prev_ee_cmd_pos",
+            "hier:prev_ee_cmd_pos",
+            HEADING,
+            "m",
+            "[left x, y, z, right x, y, z]: the hand EE positions relative to the pelvis sent to \
+             the backbone at the previous policy step, i.e. that step's nominal hand positions \
+             plus the hand offset Δx applied then (a root policy leaves the hands alone: the \
+             nominal positions); after a reset the nominal command's hand positions",
+        ),
+        PrevHlActions => hl_info(
+            "prev_hl_actions",
+            "hier:prev_hl_actions",
+            "this network's action space",
+            "1 (network output units)",
+            "this network's raw output at the previous policy step after the sanitisation of \
+             stage2.apply (non-finite entries 0, clamped to ±10); zeros after a reset. In the \
+             mixture each expert sees the composed offsets in its own units instead \
+             (moe.history_rule)",
+        ),
+        ForceEstimate => hl_info(
+            "force_estimate",
+            "force_head:ee",
+            HEADING,
+            "1 (N / stage2.force_scale_n)",
+            "[F_L x, y, z, F_R x, y, z] / 30 N: the external force on each hand EE point (the \
+             force applied to the robot, positive along the heading axes) as the force head \
+             `from_network` estimates it from this step's HL observation (the other terms of \
+             this input, unchanged); trained on the true force of the previous policy step",
+        ),
+        RootForceEstimate => hl_info(
+            "root_force_estimate",
+            "force_head:root",
+            "heading frame (force); none (one-hot)",
+            "1 (N / stage2.force_scale_n; one-hot 0 or 1)",
+            "[F_net x, y, z / 30 N, one-hot of the pushed body (7, root_modes.bodies order)]: the \
+             net external force on the robot and the body it acts on, all zero while none acts, \
+             as the force head `from_network` estimates it from this step's HL observation (the \
+             other terms of this input, unchanged); trained on the previous policy step's force",
+        ),
+    }
+}
