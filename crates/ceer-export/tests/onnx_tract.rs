@@ -1,10 +1,12 @@
 //! The ONNX files run by an independent runtime (tract): the graph of a random policy with a
-//! folded normaliser, a freshly exported bundle, and (when `CEER_BUNDLE` names a folder) any
-//! bundle, each against the project's forward pass. Needs `--features onnx-check`.
+//! folded normaliser, a freshly exported bundle, one with Stage-2 networks (force heads and
+//! students), and (when `CEER_BUNDLE` names a folder) any bundle, each against the project's
+//! forward pass. Needs `--features onnx-check`.
 
 #![cfg(feature = "onnx-check")]
 
 mod common;
+mod stage2_common;
 
 use std::path::Path;
 
@@ -90,6 +92,16 @@ fn check_bundle(dir: &Path) -> f32 {
 fn tract_runs_a_fresh_bundle() {
     let dir = common::TempDir::new();
     common::export_random(dir.path());
+    let err = check_bundle(dir.path());
+    assert!(err <= 1e-4, "{err}");
+}
+
+/// A fresh bundle with Stage-2 networks (random force heads and students of two EE experts and
+/// a root policy): every network runs in tract within 1e-4 of the training model.
+#[test]
+fn tract_runs_a_fresh_stage2_bundle() {
+    let dir = common::TempDir::new();
+    stage2_common::export_stage2(dir.path());
     let err = check_bundle(dir.path());
     assert!(err <= 1e-4, "{err}");
 }
