@@ -216,11 +216,7 @@ fn the_teachers_actor_is_weaned_off_a_hidden_term() {
     let out = dir.to_str().unwrap();
     let set = [
         "--set",
-        "teacher_hidden.terms=[\"base_lin_vel\"]",
-        "--set",
-        "teacher_hidden.start_iteration=1",
-        "--set",
-        "teacher_hidden.fade_iterations=2",
+        "teacher_hidden=[{terms=[\"base_lin_vel\"], start_iteration=1, fade_iterations=2}]",
     ];
     let base = [&tiny_stage1(out)[..], &["--phase", "teacher"], &set[..]].concat();
     ceer(&[&base[..], &["--iterations", "3"]].concat());

@@ -119,13 +119,13 @@ pub struct Stage1Config {
     /// between pushes, the `zero_force_prob` episodes), so a running estimate starts near zero
     /// and drifts all run long (issue 12, session 14); a fixed physical scale does not.
     pub force_obs_std_n: f64,
-    /// Privileged inputs the teacher's actor is weaned off (its critic keeps them); absent in
-    /// configs written before it existed.
+    /// Privileged inputs the teacher's actor is weaned off (its critic keeps them), in groups
+    /// with their own schedules; absent in configs written before it existed.
     #[serde(default)]
-    pub teacher_hidden: TeacherHidden,
+    pub teacher_hidden: Vec<TeacherHidden>,
 }
 
-/// Privileged terms faded out of the teacher's actor, so that its student (which cannot
+/// A group of privileged terms faded out of the teacher's actor, so that its student (which cannot
 /// measure them) can imitate it: the actor normaliser's gain on their features falls linearly
 /// from 1 at teacher iteration `start_iteration` to 0 at `start_iteration + fade_iterations`
 /// and stays 0 ([`ceer_learn::normalizer::RunningNorm::set_gain`]). The gain lives in the
@@ -215,12 +215,14 @@ impl Stage1Config {
             ),
         )?;
         self.finetune.check().map_err(|e| e.under("finetune"))?;
-        for term in &self.teacher_hidden.terms {
-            require(
-                self.env.obs.critic.contains(term),
-                "teacher_hidden.terms",
-                format!("{term:?} is not in the privileged observation (env.obs.critic)"),
-            )?;
+        for (i, group) in self.teacher_hidden.iter().enumerate() {
+            for term in &group.terms {
+                require(
+                    self.env.obs.critic.contains(term),
+                    &format!("teacher_hidden[{i}].terms"),
+                    format!("{term:?} is not in the privileged observation (env.obs.critic)"),
+                )?;
+            }
         }
         require(
             (0.0..=1.0).contains(&self.curriculum_start),
@@ -488,14 +490,16 @@ fn ppo_phase(
     } else {
         Vec::new()
     };
-    if writer && !hidden.is_empty() {
-        eprintln!(
-            "stage1 teacher: actor gain on {:?} ({} features) {:.3} now, 0 from iteration {}",
-            cfg.teacher_hidden.terms,
-            hidden.len(),
-            cfg.teacher_hidden.gain(runner.iteration),
-            cfg.teacher_hidden.start_iteration + cfg.teacher_hidden.fade_iterations
-        );
+    for (group, indices) in cfg.teacher_hidden.iter().zip(&hidden) {
+        if writer {
+            eprintln!(
+                "stage1 teacher: actor gain on {:?} ({} features) {:.3} now, 0 from iteration {}",
+                group.terms,
+                indices.len(),
+                group.gain(runner.iteration),
+                group.start_iteration + group.fade_iterations
+            );
+        }
     }
     for _ in 0..left {
         fade_hidden_inputs(&mut runner, &hidden, &cfg.teacher_hidden);
@@ -759,29 +763,36 @@ fn load_teacher(cfg: &Stage1Config, out: &Path) -> Result<Runner<G1VecEnv>> {
 
 /// Pins the normalisation of the critic's (and with `actor`, the privileged actor's)
 /// external-force features to `cfg.force_obs_std_n`, when it is set.
-/// Sets the teacher actor's gain on the `teacher_hidden` features for its next iteration (a
-/// no-op without hidden terms, so a normaliser stays gain-free).
-fn fade_hidden_inputs(runner: &mut Runner<G1VecEnv>, indices: &[usize], cfg: &TeacherHidden) {
-    if indices.is_empty() {
-        return;
-    }
-    let gain = cfg.gain(runner.iteration);
+/// Sets the teacher actor's gain on each `teacher_hidden` group's features (`indices`, one
+/// list per group) for its next iteration (a no-op without groups, so a normaliser stays
+/// gain-free).
+fn fade_hidden_inputs(
+    runner: &mut Runner<G1VecEnv>,
+    indices: &[Vec<usize>],
+    groups: &[TeacherHidden],
+) {
+    let iteration = runner.iteration;
     if let Some(norm) = runner.obs_norm.as_mut() {
-        norm.set_gain(indices, gain);
+        for (group, idx) in groups.iter().zip(indices) {
+            norm.set_gain(idx, group.gain(iteration));
+        }
     }
 }
 
-/// Indices of the `teacher_hidden` terms in the privileged observation (the teacher's actor
-/// input), or an error naming a term that is not there.
-fn hidden_indices(cfg: &Stage1Config, env: &G1Env) -> Result<Vec<usize>> {
+/// Indices of each `teacher_hidden` group's terms in the privileged observation (the teacher's
+/// actor input), or an error naming a term that is not there.
+fn hidden_indices(cfg: &Stage1Config, env: &G1Env) -> Result<Vec<Vec<usize>>> {
     let mut out = Vec::new();
-    for &term in &cfg.teacher_hidden.terms {
-        let idx = term_indices(cfg, env, term).ok_or_else(|| {
-            anyhow::anyhow!(
-                "teacher_hidden.terms: {term:?} is not in the privileged observation (env.obs.critic)"
-            )
-        })?;
-        out.extend(idx);
+    for (i, group) in cfg.teacher_hidden.iter().enumerate() {
+        let mut idx = Vec::new();
+        for &term in &group.terms {
+            idx.extend(term_indices(cfg, env, term).ok_or_else(|| {
+                anyhow::anyhow!(
+                    "teacher_hidden[{i}].terms: {term:?} is not in the privileged observation (env.obs.critic)"
+                )
+            })?);
+        }
+        out.push(idx);
     }
     Ok(out)
 }
