@@ -181,12 +181,12 @@ pub fn moe_section(present: &[String]) -> Result<Moe> {
         experts: MOE_EXPERT_NAMES.iter().map(|n| n.to_string()).collect(),
         networks: MOE_EXPERT_NAMES
             .iter()
-            .filter(|n| has(**n))
+            .filter(|n| has(n))
             .map(|n| (n.to_string(), network_name(n)))
             .collect(),
         missing: MOE_EXPERT_NAMES
             .iter()
-            .filter(|n| !has(**n))
+            .filter(|n| !has(n))
             .map(|n| n.to_string())
             .collect(),
         anchors_n_per_m: ANCHORS_N_PER_M.to_vec(),
@@ -279,7 +279,7 @@ pub fn root_modes_section(present: &[String]) -> Result<RootModes> {
         modes,
         missing: ROOT_POLICY_NAMES
             .iter()
-            .filter(|n| !has(**n))
+            .filter(|n| !has(n))
             .map(|n| n.to_string())
             .collect(),
         bodies: ROOT_BODY_FRAMES.iter().map(|n| n.to_string()).collect(),
