@@ -40,6 +40,8 @@ fn stage1_phases_resume_and_evaluate() {
     for file in [
         "teacher.ckpt",
         "student.policy",
+        // The default distils a normalised student: its statistics go with its parameters.
+        "student.norm.json",
         "finetune.ckpt",
         "finetune.policy",
         "teacher_metrics.csv",

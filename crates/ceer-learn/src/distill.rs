@@ -82,6 +82,11 @@ pub struct DistillConfig {
     /// (autodiff on `device`). A data-parallel run always uses burn. The two compute the same
     /// function up to f32 rounding; the burn student stays the model of record.
     pub engine: UpdateEngine,
+    /// Normalise the student's observations with running statistics (updated on every
+    /// rollout, saved with the student) instead of feeding them raw. Raw, features of very
+    /// different scales share the first layer: the projected gravity's tilt components (std
+    /// about 0.03) beside joint velocities (std about 2 rad/s).
+    pub normalize_student: bool,
 }
 
 impl Default for DistillConfig {
@@ -102,6 +107,7 @@ impl Default for DistillConfig {
             teacher_action_share: 0.0,
             teacher_action_decay_iterations: 0,
             engine: UpdateEngine::Fused,
+            normalize_student: false,
         }
     }
 }
@@ -157,6 +163,9 @@ pub struct Distiller<E: VecEnv> {
     pub teacher: ActorCritic,
     /// Teacher's observation normaliser, if it was trained with one.
     pub teacher_norm: Option<RunningNorm>,
+    /// The student's observation normaliser (`normalize_student`); part of the deployed
+    /// student, which sees `normalize(obs)`.
+    pub student_norm: Option<RunningNorm>,
     /// The student being trained (autodiff device).
     pub student: Student,
     /// Hyperparameters.
@@ -381,11 +390,13 @@ impl<E: VecEnv> Distiller<E> {
         env.randomize_episode_progress();
         let student = Student { policy, aux };
         let fused = (cfg.engine == UpdateEngine::Fused).then(|| FusedStudent::new(&student));
+        let student_norm = cfg.normalize_student.then(|| RunningNorm::new(o));
         Ok(Self {
             obs,
             env,
             teacher: teacher.valid(),
             teacher_norm,
+            student_norm,
             fused,
             student,
             optim: AdamConfig::new().with_epsilon(1e-8).init(),
@@ -452,7 +463,11 @@ impl<E: VecEnv> Distiller<E> {
         while self.window.len() > self.cfg.aggregate_rollouts.max(1) {
             self.window.pop_front();
         }
-        let roll = concat(&self.window);
+        let mut roll = concat(&self.window);
+        // The window holds raw observations; all of it is normalised with today's statistics.
+        if let Some(n) = &self.student_norm {
+            n.normalize(&mut roll.obs);
+        }
         let (mut al, mut xl, mut k, mut skipped) = (0.0, 0.0, 0.0, 0u32);
         let (_, local, global) = self.env_layout();
         let rows = roll.rows / local * global;
@@ -512,7 +527,9 @@ impl<E: VecEnv> Distiller<E> {
         // Both networks' widths were checked against the env in `new` (the student is built
         // from them), so `act` cannot fail on shapes.
         const FITS: &str = "network widths checked against the environment in Distiller::new";
-        let mut student = DeterministicPolicy::new(&self.student.policy.valid(), None).expect(FITS);
+        let mut student =
+            DeterministicPolicy::new(&self.student.policy.valid(), self.student_norm.clone())
+                .expect(FITS);
         let mut teacher =
             DeterministicPolicy::new(&self.teacher, self.teacher_norm.clone()).expect(FITS);
         let c = self.env.critic_obs_dim();
@@ -566,6 +583,12 @@ impl<E: VecEnv> Distiller<E> {
             sum += step.episodes.iter().map(|e| e.ret).sum::<f64>();
             fell += step.terminated.iter().filter(|t| **t).count();
             self.obs = step.obs;
+        }
+        if let Some(n) = &mut self.student_norm {
+            match &self.dist {
+                Some(d) => n.update_distributed(&r.obs, d)?,
+                None => n.update(&r.obs),
+            }
         }
         let stats = RolloutStats {
             mean_return: (ended > 0).then(|| sum / ended as f64),
@@ -696,7 +719,10 @@ impl<E: VecEnv> Distiller<E> {
         self.cfg.num_steps_per_env = steps;
         let collected = self.collect();
         self.cfg.num_steps_per_env = saved;
-        let (roll, _) = collected?;
+        let (mut roll, _) = collected?;
+        if let Some(n) = &self.student_norm {
+            n.normalize(&mut roll.obs);
+        }
         let dev = self.device.clone().inner();
         let na = self.cfg.aux_target_indices.len();
         let pred = to_vec(aux.forward(to_tensor(&roll.obs, roll.rows, self.env.obs_dim(), &dev)));
@@ -715,6 +741,10 @@ struct DistillHeader {
     iteration: usize,
     rng: ChaCha8Rng,
     window_rows: Vec<usize>,
+    /// The student's normaliser (absent in checkpoints written before it existed, or without
+    /// `normalize_student`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    student_norm: Option<RunningNorm>,
 }
 
 impl<E: VecEnv> Distiller<E> {
@@ -740,6 +770,7 @@ impl<E: VecEnv> Distiller<E> {
             } else {
                 Vec::new()
             },
+            student_norm: self.student_norm.clone(),
         };
         let student = self
             .student
@@ -852,6 +883,11 @@ impl<E: VecEnv> Distiller<E> {
             }
             _ => None,
         };
+        // The trained student goes with the normaliser it was trained with: a checkpoint past
+        // iteration 0 without one continues raw whatever the config says.
+        if header.iteration > 0 || header.student_norm.is_some() {
+            self.student_norm = header.student_norm;
+        }
         self.student = student;
         self.optim = optim;
         self.rng = header.rng;

@@ -393,3 +393,57 @@ fn fused_distillation_equals_burn_autodiff() {
         assert_eq!(b.skipped_updates, f.skipped_updates);
     }
 }
+
+/// A student distilled with `normalize_student` carries running statistics of every
+/// observation it collected (count = iterations × steps × envs), acts through them, and a
+/// checkpoint restores them so that the run continues exactly.
+#[test]
+fn a_normalised_student_resumes_exactly() {
+    let teacher_env = PendulumVecEnv::new(64, 1, PendulumObs::Full);
+    let mut teacher = Runner::new(teacher_env, anchor_config(1)).unwrap();
+    teacher.learn(2, |_, _| Ok(())).unwrap();
+    let student_cfg = PolicyConfig {
+        actor_hidden: vec![32, 16],
+        critic_hidden: vec![16],
+        ..PolicyConfig::default()
+    };
+    let dcfg = DistillConfig {
+        aggregate_rollouts: 2,
+        num_steps_per_env: 8,
+        teacher_action_share: 1.0,
+        teacher_action_decay_iterations: 4,
+        seed: 5,
+        normalize_student: true,
+        ..DistillConfig::default()
+    };
+    let make = || {
+        let env = PendulumVecEnv::new(16, 3, HISTORY);
+        Distiller::new(env, &teacher.ppo.model, None, &student_cfg, dcfg.clone()).unwrap()
+    };
+    let mut d = make();
+    d.iterate().unwrap();
+    let norm = d.student_norm.clone().expect("a student normaliser");
+    assert_eq!(norm.count, (8 * 16) as f64);
+    assert!(
+        norm.variance().iter().all(|v| *v > 0.0),
+        "statistics were gathered"
+    );
+    d.iterate().unwrap();
+    let bytes = d.checkpoint_bytes().unwrap();
+    let cont = d.iterate().unwrap();
+    let mut resumed = make();
+    resumed
+        .restore(&bytes, std::path::Path::new("test.ckpt"))
+        .unwrap();
+    assert_eq!(
+        resumed.student_norm.as_ref().unwrap().count,
+        (2 * 8 * 16) as f64
+    );
+    let again = resumed.iterate().unwrap();
+    assert_eq!(cont, again, "the resumed run continues exactly");
+    assert_eq!(resumed.student_norm, d.student_norm);
+    let w = |x: &Distiller<PendulumVecEnv>| {
+        ceer_learn::fused::mlp_from_burn(&x.student.policy.actor.mlp).weights
+    };
+    assert_eq!(w(&resumed), w(&d));
+}

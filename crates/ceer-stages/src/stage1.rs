@@ -29,6 +29,7 @@ use ceer_learn::config::PolicyConfig;
 use ceer_learn::device::train_device;
 use ceer_learn::distill::{DistillConfig, Distiller};
 use ceer_learn::logging::{Curve, Progress, plot_curves, write_metrics};
+use ceer_learn::normalizer::RunningNorm;
 use ceer_learn::policy::ActorCritic;
 use ceer_learn::random::rng_from_seed;
 use ceer_learn::runner::PinnedFeatures;
@@ -279,13 +280,18 @@ fn make_env(cfg: &Stage1Config, view: ActorView, seed_offset: u64) -> Result<G1V
 }
 
 /// Loads a student as a deterministic policy: a fine-tuning checkpoint (`*.ckpt`, with its
-/// normaliser) or a distilled student's parameters (`student.policy`, raw observations).
+/// normaliser) or a distilled student's parameters (`student.policy`, with the normaliser of
+/// `student.norm.json` beside it when it was distilled with `distill.normalize_student`, raw
+/// observations otherwise).
 pub fn load_student(checkpoint: &Path, cfg: &Stage1Config) -> Result<DeterministicPolicy> {
     let mut small = cfg.clone();
     small.env.num_envs = cfg.finetune.runner.num_envs;
     let env = student_env(&small)?;
     let (model, norm) = if checkpoint.extension().is_some_and(|e| e == "policy") {
-        (load_policy(cfg, &env, checkpoint)?, None)
+        (
+            load_policy(cfg, &env, checkpoint)?,
+            load_student_norm(checkpoint)?,
+        )
     } else {
         let runner = Runner::resume_with_config(env, Some(cfg.finetune.clone()), checkpoint)
             .with_context(|| format!("loading {}", checkpoint.display()))?;
@@ -842,6 +848,37 @@ fn term_indices(cfg: &Stage1Config, env: &G1Env, term: ObsTerm) -> Option<Vec<us
 }
 
 /// Saves an actor-critic's parameters atomically.
+/// The file beside a student's parameters (`student.policy`) that holds its observation
+/// normaliser (`student.norm.json`).
+pub fn student_norm_path(policy: &Path) -> PathBuf {
+    policy.with_extension("norm.json")
+}
+
+/// The normaliser saved beside the student parameters `policy`, if there is one.
+pub fn load_student_norm(policy: &Path) -> Result<Option<RunningNorm>> {
+    let path = student_norm_path(policy);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let norm: RunningNorm = serde_json::from_slice(&bytes)
+        .with_context(|| format!("{} is not a student normaliser", path.display()))?;
+    Ok(Some(norm))
+}
+
+/// Writes (or, without one, removes) the normaliser beside the student parameters `policy`,
+/// so that a folder never pairs a student with another run's statistics.
+fn save_student_norm(norm: Option<&RunningNorm>, policy: &Path) -> Result<()> {
+    let path = student_norm_path(policy);
+    match norm {
+        Some(n) => write_atomic(&path, &serde_json::to_vec(n)?)?,
+        None if path.exists() => std::fs::remove_file(&path)
+            .with_context(|| format!("removing the stale {}", path.display()))?,
+        None => {}
+    }
+    Ok(())
+}
+
 fn save_policy(policy: &ActorCritic, path: &Path) -> Result<()> {
     let bytes = policy
         .clone()
@@ -967,6 +1004,7 @@ fn student_on(
     let steps_per_iteration = cfg.distill.num_steps_per_env * cfg.env.num_envs;
     let save = |d: &Distiller<G1VecEnv>, csv: &str| -> Result<()> {
         save_policy(&d.student.policy, &path)?;
+        save_student_norm(d.student_norm.as_ref(), &path)?;
         write_rotating(
             &ckpt,
             d.iteration(),
@@ -1076,6 +1114,10 @@ fn finetune_on(cfg: &Stage1Config, args: &Stage1Run, dist: Option<Distributed>) 
             &device,
         ));
         let mut runner = Runner::from_model(env, local.finetune.clone(), policy)?;
+        // A normalised student keeps its normaliser (which goes on adapting, as PPO's does).
+        if let Some(norm) = load_student_norm(&path)? {
+            runner.obs_norm = Some(norm);
+        }
         if let Some(d) = dist.take() {
             runner.set_distributed(d)?;
         }
