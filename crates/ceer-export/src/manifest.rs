@@ -338,6 +338,33 @@ pub struct ObsTermSpec {
     pub from_network: Option<String>,
 }
 
+impl ObsTermSpec {
+    /// The term of vocabulary entry `info` at `offset` (width `dim`, `history` frames, trained
+    /// with noise `train_noise`, unscaled), the output of `from_network` if it is one.
+    pub fn from_info(
+        info: crate::vocab::TermInfo,
+        dim: usize,
+        offset: usize,
+        history: usize,
+        train_noise: f64,
+        from_network: Option<String>,
+    ) -> Self {
+        Self {
+            name: info.name,
+            env_term: info.env_term,
+            dim,
+            offset,
+            history,
+            frame: info.frame,
+            units: info.units,
+            scale: 1.0,
+            train_noise,
+            definition: info.definition,
+            from_network,
+        }
+    }
+}
+
 /// Digest of one file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FileDigest {
@@ -542,19 +569,7 @@ pub fn observation(env: &G1Env) -> Observation {
                 .iter()
                 .find(|(n, _)| *n == t)
                 .map_or(0.0, |n| n.1);
-            let spec = ObsTermSpec {
-                name: i.name,
-                env_term: i.env_term,
-                dim,
-                offset,
-                history,
-                frame: i.frame,
-                units: i.units,
-                scale: 1.0,
-                train_noise: noise,
-                definition: i.definition,
-                from_network: None,
-            };
+            let spec = ObsTermSpec::from_info(i, dim, offset, history, noise, None);
             offset += dim;
             spec
         })

@@ -349,20 +349,14 @@ fn term_spec(
     train_noise: f64,
     from_network: Option<String>,
 ) -> ObsTermSpec {
-    let i = hl_term_info(term);
-    ObsTermSpec {
-        name: i.name,
-        env_term: i.env_term,
+    ObsTermSpec::from_info(
+        hl_term_info(term),
         dim,
         offset,
         history,
-        frame: i.frame,
-        units: i.units,
-        scale: 1.0,
         train_noise,
-        definition: i.definition,
         from_network,
-    }
+    )
 }
 
 fn term_major(terms: Vec<ObsTermSpec>, width: usize) -> Observation {

@@ -3,6 +3,7 @@
 //! the manifest's HL observation terms are checked against the hierarchy's own rows, and its
 //! `moe` / `root_modes` sections against the mixture's definition; tampering is caught.
 
+mod common;
 mod stage2_common;
 
 use std::path::Path;

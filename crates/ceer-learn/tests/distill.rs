@@ -320,14 +320,8 @@ fn a_failing_environment_step_is_an_error_not_a_panic() {
     assert_eq!(d.iteration(), 0);
 }
 
-/// The fused engine computes burn's distillation step: from the same start, three iterations
-/// (action and head losses, clip, Adam; the rollouts follow the student, so they depend on
-/// the weights too) leave the actor and the head within f32 rounding of burn's, far closer to
-/// each other than to where they started, with the same losses.
-#[test]
-fn fused_distillation_equals_burn_autodiff() {
-    use ceer_learn::UpdateEngine;
-    use ceer_learn::fused::mlp_from_burn;
+/// A Pendulum teacher after 2 PPO iterations and a small student network.
+fn tiny_teacher_and_student() -> (Runner<PendulumVecEnv>, PolicyConfig) {
     let teacher_env = PendulumVecEnv::new(64, 1, PendulumObs::Full);
     let mut teacher = Runner::new(teacher_env, anchor_config(1)).unwrap();
     teacher.learn(2, |_, _| Ok(())).unwrap();
@@ -336,6 +330,18 @@ fn fused_distillation_equals_burn_autodiff() {
         critic_hidden: vec![16],
         ..PolicyConfig::default()
     };
+    (teacher, student_cfg)
+}
+
+/// The fused engine computes burn's distillation step: from the same start, three iterations
+/// (action and head losses, clip, Adam; the rollouts follow the student, so they depend on
+/// the weights too) leave the actor and the head within f32 rounding of burn's, far closer to
+/// each other than to where they started, with the same losses.
+#[test]
+fn fused_distillation_equals_burn_autodiff() {
+    use ceer_learn::UpdateEngine;
+    use ceer_learn::fused::mlp_from_burn;
+    let (teacher, student_cfg) = tiny_teacher_and_student();
     let run = |engine: UpdateEngine| {
         let dcfg = DistillConfig {
             aux_target_indices: vec![2],
@@ -399,14 +405,7 @@ fn fused_distillation_equals_burn_autodiff() {
 /// checkpoint restores them so that the run continues exactly.
 #[test]
 fn a_normalised_student_resumes_exactly() {
-    let teacher_env = PendulumVecEnv::new(64, 1, PendulumObs::Full);
-    let mut teacher = Runner::new(teacher_env, anchor_config(1)).unwrap();
-    teacher.learn(2, |_, _| Ok(())).unwrap();
-    let student_cfg = PolicyConfig {
-        actor_hidden: vec![32, 16],
-        critic_hidden: vec![16],
-        ..PolicyConfig::default()
-    };
+    let (teacher, student_cfg) = tiny_teacher_and_student();
     let dcfg = DistillConfig {
         aggregate_rollouts: 2,
         num_steps_per_env: 8,

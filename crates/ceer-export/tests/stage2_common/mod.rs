@@ -18,15 +18,8 @@ use ceer_sim::rng::SplitMix64;
 /// The policies of [`export_stage2`]: two EE experts and a root policy with yaw.
 pub const POLICIES: [&str; 3] = ["z100", "iso600", "b60-yaw"];
 
-/// A one-env G1 config with a two-frame history (default terms, 3-kp).
-pub fn env_config() -> EnvConfig {
-    let mut cfg = EnvConfig {
-        num_envs: 1,
-        ..EnvConfig::default()
-    };
-    cfg.obs.history = 2;
-    cfg
-}
+/// The shared one-env G1 config (the file including this module also includes `common`).
+pub use super::common::env_config;
 
 /// A random MLP `[dims…]` with weights ~ U(±1/√fan_in), the last layer's × `out_scale`.
 pub fn random_mlp(dims: &[usize], seed: u64, out_scale: f32) -> DenseMlp {
