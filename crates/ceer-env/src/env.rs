@@ -71,6 +71,11 @@ pub struct ObsConfig {
     /// (their width stays), so an evaluation can show what a trained policy does without them.
     /// Empty in training.
     pub zeroed: Vec<ObsTerm>,
+    /// Diagnostic: lets `actor` hold the privileged terms a real G1 cannot measure
+    /// (`root_pos_error`, `root_heading_error`, `arm_reference`), e.g. to distil a student on
+    /// exactly the teacher's inputs and so tell a distillation fault from missing information.
+    /// Never set in a deployable configuration.
+    pub privileged_actor_diagnostic: bool,
 }
 
 impl Default for ObsConfig {
@@ -107,6 +112,7 @@ impl Default for ObsConfig {
                 (JointVel, 1.5),
             ],
             zeroed: Vec::new(),
+            privileged_actor_diagnostic: false,
         }
     }
 }

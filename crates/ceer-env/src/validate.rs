@@ -174,7 +174,8 @@ impl EnvConfig {
             "the arm_reference term needs commands.hand_targets = \"reachable\"",
         )?;
         require(
-            !self.obs.actor.contains(&ObsTerm::ArmReference),
+            self.obs.privileged_actor_diagnostic
+                || !self.obs.actor.contains(&ObsTerm::ArmReference),
             "obs.actor",
             "arm_reference is privileged (a real G1 does not measure it): it belongs in obs.critic",
         )?;
@@ -195,12 +196,14 @@ impl EnvConfig {
             "the arm gravity compensation offsets the arm feed-forward: it needs env.arm_feedforward = true",
         )?;
         require(
-            !self.obs.actor.contains(&ObsTerm::RootPosError),
+            self.obs.privileged_actor_diagnostic
+                || !self.obs.actor.contains(&ObsTerm::RootPosError),
             "obs.actor",
             "root_pos_error is privileged (a real G1 has no odometry for it): it belongs in obs.critic",
         )?;
         require(
-            !self.obs.actor.contains(&ObsTerm::RootHeadingError),
+            self.obs.privileged_actor_diagnostic
+                || !self.obs.actor.contains(&ObsTerm::RootHeadingError),
             "obs.actor",
             "root_heading_error is privileged (a real G1 has no odometry for it): it belongs in obs.critic",
         )?;
@@ -481,5 +484,19 @@ mod tests {
         let mut cfg = ProtocolConfig::default();
         cfg.perturbation.magnitudes_n.clear();
         assert_eq!(cfg.validate().unwrap_err().key, "perturbation.magnitudes_n");
+    }
+
+    /// An actor that reads odometry is refused unless the configuration says it is a
+    /// diagnostic.
+    #[test]
+    fn privileged_actor_terms_need_the_diagnostic_flag() {
+        let mut cfg = EnvConfig::default();
+        cfg.obs.actor.push(ObsTerm::RootPosError);
+        cfg.obs.critic.push(ObsTerm::RootPosError);
+        let err = cfg.validate().unwrap_err();
+        assert_eq!(err.key, "obs.actor");
+        assert!(err.message.contains("root_pos_error"), "{}", err.message);
+        cfg.obs.privileged_actor_diagnostic = true;
+        assert_eq!(cfg.validate(), Ok(()));
     }
 }

@@ -399,6 +399,14 @@ impl crate::distill::DistillConfig {
             "teacher_action_share",
             format!("must be in [0, 1], got {}", self.teacher_action_share),
         )?;
+        require(
+            (0.0..=self.teacher_action_share).contains(&self.teacher_action_share_floor),
+            "teacher_action_share_floor",
+            format!(
+                "must be in [0, teacher_action_share = {}], got {}",
+                self.teacher_action_share, self.teacher_action_share_floor
+            ),
+        )?;
         require(!self.device.is_empty(), "device", "must name a backend")
     }
 }

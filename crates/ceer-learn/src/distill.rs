@@ -77,6 +77,14 @@ pub struct DistillConfig {
     /// Iterations over which β decays linearly to 0 (0: β is 0 from the start, plain DAgger on
     /// the student's own rollouts).
     pub teacher_action_decay_iterations: usize,
+    /// Iterations at the start during which β stays at `teacher_action_share` before its
+    /// decay begins: the student is cloned on the teacher's own states until it fits them,
+    /// instead of taking over while its error is still large.
+    pub teacher_action_hold_iterations: usize,
+    /// The least β ever falls to (0: plain DAgger once the decay ends). A floor keeps a share
+    /// of the teacher's recoveries in the data, so the student keeps seeing how the teacher
+    /// leaves the states its own errors lead to.
+    pub teacher_action_share_floor: f64,
     /// Which implementation runs the supervised steps: `fused` (the hand-written CPU MLP
     /// forward, backward and Adam of [`crate::fused`], several times faster on CPU) or `burn`
     /// (autodiff on `device`). A data-parallel run always uses burn. The two compute the same
@@ -106,6 +114,8 @@ impl Default for DistillConfig {
             aggregate_rollouts: 1,
             teacher_action_share: 0.0,
             teacher_action_decay_iterations: 0,
+            teacher_action_hold_iterations: 0,
+            teacher_action_share_floor: 0.0,
             engine: UpdateEngine::Fused,
             normalize_student: false,
         }
@@ -113,13 +123,22 @@ impl Default for DistillConfig {
 }
 
 impl DistillConfig {
-    /// β at `iteration`: the share of steps that execute the teacher's action.
+    /// β at `iteration`: the share of steps that execute the teacher's action. It holds at
+    /// `teacher_action_share` for the hold iterations, falls linearly over the decay
+    /// iterations, and never drops below the floor (nor rises above the share).
     pub fn teacher_share_at(&self, iteration: usize) -> f64 {
+        let share = self.teacher_action_share;
+        let floor = self.teacher_action_share_floor.min(share);
         let n = self.teacher_action_decay_iterations;
-        if n == 0 {
-            return 0.0;
-        }
-        self.teacher_action_share * (1.0 - iteration as f64 / n as f64).max(0.0)
+        let decaying = iteration.saturating_sub(self.teacher_action_hold_iterations);
+        let scheduled = if iteration < self.teacher_action_hold_iterations {
+            share
+        } else if n == 0 {
+            0.0
+        } else {
+            share * (1.0 - decaying as f64 / n as f64).max(0.0)
+        };
+        scheduled.max(floor)
     }
 }
 
@@ -134,7 +153,7 @@ pub struct Student {
 }
 
 /// Losses of one distillation iteration.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DistillMetrics {
     /// Iterations completed.
     pub iteration: usize,
@@ -146,9 +165,18 @@ pub struct DistillMetrics {
     pub mean_return: Option<f64>,
     /// β of this iteration's rollout (the share of steps that ran the teacher's action).
     pub teacher_share: f64,
-    /// Share of this iteration's ended episodes that ended by a fall (`None` if the env does not
-    /// tell, or nothing ended).
+    /// Share of this iteration's ended episodes that ended in a terminal state (a fall or any
+    /// other termination, e.g. a lost root or hand; not a time-out); `None` if nothing ended.
     pub fall_fraction: Option<f64>,
+    /// Mean length (policy steps) of the episodes that ended in this iteration.
+    pub mean_episode_length: Option<f64>,
+    /// This iteration's ended episodes counted by the environment's end cause
+    /// ([`crate::vec_env::EpisodeInfo::end`]; `""` where it does not say), first-seen order.
+    /// Divided by `env_steps`, a rate that, unlike the shares, does not depend on how old the
+    /// episodes are (the first thousand steps of a run hold no time-outs at all).
+    pub episode_ends: Vec<(String, usize)>,
+    /// Environment steps of this iteration's rollout (this process's environments).
+    pub env_steps: usize,
     /// Minibatch steps skipped because their loss or gradient was not finite (the weights and
     /// the optimiser were left untouched for them).
     pub skipped_updates: u32,
@@ -335,8 +363,19 @@ fn squared_error_grad(pred: &[f32], target: &[f32], coef: f32, grad: &mut Vec<f3
 /// What a rollout's ended episodes showed.
 struct RolloutStats {
     mean_return: Option<f64>,
+    mean_episode_length: Option<f64>,
     teacher_share: f64,
     fall_fraction: Option<f64>,
+    episode_ends: Vec<(String, usize)>,
+    env_steps: usize,
+}
+
+/// Adds one ended episode of cause `end` to per-cause counts kept in first-seen order.
+fn count_end(counts: &mut Vec<(String, usize)>, end: &str) {
+    match counts.iter_mut().find(|(name, _)| name == end) {
+        Some((_, n)) => *n += 1,
+        None => counts.push((end.to_string(), 1)),
+    }
 }
 
 #[derive(Default)]
@@ -520,6 +559,9 @@ impl<E: VecEnv> Distiller<E> {
             mean_return: stats.mean_return,
             teacher_share: stats.teacher_share,
             fall_fraction: stats.fall_fraction,
+            mean_episode_length: stats.mean_episode_length,
+            episode_ends: stats.episode_ends,
+            env_steps: stats.env_steps,
         })
     }
 
@@ -541,6 +583,7 @@ impl<E: VecEnv> Distiller<E> {
             rows: 0,
         };
         let (mut ended, mut sum, mut fell) = (0usize, 0.0, 0usize);
+        let (mut length_sum, mut ends) = (0usize, Vec::new());
         let beta = self.cfg.teacher_share_at(self.iteration);
         let a_dim = self.env.action_dim();
         let (first, local, global) = self.env_layout();
@@ -581,6 +624,10 @@ impl<E: VecEnv> Distiller<E> {
                 })?;
             ended += step.episodes.len();
             sum += step.episodes.iter().map(|e| e.ret).sum::<f64>();
+            for e in &step.episodes {
+                length_sum += e.length;
+                count_end(&mut ends, e.end);
+            }
             fell += step.terminated.iter().filter(|t| **t).count();
             self.obs = step.obs;
         }
@@ -592,8 +639,11 @@ impl<E: VecEnv> Distiller<E> {
         }
         let stats = RolloutStats {
             mean_return: (ended > 0).then(|| sum / ended as f64),
+            mean_episode_length: (ended > 0).then(|| length_sum as f64 / ended as f64),
             teacher_share: beta,
             fall_fraction: (ended > 0).then(|| fell as f64 / ended as f64),
+            episode_ends: ends,
+            env_steps: r.rows,
         };
         Ok((r, stats))
     }
@@ -1004,5 +1054,27 @@ mod tests {
         let shares: Vec<f64> = [0, 5, 10, 50].map(|i| cfg.teacher_share_at(i)).to_vec();
         assert_eq!(shares, vec![0.8, 0.4, 0.0, 0.0]);
         assert_eq!(DistillConfig::default().teacher_share_at(0), 0.0);
+    }
+
+    /// A hold keeps β at the share before the decay starts; a floor bounds it from below.
+    #[test]
+    fn teacher_share_holds_then_decays_to_its_floor() {
+        let cfg = DistillConfig {
+            teacher_action_share: 1.0,
+            teacher_action_hold_iterations: 20,
+            teacher_action_decay_iterations: 10,
+            teacher_action_share_floor: 0.25,
+            ..DistillConfig::default()
+        };
+        let shares: Vec<f64> = [0, 19, 20, 25, 28, 30, 500]
+            .map(|i| cfg.teacher_share_at(i))
+            .to_vec();
+        assert_eq!(shares, vec![1.0, 1.0, 1.0, 0.5, 0.25, 0.25, 0.25]);
+        let unheld = DistillConfig {
+            teacher_action_hold_iterations: 0,
+            teacher_action_share_floor: 0.0,
+            ..cfg
+        };
+        assert_eq!(unheld.teacher_share_at(5), 0.5);
     }
 }

@@ -446,3 +446,57 @@ fn a_normalised_student_resumes_exactly() {
     };
     assert_eq!(w(&resumed), w(&d));
 }
+
+/// The per-iteration episode statistics count every ended episode by its cause, with a
+/// plausible length. Pendulum's episodes only time out, at 200 steps, and the distiller spreads
+/// the environments' first episodes over that span: in 9 iterations of 24 steps (216 steps)
+/// every one of the 16 environments ends once or twice, no episode is longer than 200 steps
+/// or than the run so far, and none counts as a termination.
+#[test]
+fn episode_ends_are_counted_by_cause_with_their_lengths() {
+    use ceer_learn::tasks::pendulum::MAX_EPISODE_STEPS;
+    let teacher = Runner::new(
+        PendulumVecEnv::new(64, 1, PendulumObs::Full),
+        anchor_config(1),
+    )
+    .unwrap();
+    let student_cfg = PolicyConfig {
+        actor_hidden: vec![16],
+        critic_hidden: vec![16],
+        ..PolicyConfig::default()
+    };
+    let dcfg = DistillConfig {
+        num_steps_per_env: 24,
+        seed: 4,
+        ..DistillConfig::default()
+    };
+    let env = PendulumVecEnv::new(16, 9, HISTORY);
+    let mut d = Distiller::new(env, &teacher.ppo.model, None, &student_cfg, dcfg).unwrap();
+    let mut ended = 0;
+    for iteration in 1..=9 {
+        let m = d.iterate().unwrap();
+        assert_eq!(m.env_steps, 16 * 24);
+        let n: usize = m
+            .episode_ends
+            .iter()
+            .map(|(end, n)| {
+                assert_eq!(end, "time_out");
+                *n
+            })
+            .sum();
+        ended += n;
+        match m.mean_episode_length {
+            Some(length) => {
+                assert!(n > 0);
+                assert!(length >= 1.0 && length <= (MAX_EPISODE_STEPS.min(24 * iteration)) as f64);
+                assert_eq!(
+                    m.fall_fraction,
+                    Some(0.0),
+                    "a time-out is not a termination"
+                );
+            }
+            None => assert_eq!(n, 0),
+        }
+    }
+    assert!((16..=32).contains(&ended), "{ended} episodes ended");
+}

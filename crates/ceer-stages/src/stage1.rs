@@ -21,7 +21,7 @@ use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Tensor, TensorData};
-use ceer_env::env::{EnvConfig, G1Env};
+use ceer_env::env::{EnvConfig, EpisodeEnd, G1Env};
 use ceer_env::terms::ObsTerm;
 use ceer_learn::checkpoint::{write_atomic, write_rotating};
 use ceer_learn::collective::{Collective, Distributed, env_slice};
@@ -985,7 +985,8 @@ fn student_on(
         .dist
         .as_ref()
         .is_none_or(|d| d.collective.rank() == 0);
-    let header = "iteration,env_steps,action_mse,aux_mse,mean_return,teacher_share,fall_fraction,skipped_updates,iteration_s,steps_per_s\n";
+    let header = student_csv_header();
+    let header = header.as_str();
     let mut csv = String::from(header);
     if args.resume && ckpt.exists() {
         // The whole distillation state: the run continues exactly.
@@ -1023,25 +1024,39 @@ fn student_on(
         let secs = t0.elapsed().as_secs_f64();
         let ret = m.mean_return.map_or(String::new(), |r| format!("{r:.4}"));
         let falls = m.fall_fraction.map_or(String::new(), |f| format!("{f:.3}"));
+        let length = m
+            .mean_episode_length
+            .map_or(String::new(), |l| format!("{l:.1}"));
+        let rates = ends_per_kstep(&m);
+        let rate_of = |end: EpisodeEnd| {
+            EpisodeEnd::ALL
+                .iter()
+                .position(|e| *e == end)
+                .map_or(0.0, |i| rates[i])
+        };
         if writer {
             eprintln!(
-                "stage1 student {}: action mse {:.5}, force-head mse {:.5}, return {ret}, falls {falls} of ended episodes, teacher share {:.2}, {:.0} steps/s",
+                "stage1 student {}: action mse {:.5}, force-head mse {:.5}, return {ret}, length {length}, terminated {falls} of ended episodes, falls {:.3} / root lost {:.3} per 1000 env steps, teacher share {:.2}, {:.0} steps/s",
                 m.iteration,
                 m.action_loss,
                 m.aux_loss,
+                rate_of(EpisodeEnd::Fall),
+                rate_of(EpisodeEnd::RootLost),
                 m.teacher_share,
                 steps_per_iteration as f64 / secs
             );
         }
+        let rate_fields: Vec<String> = rates.iter().map(|r| format!("{r:.4}")).collect();
         csv.push_str(&format!(
-            "{},{},{},{},{ret},{},{falls},{},{secs:.3},{:.1}\n",
+            "{},{},{},{},{ret},{},{falls},{},{secs:.3},{:.1},{length},{}\n",
             m.iteration,
             m.iteration * steps_per_iteration,
             m.action_loss,
             m.aux_loss,
             m.teacher_share,
             m.skipped_updates,
-            steps_per_iteration as f64 / secs
+            steps_per_iteration as f64 / secs,
+            rate_fields.join(",")
         ));
         let interrupted = interrupted_anywhere(distiller.dist.as_ref())?;
         if writer && (interrupted || m.iteration.is_multiple_of(10)) {
@@ -1060,6 +1075,38 @@ fn student_on(
         eprintln!("stage1 student: saved {}", path.display());
     }
     Ok(())
+}
+
+/// The student metrics CSV's header (with its newline): the losses and shares, then the mean
+/// length of the ended episodes and, per end cause of [`EpisodeEnd::ALL`], the episodes that
+/// ended by it per 1000 environment steps (`ends_per_kstep/<cause>`).
+fn student_csv_header() -> String {
+    let mut header = String::from(
+        "iteration,env_steps,action_mse,aux_mse,mean_return,teacher_share,fall_fraction,skipped_updates,iteration_s,steps_per_s,mean_episode_length",
+    );
+    for end in EpisodeEnd::ALL {
+        header.push_str(",ends_per_kstep/");
+        header.push_str(end.name());
+    }
+    header.push('\n');
+    header
+}
+
+/// Episodes ended per 1000 environment steps of `m`'s rollout, per cause of
+/// [`EpisodeEnd::ALL`]: a rate that, unlike the share of ended episodes, does not depend on
+/// the episodes' age.
+fn ends_per_kstep(m: &ceer_learn::distill::DistillMetrics) -> Vec<f64> {
+    EpisodeEnd::ALL
+        .iter()
+        .map(|end| {
+            let n = m
+                .episode_ends
+                .iter()
+                .find(|(name, _)| name == end.name())
+                .map_or(0, |(_, n)| *n);
+            1000.0 * n as f64 / m.env_steps.max(1) as f64
+        })
+        .collect()
 }
 
 /// The header and the first `iterations` rows of a metrics CSV written by an earlier part of
