@@ -76,6 +76,11 @@ pub struct ObsConfig {
     /// exactly the teacher's inputs and so tell a distillation fault from missing information.
     /// Never set in a deployable configuration.
     pub privileged_actor_diagnostic: bool,
+    /// The critic frame's terms that are also noisy actor terms carry the actor's newest
+    /// frame's noisy values instead of clean ones. A teacher acts on the critic observation:
+    /// with this it learns to act on the measurements its student will see, and during
+    /// distillation it labels the student's states from the very same noisy values.
+    pub critic_noise: bool,
 }
 
 impl Default for ObsConfig {
@@ -113,6 +118,7 @@ impl Default for ObsConfig {
             ],
             zeroed: Vec::new(),
             privileged_actor_diagnostic: false,
+            critic_noise: false,
         }
     }
 }
@@ -1008,6 +1014,7 @@ impl G1Env {
                 .for_each(|(e, (f, c))| {
                     this.actor_frame(e, f);
                     this.critic_frame(e, c);
+                    this.share_actor_noise(f, c);
                 });
         }
         for (e, frame) in frames.chunks(fd).enumerate() {
@@ -1037,7 +1044,35 @@ impl G1Env {
         }
     }
 
-    /// The critic observation of env `e` (noise-free).
+    /// With `obs.critic_noise`, copies the noisy actor terms of one env's newest actor frame
+    /// into the same terms of its critic frame (a no-op otherwise).
+    fn share_actor_noise(&self, actor: &[f32], critic: &mut [f32]) {
+        if !self.cfg.obs.critic_noise {
+            return;
+        }
+        let n_pert = self.perturbed_bodies.len();
+        let iface = self.cfg.commands.interface;
+        let offsets = |terms: &[ObsTerm]| -> Vec<(ObsTerm, usize, usize)> {
+            let mut k = 0;
+            terms
+                .iter()
+                .map(|t| {
+                    let d = t.dim(&self.model, iface, n_pert);
+                    k += d;
+                    (*t, k - d, d)
+                })
+                .collect()
+        };
+        let actor_terms = offsets(&self.cfg.obs.actor);
+        for (term, at, d) in offsets(&self.cfg.obs.critic) {
+            let noisy = self.cfg.obs.noise.iter().any(|(n, _)| *n == term);
+            if let Some((_, from, _)) = actor_terms.iter().find(|(t, _, _)| noisy && *t == term) {
+                critic[at..at + d].copy_from_slice(&actor[*from..*from + d]);
+            }
+        }
+    }
+
+    /// The critic observation of env `e` (noise-free unless `obs.critic_noise`).
     fn critic_frame(&self, e: usize, out: &mut [f32]) {
         let v = self.view(e);
         let t = self.term_inputs(e, [0.0; 2]);
@@ -1271,6 +1306,7 @@ impl G1Env {
                 .for_each(|(e, (f, c))| {
                     this.actor_frame(e, f);
                     this.critic_frame(e, c);
+                    this.share_actor_noise(f, c);
                 });
         }
         self.out.critic_obs = critic;

@@ -732,3 +732,56 @@ fn zeroed_terms_read_zero_and_change_nothing_else() {
     }
     assert!(pushed > 0, "no push in 150 steps");
 }
+
+/// `obs.critic_noise` gives the critic (the teacher's input) the actor's own noisy values of the
+/// terms they share: the joint velocities then agree between the two frames exactly, while the
+/// noise-free base velocity stays clean; without it the critic's joint velocities differ from
+/// the actor's by the uniform noise, never beyond its half-width.
+#[test]
+fn critic_noise_shares_the_actors_noisy_values() {
+    use ceer_env::terms::ObsTerm;
+    let run = |critic_noise: bool| {
+        let mut cfg = EnvConfig {
+            num_envs: 4,
+            seed: 5,
+            perturb: false,
+            randomize: RandomizeConfig::none(),
+            ..EnvConfig::default()
+        };
+        cfg.obs.actor = vec![ObsTerm::JointVel, ObsTerm::ProjectedGravity];
+        cfg.obs.critic = vec![ObsTerm::BaseLinVel, ObsTerm::JointVel];
+        cfg.obs.noise = vec![(ObsTerm::JointVel, 1.5), (ObsTerm::ProjectedGravity, 0.05)];
+        cfg.obs.critic_noise = critic_noise;
+        let mut env = G1Env::new(cfg).unwrap();
+        env.reset();
+        let zeros = vec![0.0; 4 * env.action_dim()];
+        let out = env.step(&zeros).clone();
+        let (a, c) = (env.obs_dim(), env.critic_obs_dim());
+        assert_eq!((a, c), (29 + 3, 3 + 29));
+        let gap: f32 = (0..4)
+            .flat_map(|e| {
+                let actor = out.obs[e * a..e * a + 29].to_vec();
+                let critic = out.critic_obs[e * c + 3..e * c + 32].to_vec();
+                actor.into_iter().zip(critic).map(|(x, y)| (x - y).abs())
+            })
+            .fold(0.0, f32::max);
+        let base_vel: Vec<f32> = (0..4)
+            .flat_map(|e| out.critic_obs[e * c..e * c + 3].to_vec())
+            .collect();
+        (gap, base_vel)
+    };
+    let (shared_gap, shared_vel) = run(true);
+    let (clean_gap, clean_vel) = run(false);
+    assert_eq!(
+        shared_gap, 0.0,
+        "the critic reads the actor's noisy joint velocities"
+    );
+    assert!(
+        clean_gap > 0.5 && clean_gap <= 1.5 + 1e-4,
+        "noise gap {clean_gap}"
+    );
+    assert_eq!(
+        shared_vel, clean_vel,
+        "terms without actor noise stay clean"
+    );
+}
