@@ -370,14 +370,6 @@ struct RolloutStats {
     env_steps: usize,
 }
 
-/// Adds one ended episode of cause `end` to per-cause counts kept in first-seen order.
-fn count_end(counts: &mut Vec<(String, usize)>, end: &str) {
-    match counts.iter_mut().find(|(name, _)| name == end) {
-        Some((_, n)) => *n += 1,
-        None => counts.push((end.to_string(), 1)),
-    }
-}
-
 #[derive(Default)]
 struct Rollout {
     obs: Vec<f32>,
@@ -626,7 +618,7 @@ impl<E: VecEnv> Distiller<E> {
             sum += step.episodes.iter().map(|e| e.ret).sum::<f64>();
             for e in &step.episodes {
                 length_sum += e.length;
-                count_end(&mut ends, e.end);
+                crate::vec_env::count_episode_end(&mut ends, e.end);
             }
             fell += step.terminated.iter().filter(|t| **t).count();
             self.obs = step.obs;

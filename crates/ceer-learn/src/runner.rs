@@ -161,10 +161,7 @@ impl EpisodeTotals {
             if e.end.is_empty() {
                 continue;
             }
-            match self.ends.iter_mut().find(|(name, _)| name == e.end) {
-                Some((_, count)) => *count += 1,
-                None => self.ends.push((e.end.to_string(), 1)),
-            }
+            crate::vec_env::count_episode_end(&mut self.ends, e.end);
         }
     }
 }

@@ -17,6 +17,14 @@ pub struct EpisodeInfo {
     pub reward_terms: Vec<f64>,
 }
 
+/// Adds one ended episode of cause `end` to per-cause counts kept in first-seen order.
+pub(crate) fn count_episode_end(counts: &mut Vec<(String, usize)>, end: &str) {
+    match counts.iter_mut().find(|(name, _)| name == end) {
+        Some((_, n)) => *n += 1,
+        None => counts.push((end.to_string(), 1)),
+    }
+}
+
 /// Observations of all environments, row-major `[num_envs, dim]`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Observations {

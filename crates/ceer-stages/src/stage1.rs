@@ -1027,26 +1027,22 @@ fn student_on(
         let length = m
             .mean_episode_length
             .map_or(String::new(), |l| format!("{l:.1}"));
-        let rates = ends_per_kstep(&m);
-        let rate_of = |end: EpisodeEnd| {
-            EpisodeEnd::ALL
-                .iter()
-                .position(|e| *e == end)
-                .map_or(0.0, |i| rates[i])
-        };
         if writer {
             eprintln!(
                 "stage1 student {}: action mse {:.5}, force-head mse {:.5}, return {ret}, length {length}, terminated {falls} of ended episodes, falls {:.3} / root lost {:.3} per 1000 env steps, teacher share {:.2}, {:.0} steps/s",
                 m.iteration,
                 m.action_loss,
                 m.aux_loss,
-                rate_of(EpisodeEnd::Fall),
-                rate_of(EpisodeEnd::RootLost),
+                ends_per_kstep(&m, EpisodeEnd::Fall),
+                ends_per_kstep(&m, EpisodeEnd::RootLost),
                 m.teacher_share,
                 steps_per_iteration as f64 / secs
             );
         }
-        let rate_fields: Vec<String> = rates.iter().map(|r| format!("{r:.4}")).collect();
+        let rate_fields: Vec<String> = EpisodeEnd::ALL
+            .iter()
+            .map(|end| format!("{:.4}", ends_per_kstep(&m, *end)))
+            .collect();
         csv.push_str(&format!(
             "{},{},{},{},{ret},{},{falls},{},{secs:.3},{:.1},{length},{}\n",
             m.iteration,
@@ -1092,21 +1088,15 @@ fn student_csv_header() -> String {
     header
 }
 
-/// Episodes ended per 1000 environment steps of `m`'s rollout, per cause of
-/// [`EpisodeEnd::ALL`]: a rate that, unlike the share of ended episodes, does not depend on
-/// the episodes' age.
-fn ends_per_kstep(m: &ceer_learn::distill::DistillMetrics) -> Vec<f64> {
-    EpisodeEnd::ALL
+/// Episodes of `m`'s rollout that ended by `end`, per 1000 environment steps: a rate that,
+/// unlike the share of ended episodes, does not depend on the episodes' age.
+fn ends_per_kstep(m: &ceer_learn::distill::DistillMetrics, end: EpisodeEnd) -> f64 {
+    let n = m
+        .episode_ends
         .iter()
-        .map(|end| {
-            let n = m
-                .episode_ends
-                .iter()
-                .find(|(name, _)| name == end.name())
-                .map_or(0, |(_, n)| *n);
-            1000.0 * n as f64 / m.env_steps.max(1) as f64
-        })
-        .collect()
+        .find(|(name, _)| name == end.name())
+        .map_or(0, |(_, n)| *n);
+    1000.0 * n as f64 / m.env_steps.max(1) as f64
 }
 
 /// The header and the first `iterations` rows of a metrics CSV written by an earlier part of
